@@ -1,0 +1,19 @@
+"""sb3-forger: Forgetful Experience Replay (ForgER) for Stable-Baselines3."""
+
+import os
+
+from sb3_forger.forger import ForgERDQN
+from sb3_forger.schedules import ConstantRatio, DemoRatioSchedule, ExponentialForgetting, LinearForgetting, StepForgetting
+
+with open(os.path.join(os.path.dirname(__file__), "version.txt")) as file_handler:
+    __version__ = file_handler.read().strip()
+
+__all__ = [
+    "ConstantRatio",
+    "DemoRatioSchedule",
+    "ExponentialForgetting",
+    "ForgERDQN",
+    "LinearForgetting",
+    "StepForgetting",
+    "__version__",
+]
