@@ -1,0 +1,499 @@
+from typing import Any, ClassVar, Dict, List, Optional, Sequence, Tuple, Type, TypeVar, Union
+
+import numpy as np
+import torch as th
+from stable_baselines3 import DQN
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import configure_logger, polyak_update
+from torch.nn import functional as F
+
+from sb3_forger.buffers.forger_buffer import ForgERReplayBuffer, ForgERReplaySamples, TensorObs
+from sb3_forger.demonstrations import Episode, load_demonstrations, validate_demonstrations
+from sb3_forger.forger.policies import CnnPolicy, ForgERPolicy, MlpPolicy, MultiInputPolicy
+from sb3_forger.schedules import DemoRatioSchedule, parse_demo_ratio
+
+SelfForgERDQN = TypeVar("SelfForgERDQN", bound="ForgERDQN")
+
+DemonstrationSource = Union[str, Sequence[Any], None]
+BUFFER_MODES = ("forger", "dqfd")
+MARGIN_NORMALIZATIONS = ("demo", "batch")
+LOSS_TERMS = ("td_loss", "nstep_loss", "margin_loss", "l2_loss", "loss")
+
+
+def _concat_observations(*batches: TensorObs) -> TensorObs:
+    """Stack several observation batches so one forward pass evaluates them all."""
+    if isinstance(batches[0], dict):
+        return {key: th.cat([batch[key] for batch in batches]) for key in batches[0]}  # type: ignore[index]
+    return th.cat(batches)  # type: ignore[arg-type]
+
+
+class ForgERDQN(DQN):
+    """
+    Forgetful Experience Replay (ForgER): Deep Q-learning from imperfect demonstrations.
+
+    Paper: Skrynnik et al., "Forgetful Experience Replay in Hierarchical Reinforcement Learning from
+    Demonstrations" (2020), https://arxiv.org/abs/2006.09939
+
+    Training has two phases. The *imitating phase* runs ``pretrain_steps`` gradient steps on demonstrations
+    only. In the *forging phase* the agent acts, stores its own transitions in a second prioritized buffer,
+    and each batch mixes both buffers with a demo share given by the forgetting schedule ``demo_ratio``,
+    so imperfect demonstrations guide early learning and are then forgotten. With ``buffer_mode="dqfd"``
+    both kinds of data are sampled as one prioritized buffer instead (DQfD), demonstrations kept forever
+    with the ``eps_demo`` priority bonus.
+
+    The loss is DQfD's ``L = L_DQ + lambda_nstep * L_n + lambda_margin * L_E + l2_coef * L_L2``: 1-step and
+    n-step double-Q TD errors, the large-margin loss ``max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E)`` on
+    demonstration samples, and L2 on the online network's weights; the TD terms are importance-weighted.
+
+    :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: The learning rate, it can be a function of the current progress remaining (from 1 to 0)
+    :param buffer_size: Size of the agent's replay buffer
+    :param learning_starts: How many steps of the model to collect transitions for before learning starts
+    :param batch_size: Minibatch size for each gradient update
+    :param tau: The soft update coefficient ("Polyak update", between 0 and 1), 1 for a hard update
+    :param gamma: The discount factor
+    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and
+        unit like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps to do after each rollout (-1: as many as env steps collected)
+    :param replay_buffer_class: Must be None or a subclass of :class:`ForgERReplayBuffer`
+    :param replay_buffer_kwargs: Extra keyword arguments for the replay buffer
+    :param optimize_memory_usage: Accepted for compatibility; observations are always stored once
+    :param target_update_interval: Update the target network every ``target_update_interval`` environment
+        steps (forging) or gradient steps (imitating)
+    :param exploration_fraction: Fraction of the training period over which epsilon decays linearly (used when
+        ``exploration_decay`` is None)
+    :param exploration_initial_eps: Initial probability of a random action
+    :param exploration_final_eps: Final probability of a random action
+    :param exploration_decay: Multiplicative decay of epsilon per finished episode (the paper's 0.99), or None
+        for Stable-Baselines3's linear schedule over ``exploration_fraction``
+    :param max_grad_norm: The maximum value for the gradient clipping
+    :param demonstrations: Demonstrations: a sequence of ``imitation`` ``TrajectoryWithRew`` (or
+        :class:`sb3_forger.demonstrations.Episode`), a folder saved with ``imitation.data.serialize.save``,
+        or a ``.npz`` file written by :func:`sb3_forger.demonstrations.save_demonstrations_npz`
+    :param pretrain_steps: Gradient steps of the imitating phase, run once at the start of the first ``learn()``
+    :param demo_ratio: Forgetting schedule: share of each batch drawn from demonstrations. A
+        :class:`sb3_forger.schedules.DemoRatioSchedule`, a number, or a string such as ``"linear(500)"``
+    :param buffer_mode: ``"forger"`` (two buffers, scheduled share) or ``"dqfd"`` (one prioritized mixture)
+    :param n_step: Length of the n-step returns
+    :param lambda_nstep: Weight of the n-step TD loss
+    :param lambda_margin: Weight of the large-margin loss
+    :param margin: Expert margin ``l(a_E, a)`` for ``a != a_E``
+    :param margin_normalization: ``"demo"`` averages the margin loss over the demonstration samples of the
+        batch, so its strength does not fade with the demo share; ``"batch"`` averages over the whole batch
+    :param l2_coef: Weight of the L2 penalty on the online network's parameters
+    :param prioritized_alpha: Priority exponent alpha
+    :param prioritized_beta0: Initial importance-sampling exponent, annealed linearly to 1 over training
+    :param eps_agent: Priority constant of agent transitions
+    :param eps_demo: Priority constant (bonus) of demonstration transitions
+    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
+        the reported success rate, mean episode length, and mean reward over
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation (e.g.
+        ``dict(net_arch=[256, 256], dueling=True, noisy=True)``)
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
+        debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: ForgERPolicy
+    replay_buffer: ForgERReplayBuffer
+
+    def __init__(
+        self,
+        policy: Union[str, Type[ForgERPolicy]],
+        env: Union[GymEnv, str],
+        learning_rate: Union[float, Schedule] = 1e-4,
+        buffer_size: int = 100_000,
+        learning_starts: int = 1000,
+        batch_size: int = 32,
+        tau: float = 1.0,
+        gamma: float = 0.99,
+        train_freq: Union[int, Tuple[int, str]] = 4,
+        gradient_steps: int = 1,
+        replay_buffer_class: Optional[Type[ReplayBuffer]] = None,
+        replay_buffer_kwargs: Optional[Dict[str, Any]] = None,
+        optimize_memory_usage: bool = False,
+        target_update_interval: int = 2000,
+        exploration_fraction: float = 0.1,
+        exploration_initial_eps: float = 0.1,
+        exploration_final_eps: float = 0.01,
+        exploration_decay: Optional[float] = 0.99,
+        max_grad_norm: float = 10,
+        demonstrations: DemonstrationSource = None,
+        pretrain_steps: int = 0,
+        demo_ratio: Union[DemoRatioSchedule, float, str] = "linear(500)",
+        buffer_mode: str = "forger",
+        n_step: int = 10,
+        lambda_nstep: float = 1.0,
+        lambda_margin: float = 1.0,
+        margin: float = 0.4,
+        margin_normalization: str = "demo",
+        l2_coef: float = 1e-5,
+        prioritized_alpha: float = 0.4,
+        prioritized_beta0: float = 0.6,
+        eps_agent: float = 1e-4,
+        eps_demo: float = 1.0,
+        stats_window_size: int = 100,
+        tensorboard_log: Optional[str] = None,
+        policy_kwargs: Optional[Dict[str, Any]] = None,
+        verbose: int = 0,
+        seed: Optional[int] = None,
+        device: Union[th.device, str] = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        # everything a user can get wrong is checked before any model is built
+        self.demo_ratio = parse_demo_ratio(demo_ratio)
+        _check_choice("buffer_mode", buffer_mode, BUFFER_MODES, "'forger' for ForgER's two buffers, 'dqfd' for DQfD")
+        _check_choice("margin_normalization", margin_normalization, MARGIN_NORMALIZATIONS, "'demo' or 'batch'")
+        _check_range("n_step", n_step, 1, None, "an integer >= 1 (the paper uses 10)", integer=True)
+        _check_range("pretrain_steps", pretrain_steps, 0, None, "an integer >= 0", integer=True)
+        _check_range("margin", margin, 0.0, None, "a non-negative number (the paper uses 0.4)")
+        _check_range("prioritized_alpha", prioritized_alpha, 0.0, None, "a number >= 0 (the paper uses 0.4)")
+        _check_range("prioritized_beta0", prioritized_beta0, 0.0, 1.0, "a number in [0, 1] (the paper uses 0.6)")
+        _check_range("eps_agent", eps_agent, 0.0, None, "a positive number (the paper uses 1e-4)", strict=True)
+        _check_range("eps_demo", eps_demo, 0.0, None, "a positive number (the paper uses 1.0)", strict=True)
+        if exploration_decay is not None:
+            _check_range("exploration_decay", exploration_decay, 0.0, 1.0, "a number in (0, 1], or None", strict=True)
+        if replay_buffer_class is not None and not issubclass(replay_buffer_class, ForgERReplayBuffer):
+            raise ValueError(
+                f"replay_buffer_class={replay_buffer_class.__name__} is not supported: ForgERDQN needs its prioritized "
+                "demonstration/agent buffer. Leave replay_buffer_class=None (or pass a ForgERReplayBuffer subclass)."
+            )
+        self.demonstrations = demonstrations
+        self.pretrain_steps = pretrain_steps
+        self.buffer_mode = buffer_mode
+        self.n_step = n_step
+        self.lambda_nstep = lambda_nstep
+        self.lambda_margin = lambda_margin
+        self.margin = margin
+        self.margin_normalization = margin_normalization
+        self.l2_coef = l2_coef
+        self.prioritized_alpha = prioritized_alpha
+        self.prioritized_beta0 = prioritized_beta0
+        self.eps_agent = eps_agent
+        self.eps_demo = eps_demo
+        self.exploration_decay = exploration_decay
+        # SB3 restarts num_timesteps and _episode_num at every learn(reset_num_timesteps=True): these offsets
+        # carry the earlier counts, so the forgetting schedule keeps its position (also across save/load)
+        self._episodes_offset = 0
+        self._timesteps_offset = 0
+        self.pretrain_steps_done = 0
+
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            replay_buffer_class=replay_buffer_class or ForgERReplayBuffer,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            target_update_interval=target_update_interval,
+            exploration_fraction=exploration_fraction,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+            max_grad_norm=max_grad_norm,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        if _init_setup_model:
+            self._setup_model()
+            self._ensure_demonstrations()
+
+    # ------------------------------------------------------------------ set-up
+    def _setup_model(self) -> None:
+        if self.replay_buffer is None:
+            self.replay_buffer = self.replay_buffer_class(  # type: ignore[assignment]
+                self.buffer_size,
+                self.observation_space,
+                self.action_space,
+                device=self.device,
+                n_envs=self.n_envs,
+                n_step=self.n_step,
+                gamma=self.gamma,
+                alpha=self.prioritized_alpha,
+                eps_agent=self.eps_agent,
+                eps_demo=self.eps_demo,
+                seed=self.seed,
+                **self.replay_buffer_kwargs,
+            )
+        super()._setup_model()
+
+    def set_random_seed(self, seed: Optional[int] = None) -> None:
+        super().set_random_seed(seed)
+        if seed is not None and getattr(self, "replay_buffer", None) is not None:
+            self.replay_buffer.rng = np.random.default_rng(seed)
+
+    def _excluded_save_params(self) -> List[str]:
+        # loaded episodes are cached outside `demonstrations`, which the zip keeps (a path, or the episodes once)
+        return [*super()._excluded_save_params(), "_demo_episodes"]
+
+    def set_demonstrations(self, demonstrations: DemonstrationSource) -> None:
+        """
+        Replace the demonstrations (validated against the model's spaces before anything changes).
+
+        :param demonstrations: Same forms as the constructor's ``demonstrations``.
+        """
+        self.demonstrations = demonstrations
+        self.replay_buffer.demo = None
+        self._ensure_demonstrations()
+
+    def _ensure_demonstrations(self) -> None:
+        """Load, validate and store the demonstrations unless the buffer already holds them."""
+        if self.demonstrations is None or self.replay_buffer.demo is not None:
+            return
+        episodes = load_demonstrations(self.demonstrations)
+        validate_demonstrations(episodes, self.observation_space, self.action_space)
+        self._demo_episodes: List[Episode] = episodes
+        if not isinstance(self.demonstrations, (str, bytes)) and not hasattr(self.demonstrations, "__fspath__"):
+            # in-memory data: keep the validated episodes so a saved model carries them exactly once
+            self.demonstrations = episodes
+        self.replay_buffer.set_demonstrations(episodes)
+
+    # ------------------------------------------------------------------ schedules
+    @property
+    def num_episodes(self) -> int:
+        """Episodes finished in the forging phase, over all ``learn()`` calls."""
+        return self._episodes_offset + self._episode_num
+
+    @property
+    def forging_timesteps(self) -> int:
+        """Environment steps of the forging phase, over all ``learn()`` calls."""
+        return self._timesteps_offset + self.num_timesteps
+
+    def current_demo_ratio(self) -> Optional[float]:
+        """The forgetting schedule's demo share now, or None in DQfD mode (share set by priorities)."""
+        if self.buffer_mode == "dqfd":
+            return None
+        return self.demo_ratio.value(episodes=self.num_episodes, timesteps=self.forging_timesteps)
+
+    def current_beta(self) -> float:
+        """Importance-sampling exponent, annealed linearly from ``prioritized_beta0`` to 1 over training."""
+        return self.prioritized_beta0 + (1.0 - self.prioritized_beta0) * (1.0 - self._current_progress_remaining)
+
+    # ------------------------------------------------------------------ loss
+    def compute_loss(self, batch: ForgERReplaySamples) -> Tuple[th.Tensor, Dict[str, th.Tensor], th.Tensor]:
+        """
+        DQfD's loss on a mixed batch: ``L = L_DQ + lambda_nstep * L_n + lambda_margin * L_E + l2_coef * L_L2``.
+
+        :param batch: A batch from :meth:`ForgERReplayBuffer.sample`.
+        :return: The total loss, its terms (detached) and the 1-step TD errors (for priorities).
+        """
+        batch_size = batch.actions.shape[0]
+        # one forward pass of the online net over s, s' and s+n; one of the target net over s' and s+n
+        q_online = self.q_net(_concat_observations(batch.observations, batch.next_observations, batch.nstep_observations))
+        q, q_next_online, q_nstep_online = q_online.split(batch_size)
+        with th.no_grad():
+            q_target = self.q_net_target(_concat_observations(batch.next_observations, batch.nstep_observations))
+            q_next_target, q_nstep_target = q_target.split(batch_size)
+            # double Q-learning: the online net picks the action, the target net evaluates it
+            next_value = q_next_target.gather(1, q_next_online.argmax(dim=1, keepdim=True)).squeeze(1)
+            nstep_value = q_nstep_target.gather(1, q_nstep_online.argmax(dim=1, keepdim=True)).squeeze(1)
+            target_1 = batch.rewards + batch.discounts * next_value
+            target_n = batch.nstep_returns + batch.nstep_discounts * nstep_value
+
+        q_taken = q.gather(1, batch.actions.unsqueeze(1)).squeeze(1)
+        td_1 = target_1 - q_taken
+        td_n = target_n - q_taken
+        loss_dq = (batch.weights * td_1.pow(2)).mean()
+        loss_n = (batch.weights * td_n.pow(2)).mean()
+
+        # large margin: max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E), with l = margin for every a != a_E
+        expert_margin = self.margin * (1.0 - F.one_hot(batch.actions, q.shape[1]).float())
+        margin_gap = (q + expert_margin).max(dim=1).values - q_taken
+        margin_samples = batch.margin_weights.sum().clamp(min=1.0) if self.margin_normalization == "demo" else batch_size
+        loss_e = (batch.weights * batch.margin_weights * margin_gap).sum() / margin_samples
+
+        loss_l2 = th.cat([param.flatten() for param in self.q_net.parameters()]).pow(2).sum()
+
+        loss = loss_dq + self.lambda_nstep * loss_n + self.lambda_margin * loss_e + self.l2_coef * loss_l2
+        terms = {"td_loss": loss_dq, "nstep_loss": loss_n, "margin_loss": loss_e, "l2_loss": loss_l2, "loss": loss}
+        return loss, {name: value.detach() for name, value in terms.items()}, td_1.detach()
+
+    def _gradient_step(self, batch_size: int, demo_ratio: Optional[float]) -> Dict[str, th.Tensor]:
+        if self.policy.noisy:
+            self.policy.reset_noise()
+        batch = self.replay_buffer.sample(
+            batch_size, env=self._vec_normalize_env, demo_ratio=demo_ratio, beta=self.current_beta()
+        )
+        loss, terms, td_errors = self.compute_loss(batch)
+        self.policy.optimizer.zero_grad()
+        loss.backward()
+        th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+        self.policy.optimizer.step()
+        self.replay_buffer.update_priorities(batch, td_errors.cpu().numpy())
+        terms["demo_fraction_sampled"] = batch.is_demo.float().mean()
+        return terms
+
+    def _record_terms(self, prefix: str, steps: List[Dict[str, th.Tensor]]) -> None:
+        for name in steps[0]:
+            self.logger.record(f"{prefix}/{name}", th.stack([step[name] for step in steps]).mean().item())
+
+    def _record_buffer_stats(self, prefix: str) -> None:
+        demo = self.replay_buffer.demo
+        self.logger.record(f"{prefix}/mean_priority_demo", demo.mean_priority() if demo is not None else 0.0)
+        self.logger.record(f"{prefix}/mean_priority_agent", self.replay_buffer.agent.mean_priority())
+
+    # ------------------------------------------------------------------ forging
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        demo_ratio = self.current_demo_ratio()
+        steps = [self._gradient_step(batch_size, demo_ratio) for _ in range(gradient_steps)]
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/demo_ratio", self.replay_buffer.demo_weight(demo_ratio))
+        self.logger.record("train/beta", self.current_beta())
+        if steps:
+            self._record_terms("train", steps)
+        self._record_buffer_stats("train")
+
+    def _on_step(self) -> None:
+        super()._on_step()
+        if self.exploration_decay is not None:
+            decayed = self.exploration_initial_eps * self.exploration_decay**self.num_episodes
+            self.exploration_rate = max(self.exploration_final_eps, decayed)
+            self.logger.record("rollout/exploration_rate", self.exploration_rate)
+        self.logger.record("rollout/episodes", self.num_episodes)
+
+    # ------------------------------------------------------------------ imitating
+    def _update_target(self) -> None:
+        polyak_update(self.q_net.parameters(), self.q_net_target.parameters(), self.tau)
+        polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+
+    def pretrain(
+        self: SelfForgERDQN, gradient_steps: int, progress_bar: bool = False, log_interval: int = 1000
+    ) -> SelfForgERDQN:
+        """
+        Imitating phase: ``gradient_steps`` updates on demonstrations only, with a hard target copy every
+        ``target_update_interval`` gradient steps. ``learn()`` runs the remaining ``pretrain_steps`` itself.
+
+        :param gradient_steps: Number of gradient steps.
+        :param progress_bar: Display a progress bar.
+        :param log_interval: Log ``pretrain/*`` every ``log_interval`` gradient steps.
+        :return: the model
+        """
+        _check_range("gradient_steps", gradient_steps, 0, None, "an integer >= 0", integer=True)
+        self._ensure_demonstrations()
+        if self.replay_buffer.demo is None:
+            raise ValueError(
+                "pretrain() needs demonstrations: pass demonstrations=... to ForgERDQN or call set_demonstrations()."
+            )
+        if getattr(self, "_logger", None) is None:
+            self._logger = configure_logger(self.verbose, self.tensorboard_log, "ForgERDQN_pretrain", True)
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        progress = _progress(gradient_steps, progress_bar, "imitating")
+        window: List[Dict[str, th.Tensor]] = []
+        for _ in range(gradient_steps):
+            window.append(self._gradient_step(self.batch_size, demo_ratio=1.0))
+            self.pretrain_steps_done += 1
+            if self.pretrain_steps_done % max(self.target_update_interval, 1) == 0:
+                self._update_target()
+            if progress is not None:
+                progress.update(1)
+            if len(window) == log_interval:
+                self._log_pretrain(window)
+                window = []
+        if window:
+            self._log_pretrain(window)
+        if progress is not None:
+            progress.close()
+        self.policy.set_training_mode(False)
+        return self
+
+    def _log_pretrain(self, window: List[Dict[str, th.Tensor]]) -> None:
+        self._record_terms("pretrain", window)
+        self.logger.record("pretrain/steps", self.pretrain_steps_done)
+        self._record_buffer_stats("pretrain")
+        self.logger.dump(step=self.pretrain_steps_done)
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> Tuple[int, BaseCallback]:
+        if reset_num_timesteps:
+            self._episodes_offset, self._timesteps_offset = self.num_episodes, self.forging_timesteps
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        self._ensure_demonstrations()
+        remaining = self.pretrain_steps - self.pretrain_steps_done
+        if remaining > 0:
+            self.pretrain(remaining, progress_bar=progress_bar)
+        return result
+
+    def learn(
+        self: SelfForgERDQN,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "ForgERDQN",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfForgERDQN:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+
+def _progress(total: int, enabled: bool, description: str) -> Any:
+    if not enabled:
+        return None
+    try:
+        from tqdm.rich import tqdm
+    except ImportError:  # rich is optional
+        from tqdm import tqdm
+    return tqdm(total=total, desc=description)
+
+
+def _check_choice(name: str, value: Any, choices: Sequence[str], fix: str) -> None:
+    if value not in choices:
+        raise ValueError(f"{name}={value!r} is not one of {list(choices)}: use {fix}.")
+
+
+def _check_range(
+    name: str,
+    value: Any,
+    low: Optional[float],
+    high: Optional[float],
+    expected: str,
+    strict: bool = False,
+    integer: bool = False,
+) -> None:
+    valid_type = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.number))
+    ok = valid_type and not isinstance(value, bool) and np.isfinite(value)
+    if ok and low is not None:
+        ok = value > low if strict else value >= low
+    if ok and high is not None:
+        ok = value <= high
+    if not ok:
+        raise ValueError(f"{name}={value!r} is invalid: expected {expected}.")

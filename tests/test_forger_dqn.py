@@ -1,0 +1,402 @@
+"""ForgERDQN: loss values, schedules, phases, save/load, SB3 integration, bad input."""
+
+import math
+from types import SimpleNamespace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import CheckpointCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import KVWriter, Logger
+
+from sb3_forger import ConstantRatio, ForgERDQN, LinearForgetting
+from sb3_forger.buffers import ForgERReplaySamples
+from sb3_forger.demonstrations import Episode, collect_episodes
+
+
+def cartpole_controller(obs):
+    """Scripted CartPole expert: push towards the side the pole is falling to."""
+    return int(obs[2] + 0.5 * obs[3] > 0)
+
+
+@pytest.fixture(scope="module")
+def cartpole_demos():
+    return collect_episodes(gym.make("CartPole-v1", max_episode_steps=200), cartpole_controller, 3, seed=0)
+
+
+def small_model(env="CartPole-v1", **kwargs):
+    defaults = dict(learning_starts=0, buffer_size=5000, n_step=3, seed=0, policy_kwargs=dict(net_arch=[32, 32]))
+    defaults.update(kwargs)
+    return ForgERDQN("MlpPolicy", env, **defaults)
+
+
+# ---------------------------------------------------------------------------- loss by hand
+
+
+class TableQ(th.nn.Module):
+    """Q(s, .) = table[s] for integer observations: every value of the loss is known in advance."""
+
+    def __init__(self, table):
+        super().__init__()
+        self.table = th.nn.Parameter(th.tensor(table, dtype=th.float32))
+
+    def forward(self, obs):
+        return self.table[obs.long().squeeze(-1)]
+
+
+def test_loss_terms_match_hand_computation():
+    env = gym.make("CartPole-v1")
+    model = ForgERDQN("MlpPolicy", env, n_step=2, margin=0.4, lambda_nstep=0.5, lambda_margin=2.0, l2_coef=0.01)
+    online = [[1.0, 2.0], [0.5, 3.0], [4.0, 1.0], [0.0, 0.0]]
+    target = [[10.0, 20.0], [30.0, 40.0], [50.0, 60.0], [0.0, 0.0]]
+    model.q_net, model.q_net_target = TableQ(online), TableQ(target)
+
+    def obs(*ids):
+        return th.tensor(ids, dtype=th.float32).unsqueeze(1)
+
+    batch = ForgERReplaySamples(
+        observations=obs(0, 1),
+        actions=th.tensor([0, 1]),
+        next_observations=obs(1, 2),
+        rewards=th.tensor([1.0, -1.0]),
+        discounts=th.tensor([0.9, 0.0]),
+        nstep_observations=obs(2, 3),
+        nstep_returns=th.tensor([2.0, 5.0]),
+        nstep_discounts=th.tensor([0.81, 0.0]),
+        weights=th.tensor([1.0, 0.5]),
+        margin_weights=th.tensor([1.0, 0.0]),
+        is_demo=th.tensor([True, False]),
+        indices=np.array([0, 0]),
+        from_demo=np.array([True, False]),
+    )
+    loss, terms, td = model.compute_loss(batch)
+    # item 0: s'=1, online argmax at s'=1 is action 1 -> target Q(1, 1) = 40 -> y1 = 1 + 0.9 * 40 = 37
+    #         s+n=2, online argmax at 2 is action 0 -> target Q(2, 0) = 50 -> yn = 2 + 0.81 * 50 = 42.5
+    #         Q(0, 0) = 1 -> td1 = 36, tdn = 41.5
+    # item 1: terminal: y1 = -1, yn = 5, Q(1, 1) = 3 -> td1 = -4, tdn = 2
+    np.testing.assert_allclose(td.numpy(), [36.0, -4.0])
+    td_loss = (1.0 * 36**2 + 0.5 * 16) / 2
+    nstep_loss = (1.0 * 41.5**2 + 0.5 * 4) / 2
+    # margin on the demo item only: max(1 + 0, 2 + 0.4) - 1 = 1.4, averaged over the one demo sample
+    margin_loss = 1.4
+    l2_loss = sum(v * v for row in online for v in row)
+    assert terms["td_loss"].item() == pytest.approx(td_loss)
+    assert terms["nstep_loss"].item() == pytest.approx(nstep_loss)
+    assert terms["margin_loss"].item() == pytest.approx(margin_loss)
+    assert terms["l2_loss"].item() == pytest.approx(l2_loss)
+    assert loss.item() == pytest.approx(td_loss + 0.5 * nstep_loss + 2.0 * margin_loss + 0.01 * l2_loss, rel=1e-6)
+
+    model.margin_normalization = "batch"
+    _, terms, _ = model.compute_loss(batch)
+    assert terms["margin_loss"].item() == pytest.approx(1.4 / 2)
+
+
+def test_margin_loss_is_zero_when_expert_action_leads_by_the_margin():
+    env = gym.make("CartPole-v1")
+    model = ForgERDQN("MlpPolicy", env, margin=0.4)
+    model.q_net = model.q_net_target = TableQ([[1.0, 0.5], [0.0, 0.0]])
+    batch = ForgERReplaySamples(
+        *(
+            [th.zeros(1, 1), th.tensor([0]), th.zeros(1, 1), th.zeros(1), th.zeros(1), th.zeros(1, 1)]
+            + [th.zeros(1), th.zeros(1), th.ones(1), th.ones(1), th.tensor([True]), np.array([0]), np.array([True])]
+        )
+    )
+    _, terms, _ = model.compute_loss(batch)
+    assert terms["margin_loss"].item() == pytest.approx(0.0)  # 1.0 >= 0.5 + 0.4
+
+
+# ---------------------------------------------------------------------------- phases and schedules
+
+
+def test_pretraining_copies_target_every_interval(cartpole_demos):
+    model = small_model(demonstrations=cartpole_demos, target_update_interval=5, learning_rate=1e-2)
+
+    def same():
+        return all(th.equal(a, b) for a, b in zip(model.q_net.parameters(), model.q_net_target.parameters()))
+
+    model.pretrain(4)
+    assert not same()
+    model.pretrain(1)
+    assert same()
+    assert model.pretrain_steps_done == 5
+    # the agent buffer is untouched by the imitating phase
+    assert model.replay_buffer.size() == 0
+
+
+def test_learn_runs_remaining_pretraining_once_and_counts_episodes(cartpole_demos):
+    model = small_model(demonstrations=cartpole_demos, pretrain_steps=30, demo_ratio=LinearForgetting(10))
+    model.learn(300)
+    assert model.pretrain_steps_done == 30
+    episodes_after_first = model.num_episodes
+    assert episodes_after_first == model._episode_num > 0
+    model.learn(200, reset_num_timesteps=True)
+    assert model.pretrain_steps_done == 30  # not repeated
+    assert model.num_episodes == episodes_after_first + model._episode_num  # SB3 restarted its own count
+    assert model.forging_timesteps == 500
+    assert model.current_demo_ratio() == pytest.approx(max(0.0, 1.0 - model.num_episodes / 10))
+
+
+def test_exploration_decays_per_episode(cartpole_demos):
+    model = small_model(exploration_initial_eps=0.5, exploration_final_eps=0.05, exploration_decay=0.9)
+    model.learn(400)
+    assert model.exploration_rate == pytest.approx(max(0.05, 0.5 * 0.9**model.num_episodes))
+
+
+def test_batches_follow_the_schedule(cartpole_demos):
+    model = small_model(demonstrations=cartpole_demos, demo_ratio=ConstantRatio(0.25), batch_size=32)
+    model.learn(100)
+    batch = model.replay_buffer.sample(32, demo_ratio=model.current_demo_ratio())
+    assert int(batch.is_demo.sum()) == 8
+
+
+def test_dqfd_mode_keeps_demonstrations_with_priority_bonus(cartpole_demos):
+    model = small_model(demonstrations=cartpole_demos, buffer_mode="dqfd")
+    model.learn(300)
+    assert model.current_demo_ratio() is None
+    buffer = model.replay_buffer
+    demo_mass, agent_mass = buffer.demo.total_priority, buffer.agent.total_priority
+    assert buffer.demo_weight(None) == pytest.approx(demo_mass / (demo_mass + agent_mass))
+    # every demonstration priority is at least eps_demo ** alpha
+    demo_leaves = buffer.demo.tree.levels[0][: buffer.num_demo_transitions]
+    assert demo_leaves.min() >= 1.0**model.prioritized_alpha - 1e-12
+
+
+def test_logged_keys(cartpole_demos):
+    class Collect(KVWriter):
+        def __init__(self):
+            self.keys = set()
+
+        def write(self, key_values, key_excluded, step=0):
+            self.keys |= set(key_values)
+
+        def close(self):
+            pass
+
+    writer = Collect()
+    model = small_model(demonstrations=cartpole_demos, pretrain_steps=20)
+    model.set_logger(Logger(folder=None, output_formats=[writer]))
+    model.learn(400, log_interval=1)
+    expected = {f"train/{name}" for name in ("td_loss", "nstep_loss", "margin_loss", "l2_loss", "loss")}
+    expected |= {"train/demo_ratio", "train/demo_fraction_sampled", "train/mean_priority_demo", "train/mean_priority_agent"}
+    expected |= {"pretrain/td_loss", "pretrain/margin_loss", "pretrain/steps", "rollout/episodes"}
+    assert expected <= writer.keys
+
+
+# ---------------------------------------------------------------------------- SB3 integration
+
+
+def test_save_load_continues_identically(tmp_path, cartpole_demos):
+    model = small_model(demonstrations=cartpole_demos, pretrain_steps=20, demo_ratio="linear(30)")
+    model.learn(300)
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "buffer")
+    loaded = ForgERDQN.load(tmp_path / "model", env=gym.make("CartPole-v1"))
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    assert loaded.num_episodes == model.num_episodes
+    assert loaded.forging_timesteps == model.forging_timesteps
+    assert loaded.current_demo_ratio() == model.current_demo_ratio()
+    np.testing.assert_array_equal(loaded.replay_buffer.demo.tree.levels[0], model.replay_buffer.demo.tree.levels[0])
+    np.testing.assert_array_equal(loaded.replay_buffer.agent.tree.levels[0], model.replay_buffer.agent.tree.levels[0])
+    for m in (model, loaded):
+        m.set_logger(Logger(folder=None, output_formats=[]))
+        m.train(gradient_steps=10, batch_size=32)
+    for a, b in zip(model.policy.parameters(), loaded.policy.parameters()):
+        assert th.equal(a, b)
+
+
+def test_zip_carries_demonstrations_once(tmp_path, cartpole_demos):
+    import json
+    import zipfile
+
+    model = small_model(demonstrations=cartpole_demos)
+    model.save(tmp_path / "model")
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        saved = set(json.loads(archive.read("data")))
+    assert "demonstrations" in saved
+    assert "replay_buffer" not in saved and "_demo_episodes" not in saved
+    loaded = ForgERDQN.load(tmp_path / "model", env=gym.make("CartPole-v1"))
+    loaded.learn(10)  # demonstrations come back from the zip
+    assert loaded.replay_buffer.num_demo_transitions == sum(len(e) for e in cartpole_demos)
+
+
+def test_checkpoint_callback_saves_both_buffers_and_resume(tmp_path, cartpole_demos):
+    model = small_model(demonstrations=cartpole_demos)
+    callback = CheckpointCallback(save_freq=200, save_path=str(tmp_path), name_prefix="ck", save_replay_buffer=True)
+    model.learn(400, callback=callback)
+    resumed = ForgERDQN.load(tmp_path / "ck_400_steps", env=gym.make("CartPole-v1"))
+    resumed.load_replay_buffer(tmp_path / "ck_replay_buffer_400_steps")
+    # SB3 calls the callback before storing the step's transition: the checkpoint holds 399 of them
+    assert resumed.replay_buffer.size() == 399 and model.replay_buffer.size() == 400
+    np.testing.assert_array_equal(resumed.replay_buffer.agent.actions[:399], model.replay_buffer.agent.actions[:399])
+    assert resumed.replay_buffer.num_demo_transitions == model.replay_buffer.num_demo_transitions
+    assert resumed.num_timesteps == resumed.forging_timesteps == 400
+    resumed.learn(100, reset_num_timesteps=False)
+    assert resumed.num_timesteps == 500 and resumed.forging_timesteps == 500
+    resumed.learn(100, reset_num_timesteps=True)
+    assert resumed.num_timesteps == 100 and resumed.forging_timesteps == 600
+
+
+def test_seeded_runs_are_identical(cartpole_demos):
+    params = []
+    for _ in range(2):
+        model = small_model(demonstrations=cartpole_demos, pretrain_steps=10, seed=3)
+        model.learn(300)
+        params.append(th.nn.utils.parameters_to_vector(model.policy.parameters()))
+    assert th.equal(params[0], params[1])
+
+
+def test_multi_env(cartpole_demos):
+    env = make_vec_env("CartPole-v1", n_envs=3, seed=0)
+    model = small_model(env, demonstrations=cartpole_demos, target_update_interval=30)
+    model.learn(600)
+    assert model.forging_timesteps == model.num_timesteps == 600
+    assert model.replay_buffer.size() == 200
+    assert model.num_episodes == model._episode_num
+    batch = model.replay_buffer.sample(64, demo_ratio=0.0)
+    assert not batch.is_demo.any()
+
+
+class DictCartPole(gym.ObservationWrapper):
+    def __init__(self, env):
+        super().__init__(env)
+        box = env.observation_space
+        self.observation_space = spaces.Dict(
+            {"cart": spaces.Box(box.low[:2], box.high[:2]), "pole": spaces.Box(box.low[2:], box.high[2:])}
+        )
+
+    def observation(self, obs):
+        return {"cart": obs[:2], "pole": obs[2:]}
+
+
+def test_dict_observations_with_dict_demonstrations():
+    env = DictCartPole(gym.make("CartPole-v1", max_episode_steps=100))
+    demos = collect_episodes(env, lambda o: cartpole_controller(np.concatenate([o["cart"], o["pole"]])), 2, seed=0)
+    model = ForgERDQN("MultiInputPolicy", env, demonstrations=demos, pretrain_steps=10, learning_starts=0, n_step=3)
+    model.learn(200)
+    batch = model.replay_buffer.sample(16, demo_ratio=0.5)
+    assert set(batch.observations) == {"cart", "pole"}
+    assert int(batch.is_demo.sum()) == 8
+
+
+def test_noisy_dueling_policy_trains_and_reloads(tmp_path):
+    model = small_model(policy_kwargs=dict(net_arch=[32], dueling=True, noisy=True))
+    before = [p.clone() for p in model.q_net.parameters()]
+    model.learn(200)
+    assert any(not th.equal(a, b) for a, b in zip(before, model.q_net.parameters()))
+    model.save(tmp_path / "noisy")
+    loaded = ForgERDQN.load(tmp_path / "noisy")
+    obs = th.zeros(4, 4)
+    with model.policy.no_noise(), loaded.policy.no_noise():
+        assert th.allclose(model.q_net(obs), loaded.q_net(obs))
+
+
+# ---------------------------------------------------------------------------- robustness
+
+
+def test_priorities_stay_finite_and_positive_through_a_long_run(cartpole_demos):
+    model = small_model(demonstrations=cartpole_demos, demo_ratio="constant(0.3)", buffer_size=2000, learning_rate=1e-3)
+    model.learn(4000)
+    for store in (model.replay_buffer.agent, model.replay_buffer.demo):
+        valid = np.flatnonzero(np.arange(store.buffer_size) != store.pos) if store.full else np.arange(store.pos)
+        leaves = store.tree.levels[0][valid]
+        assert np.all(np.isfinite(leaves)) and np.all(leaves > 0)
+        assert math.isfinite(store.tree.total) and store.tree.total == pytest.approx(leaves.sum(), rel=1e-9)
+
+
+@pytest.mark.slow
+def test_learns_cartpole_from_scripted_demonstrations(cartpole_demos):
+    """A brief imitating phase on a scripted expert, then a short forging phase: the greedy policy balances."""
+    model = small_model(
+        demonstrations=cartpole_demos,
+        pretrain_steps=1500,
+        demo_ratio="linear(30)",
+        learning_rate=1e-3,
+        target_update_interval=500,
+        policy_kwargs=dict(net_arch=[64, 64]),
+    )
+    model.learn(1000)
+    mean_return, _ = evaluate_policy(model, gym.make("CartPole-v1"), n_eval_episodes=5, warn=False)
+    assert mean_return >= 400
+
+
+# ---------------------------------------------------------------------------- bad input
+
+
+def _episode(obs, acts, rews=None, terminated=True):
+    acts = np.asarray(acts)
+    return Episode(
+        obs=np.asarray(obs, dtype=np.float32),
+        acts=acts,
+        rews=np.zeros(len(acts)) if rews is None else rews,
+        terminated=terminated,
+    )
+
+
+@pytest.mark.parametrize(
+    "demonstrations,match",
+    [
+        ([], "empty"),
+        ([_episode(np.zeros((3, 4)), [0, 1, 0])], "T\\+1"),
+        ([_episode(np.zeros((3, 5)), [0, 1])], "obs"),
+        ([_episode(np.zeros((3, 4)), [0, 1], rews=np.array([0.0, np.nan]))], "rews"),
+        ([_episode(np.full((3, 4), np.inf), [0, 1])], "obs"),
+        ([_episode(np.zeros((3, 4)), [0.3, 0.7])], "discretiz"),
+        ([_episode(np.zeros((3, 4)), [0, 5])], "acts"),
+    ],
+)
+def test_bad_demonstrations_fail_before_training(demonstrations, match):
+    with pytest.raises(ValueError, match=match):
+        ForgERDQN("MlpPolicy", "CartPole-v1", demonstrations=demonstrations)
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(demo_ratio="linaer(50)"), "demo_ratio"),
+        (dict(demo_ratio="linear(50"), "demo_ratio"),
+        (dict(buffer_mode="dqdf"), "buffer_mode"),
+        (dict(n_step=0), "n_step"),
+        (dict(margin_normalization="mean"), "margin_normalization"),
+        (dict(eps_demo=0.0), "eps_demo"),
+        (dict(exploration_decay=1.5), "exploration_decay"),
+    ],
+)
+def test_bad_arguments_raise_value_error(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ForgERDQN("MlpPolicy", "CartPole-v1", **kwargs)
+
+
+def test_pretrain_without_demonstrations_is_a_clear_error():
+    with pytest.raises(ValueError, match="demonstrations"):
+        small_model().pretrain(10)
+
+
+def test_other_replay_buffer_class_rejected():
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    with pytest.raises(ValueError, match="replay_buffer_class"):
+        ForgERDQN("MlpPolicy", "CartPole-v1", replay_buffer_class=ReplayBuffer)
+
+
+def test_demonstrations_path_round_trip(tmp_path, cartpole_demos):
+    from sb3_forger.demonstrations import save_demonstrations_npz
+
+    path = tmp_path / "demos.npz"
+    save_demonstrations_npz(cartpole_demos, path)
+    model = small_model(demonstrations=str(path))
+    assert model.replay_buffer.num_demo_transitions == sum(len(e) for e in cartpole_demos)
+    model.save(tmp_path / "m")
+    # a path stays a path in the zip (the data is not copied into it)
+    assert ForgERDQN.load(tmp_path / "m").demonstrations == str(path)
+
+
+def test_namespace_demonstrations_are_duck_typed():
+    trajectory = SimpleNamespace(
+        obs=np.zeros((4, 4), np.float32), acts=np.array([0, 1, 0]), rews=np.ones(3), terminal=True, infos=None
+    )
+    model = small_model(demonstrations=[trajectory])
+    assert model.replay_buffer.num_demo_transitions == 3
