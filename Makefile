@@ -1,0 +1,49 @@
+# Two commands for a new user: `make quickstart` and `make test`. Both create the virtual environment on first use.
+PYTHON ?= python3
+VENV ?= .venv
+VENV_LATEST ?= .venv-latest
+PYTEST_WORKERS ?= 2
+
+.PHONY: install quickstart test test-latest lint format bench-speed clean
+
+$(VENV)/.installed: setup.cfg constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install -q --upgrade pip
+	$(VENV)/bin/pip install -q -c constraints.txt torch==2.13.0
+	$(VENV)/bin/pip install -q -c constraints.txt -e ".[demos,box2d,zoo,plots,tests,dev]"
+	touch $@
+
+# The core (everything but what needs imitation) on the newest stable-baselines3 and gymnasium 1.x, without imitation.
+$(VENV_LATEST)/.installed: setup.cfg
+	$(PYTHON) -m venv $(VENV_LATEST)
+	$(VENV_LATEST)/bin/pip install -q --upgrade pip
+	$(VENV_LATEST)/bin/pip install -q torch==2.13.0
+	$(VENV_LATEST)/bin/pip install -q --upgrade "stable-baselines3>=2.7" "gymnasium>=1.0"
+	$(VENV_LATEST)/bin/pip install -q -e ".[tests]"
+	touch $@
+
+install: $(VENV)/.installed
+
+quickstart: $(VENV)/.installed
+	$(VENV)/bin/python examples/quickstart.py
+
+test: $(VENV)/.installed
+	$(VENV)/bin/pytest -n $(PYTEST_WORKERS) tests
+
+test-latest: $(VENV_LATEST)/.installed
+	$(VENV_LATEST)/bin/python -c "import stable_baselines3, gymnasium; print('stable-baselines3', stable_baselines3.__version__, 'gymnasium', gymnasium.__version__)"
+	$(VENV_LATEST)/bin/pytest -n $(PYTEST_WORKERS) -m "not imitation" tests
+
+lint: $(VENV)/.installed
+	$(VENV)/bin/ruff check sb3_forger tests benchmarks examples
+	$(VENV)/bin/black --check sb3_forger tests benchmarks examples
+
+format: $(VENV)/.installed
+	$(VENV)/bin/ruff check --fix sb3_forger tests benchmarks examples
+	$(VENV)/bin/black sb3_forger tests benchmarks examples
+
+bench-speed: $(VENV)/.installed
+	$(VENV)/bin/python benchmarks/speed.py
+
+clean:
+	rm -rf $(VENV) $(VENV_LATEST) build *.egg-info .pytest_cache quickstart_out
