@@ -51,6 +51,13 @@ def test_sum_tree_update_range_matches_pointwise():
     assert a.total == pytest.approx(47 * 2.5)
 
 
+def test_sum_tree_query_at_the_top_lands_on_the_last_nonempty_leaf():
+    tree = SumTree(40, branching=16)
+    tree.update(np.array([3, 17]), np.array([1.0, 2.0]))
+    # a query equal to the total (what float rounding can produce) must not land on an empty leaf
+    np.testing.assert_array_equal(tree.find(np.array([tree.total, 2.9999999, 0.5])), [17, 17, 3])
+
+
 def test_sum_tree_sampling_distribution():
     rng = np.random.default_rng(0)
     priorities = np.array([1.0, 0.0, 3.0, 6.0, 0.0, 10.0])
@@ -102,7 +109,7 @@ def test_n_step_targets_by_hand_with_truncation_termination_and_write_head():
     )
     slots = np.arange(9)
     envs = np.zeros(9, dtype=np.int64)
-    n = store.n_step_targets(slots, envs)
+    n = store.gather(slots, envs)
     expected_returns = [
         1 + 0.5 * 2 + 0.25 * 4,  # A0: full window, ends exactly at the truncation
         2 + 0.5 * 4,  # A1: cut by the truncation
@@ -114,16 +121,16 @@ def test_n_step_targets_by_hand_with_truncation_termination_and_write_head():
         1 + 0.5,  # C2: cut by the write head
         1,  # C3: newest transition
     ]
-    np.testing.assert_allclose(n.returns, expected_returns)
-    np.testing.assert_array_equal(n.lengths, [3, 2, 1, 2, 1, 3, 3, 2, 1])
+    np.testing.assert_allclose(n.nstep_returns, expected_returns)
+    np.testing.assert_array_equal(n.nstep_lengths, [3, 2, 1, 2, 1, 3, 3, 2, 1])
     # truncation bootstraps (gamma ** k), termination does not
-    np.testing.assert_allclose(n.discounts, [0.125, 0.25, 0.5, 0, 0, 0.125, 0.125, 0.25, 0.5])
-    np.testing.assert_array_equal(n.bootstrap_observations["obs"].ravel(), [100, 100, 100, 200, 200, 23, 24, 24, 24])
+    np.testing.assert_allclose(n.nstep_discounts, [0.125, 0.25, 0.5, 0, 0, 0.125, 0.125, 0.25, 0.5])
+    np.testing.assert_array_equal(n.observations["obs"][2].ravel(), [100, 100, 100, 200, 200, 23, 24, 24, 24])
 
-    one = store.one_step_targets(slots, envs)
-    np.testing.assert_allclose(one.returns, [1, 2, 4, 8, 16, 1, 1, 1, 1])
+    one = store.gather(slots, envs)
+    np.testing.assert_allclose(one.rewards, [1, 2, 4, 8, 16, 1, 1, 1, 1])
     np.testing.assert_allclose(one.discounts, [0.5, 0.5, 0.5, 0.5, 0, 0.5, 0.5, 0.5, 0.5])
-    np.testing.assert_array_equal(one.bootstrap_observations["obs"].ravel(), [1, 2, 100, 11, 200, 21, 22, 23, 24])
+    np.testing.assert_array_equal(one.observations["obs"][1].ravel(), [1, 2, 100, 11, 200, 21, 22, 23, 24])
 
 
 def test_ring_wraparound_invalidates_oldest_and_head_slot():
@@ -136,10 +143,10 @@ def test_ring_wraparound_invalidates_oldest_and_head_slot():
     assert store.tree[np.array([head])][0] == 0.0
     valid = [s for s in range(4) if s != head]
     np.testing.assert_array_equal(store.observations["obs"][valid, 0, 0], [4, 5, 3])
-    n = store.n_step_targets(np.array(valid), np.zeros(3, dtype=np.int64))
+    n = store.gather(np.array(valid), np.zeros(3, dtype=np.int64))
     # windows stop at the write head: 4+5, 5, 3+4+5 (gamma=1), never wrapping into old data
-    np.testing.assert_allclose(n.returns, [9, 5, 12])
-    np.testing.assert_array_equal(n.bootstrap_observations["obs"].ravel(), [6, 6, 6])
+    np.testing.assert_allclose(n.nstep_returns, [9, 5, 12])
+    np.testing.assert_array_equal(n.observations["obs"][2].ravel(), [6, 6, 6])
     # sampling never returns the head slot
     draws = store.sample_indices(np.linspace(0, 1, 1000, endpoint=False))
     assert head not in set(draws.tolist())
@@ -159,10 +166,10 @@ def test_windows_stay_inside_one_env():
         )
     slots = np.array([0, 0, 2, 2])
     envs = np.array([0, 1, 0, 1])
-    n = store.n_step_targets(slots, envs)
-    np.testing.assert_allclose(n.returns, [2, 30, 1, 10])
-    np.testing.assert_allclose(n.discounts, [0, 1, 1, 1])
-    np.testing.assert_array_equal(n.bootstrap_observations["obs"].ravel(), [50, 13, 3, 13])
+    n = store.gather(slots, envs)
+    np.testing.assert_allclose(n.nstep_returns, [2, 30, 1, 10])
+    np.testing.assert_allclose(n.nstep_discounts, [0, 1, 1, 1])
+    np.testing.assert_array_equal(n.observations["obs"][2].ravel(), [50, 13, 3, 13])
 
 
 def test_final_observation_table_grows_and_survives_overwrites():
@@ -170,8 +177,8 @@ def test_final_observation_table_grows_and_survives_overwrites():
     # 1-step episodes: every transition is an episode end, 100 of them through a 40-slot ring
     _fill(store, [(t, 1000 + t, 0, 0.0, False, True) for t in range(100)])
     slots = np.array([s for s in range(40) if s != store.pos])
-    one = store.one_step_targets(slots, np.zeros(slots.size, dtype=np.int64))
-    np.testing.assert_array_equal(one.bootstrap_observations["obs"].ravel(), store.observations["obs"][slots, 0, 0] + 1000)
+    one = store.gather(slots, np.zeros(slots.size, dtype=np.int64))
+    np.testing.assert_array_equal(one.observations["obs"][1].ravel(), store.observations["obs"][slots, 0, 0] + 1000)
 
 
 def test_demonstration_episodes_are_stored_aligned():
@@ -188,12 +195,12 @@ def test_demonstration_episodes_are_stored_aligned():
     assert store.num_transitions() == 5
     slots = np.arange(5)
     envs = np.zeros(5, dtype=np.int64)
-    np.testing.assert_array_equal(store.gather_observations(slots, envs)["obs"].ravel(), [0, 1, 2, 10, 11])
+    np.testing.assert_array_equal(store.gather(slots, envs).observations["obs"][0].ravel(), [0, 1, 2, 10, 11])
     np.testing.assert_array_equal(store.actions[slots, 0], [0, 1, 0, 1, 1])
-    n = store.n_step_targets(slots, envs)
-    np.testing.assert_allclose(n.returns, [3, 2, 1, 2, 1])
-    np.testing.assert_allclose(n.discounts, [0, 0, 0, 1, 1])  # the second recording was cut: bootstrap
-    np.testing.assert_array_equal(n.bootstrap_observations["obs"].ravel(), [3, 3, 3, 12, 12])
+    n = store.gather(slots, envs)
+    np.testing.assert_allclose(n.nstep_returns, [3, 2, 1, 2, 1])
+    np.testing.assert_allclose(n.nstep_discounts, [0, 0, 0, 1, 1])  # the second recording was cut: bootstrap
+    np.testing.assert_array_equal(n.observations["obs"][2].ravel(), [3, 3, 3, 12, 12])
     assert np.all(store.margin_weight[slots, 0] == 1.0)
 
 
@@ -303,9 +310,9 @@ def test_truncation_flag_read_from_infos():
         np.array([[0.0]]), np.array([[9.0]]), np.array([0]), np.array([1.0]), np.array([True]), [{"TimeLimit.truncated": True}]
     )
     buffer.add(np.array([[1.0]]), np.array([[8.0]]), np.array([0]), np.array([1.0]), np.array([True]), [{}])
-    targets = buffer.agent.one_step_targets(np.array([0, 1]), np.array([0, 0]))
+    targets = buffer.agent.gather(np.array([0, 1]), np.array([0, 0]))
     np.testing.assert_allclose(targets.discounts, [0.5, 0.0])
-    np.testing.assert_array_equal(targets.bootstrap_observations["obs"].ravel(), [9.0, 8.0])
+    np.testing.assert_array_equal(targets.observations["obs"][1].ravel(), [9.0, 8.0])
 
 
 def test_dict_observations_round_trip():

@@ -94,6 +94,24 @@ def test_loss_terms_match_hand_computation():
     _, terms, _ = model.compute_loss(batch)
     assert terms["margin_loss"].item() == pytest.approx(1.4 / 2)
 
+    # the update differentiates the whole loss, L2 term included
+    model.margin_normalization = "demo"
+    loss, _, _ = model.compute_loss(batch)
+    model.backward(loss)
+    fused = model.q_net.table.grad.clone()
+    model.q_net.table.grad = None
+    td_1 = th.tensor([37.0, -1.0]) - model.q_net.table[[0, 1], [0, 1]]
+    td_n = th.tensor([42.5, 5.0]) - model.q_net.table[[0, 1], [0, 1]]
+    table = model.q_net.table
+    reference = (
+        (th.tensor([1.0, 0.5]) * td_1**2).mean()
+        + 0.5 * (th.tensor([1.0, 0.5]) * td_n**2).mean()
+        + 2.0 * ((table[0] + th.tensor([0.0, 0.4])).max() - table[0, 0])
+        + 0.01 * table.pow(2).sum()
+    )
+    reference.backward()
+    assert th.allclose(fused, table.grad)
+
 
 def test_margin_loss_is_zero_when_expert_action_leads_by_the_margin():
     env = gym.make("CartPole-v1")
@@ -400,3 +418,36 @@ def test_namespace_demonstrations_are_duck_typed():
     )
     model = small_model(demonstrations=[trajectory])
     assert model.replay_buffer.num_demo_transitions == 3
+
+
+@pytest.mark.imitation
+def test_imitation_trajectories_and_dataset_folder(tmp_path):
+    pytest.importorskip("imitation.data.serialize")
+    from imitation.data import rollout, serialize
+    from imitation.data.types import TrajectoryWithRew
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    venv = DummyVecEnv([lambda: gym.make("CartPole-v1", max_episode_steps=50)])
+    venv.seed(0)
+
+    class Scripted:
+        def __call__(self, obs, state, episode_start):
+            return np.array([cartpole_controller(o) for o in obs]), None
+
+    trajectories = rollout.generate_trajectories(
+        Scripted(), venv, rollout.make_sample_until(min_episodes=2), rng=np.random.default_rng(0)
+    )
+    assert all(isinstance(t, TrajectoryWithRew) for t in trajectories)
+    serialize.save(tmp_path / "demos", trajectories)
+    n_transitions = sum(len(t.acts) for t in trajectories)
+    for source in (trajectories, str(tmp_path / "demos")):
+        model = small_model(demonstrations=source, pretrain_steps=5)
+        assert model.replay_buffer.num_demo_transitions == n_transitions
+        demo = model.replay_buffer.demo
+        # the scripted policy balances for the whole 50-step limit: every recording ends in a truncation
+        ends = np.flatnonzero(demo.episode_end[:n_transitions, 0])
+        assert len(ends) == len(trajectories) and not demo.terminated[ends, 0].any()
+        # obs[t] is paired with the action the controller took in it
+        obs = demo.observations["obs"][:n_transitions, 0]
+        expected = (obs[:, 2] + 0.5 * obs[:, 3] > 0).astype(np.int64)
+        np.testing.assert_array_equal(demo.actions[:n_transitions, 0], expected)

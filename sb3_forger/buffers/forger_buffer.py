@@ -12,7 +12,7 @@ Importance-sampling weights use each item's true probability under that mixture,
 ``P(i) = w_buffer * p_i / sum_buffer(p)``, so they stay correct whatever the split of the batch.
 """
 
-from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Union
+from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch as th
@@ -20,13 +20,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_forger.buffers.transition_store import (
-    ObsArrays,
-    PrioritizedTransitionStore,
-    WindowTargets,
-    as_obs_dict,
-    from_obs_dict,
-)
+from sb3_forger.buffers.transition_store import SINGLE_KEY, PrioritizedTransitionStore, as_obs_dict, from_obs_dict
 
 TensorObs = Union[th.Tensor, Dict[str, th.Tensor]]
 
@@ -150,8 +144,8 @@ class ForgERReplayBuffer(ReplayBuffer):
         done = np.asarray(done, dtype=bool).reshape(self.n_envs)
         truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=bool)
         self.agent.add(
-            as_obs_dict(obs, self.dict_observations),
-            as_obs_dict(next_obs, self.dict_observations),
+            as_obs_dict(obs),
+            as_obs_dict(next_obs),
             np.asarray(action).reshape(self.n_envs),
             np.asarray(reward).reshape(self.n_envs),
             terminated=done & ~truncated,
@@ -210,70 +204,65 @@ class ForgERReplayBuffer(ReplayBuffer):
         if w_demo == 0.0 and self.agent.total_priority <= 0.0:
             raise RuntimeError("Cannot sample: there are neither demonstrations nor agent transitions in the buffer.")
         strata = (np.arange(batch_size) + self.rng.random(batch_size)) / batch_size
-        from_demo = strata < w_demo
-        parts = []
-        if from_demo.any():
-            parts.append((self.demo, (strata[from_demo] / w_demo), w_demo))
-        if not from_demo.all():
-            parts.append((self.agent, (strata[~from_demo] - w_demo) / (1.0 - w_demo), 1.0 - w_demo))
-        pieces = [self._gather(store, fractions, share) for store, fractions, share in parts]
-        indices = np.concatenate([piece["indices"] for piece in pieces])
-        batch_from_demo = np.concatenate([np.full(len(piece["indices"]), piece["store"] is self.demo) for piece in pieces])
-        probabilities = np.concatenate([piece["probabilities"] for piece in pieces])
+        demo_rows = strata < w_demo
+        n_demo = int(demo_rows.sum())
+        parts: List[Tuple[PrioritizedTransitionStore, np.ndarray, float]] = []
+        if n_demo:
+            assert self.demo is not None  # w_demo > 0 only with demonstrations
+            parts.append((self.demo, strata[:n_demo] / w_demo, w_demo))
+        if n_demo < batch_size:
+            parts.append((self.agent, (strata[n_demo:] - w_demo) / (1.0 - w_demo), 1.0 - w_demo))
+        indices, probabilities, batches = [], [], []
+        for store, fractions, share in parts:
+            store_indices = store.sample_indices(fractions)
+            indices.append(store_indices)
+            probabilities.append(share * store.priorities(store_indices) / store.total_priority)
+            batches.append(store.gather(*store.split(store_indices)))
+        # strata are sorted, so the demonstration items are the first n_demo of the batch
+        from_demo = np.arange(batch_size) < n_demo
+        probabilities = np.concatenate(probabilities)
         weights = probabilities ** (-beta)
         weights /= weights.max()
 
-        def cat_obs(name: str) -> TensorObs:
-            merged = {key: np.concatenate([piece[name][key] for piece in pieces]) for key in pieces[0][name]}
-            if env is not None:
-                merged = as_obs_dict(env.normalize_obs(from_obs_dict(merged, self.dict_observations)), self.dict_observations)
-            return self._obs_to_torch(merged)
-
-        def cat(name: str, dtype: th.dtype = th.float32, normalize_reward: bool = False) -> th.Tensor:
-            values = np.concatenate([piece[name] for piece in pieces])
-            if normalize_reward and env is not None:
-                values = env.normalize_reward(values)
-            return th.as_tensor(values, device=self.device, dtype=dtype)
-
-        return ForgERReplaySamples(
-            observations=cat_obs("obs"),
-            actions=cat("actions", th.long),
-            next_observations=cat_obs("next_obs"),
-            rewards=cat("rewards", normalize_reward=True),
-            discounts=cat("discounts"),
-            nstep_observations=cat_obs("nstep_obs"),
-            nstep_returns=cat("nstep_returns", normalize_reward=True),
-            nstep_discounts=cat("nstep_discounts"),
-            weights=th.as_tensor(weights, device=self.device, dtype=th.float32),
-            margin_weights=cat("margin_weights"),
-            is_demo=th.as_tensor(batch_from_demo, device=self.device),
-            indices=indices,
-            from_demo=batch_from_demo,
-        )
-
-    def _gather(self, store: PrioritizedTransitionStore, fractions: np.ndarray, share: float) -> Dict[str, Any]:
-        indices = store.sample_indices(fractions)
-        slots, envs = store.split(indices)
-        one_step: WindowTargets = store.one_step_targets(slots, envs)
-        n_step: WindowTargets = store.n_step_targets(slots, envs)
-        return {
-            "store": store,
-            "indices": indices,
-            "probabilities": share * store.priorities(indices) / store.total_priority,
-            "obs": store.gather_observations(slots, envs),
-            "actions": store.actions[slots, envs],
-            "next_obs": one_step.bootstrap_observations,
-            "rewards": one_step.returns,
-            "discounts": one_step.discounts,
-            "nstep_obs": n_step.bootstrap_observations,
-            "nstep_returns": n_step.returns,
-            "nstep_discounts": n_step.discounts,
-            "margin_weights": store.margin_weight[slots, envs],
+        observations = {
+            key: np.concatenate([batch.observations[key] for batch in batches], axis=1) for key in batches[0].observations
         }
-
-    def _obs_to_torch(self, obs: ObsArrays) -> TensorObs:
-        tensors = {key: th.as_tensor(value, device=self.device) for key, value in obs.items()}
-        return tensors if self.dict_observations else from_obs_dict(tensors, False)
+        observations = {key: value.reshape(3 * batch_size, *value.shape[2:]) for key, value in observations.items()}
+        scalars = np.stack(
+            [
+                np.concatenate([getattr(batch, name) for batch in batches])
+                for name in ("rewards", "discounts", "nstep_returns", "nstep_discounts", "margin_weights")
+            ]
+            + [weights]
+        ).astype(np.float32)
+        if env is not None:
+            observations = as_obs_dict(env.normalize_obs(from_obs_dict(observations, self.dict_observations)))
+            scalars[0] = env.normalize_reward(scalars[0])
+            scalars[2] = env.normalize_reward(scalars[2])
+        # one tensor per key for s, s' and s+n, split into views: the loss evaluates them in one forward pass
+        obs_tensors = {key: th.as_tensor(value, device=self.device).split(batch_size) for key, value in observations.items()}
+        obs, next_obs, nstep_obs = (
+            {key: views[i] for key, views in obs_tensors.items()} if self.dict_observations else obs_tensors[SINGLE_KEY][i]
+            for i in range(3)
+        )
+        rewards, discounts, nstep_returns, nstep_discounts, margin_weights, weights_t = th.as_tensor(
+            scalars, device=self.device
+        )
+        return ForgERReplaySamples(
+            observations=obs,
+            actions=th.as_tensor(np.concatenate([batch.actions for batch in batches]), device=self.device),
+            next_observations=next_obs,
+            rewards=rewards,
+            discounts=discounts,
+            nstep_observations=nstep_obs,
+            nstep_returns=nstep_returns,
+            nstep_discounts=nstep_discounts,
+            weights=weights_t,
+            margin_weights=margin_weights,
+            is_demo=th.as_tensor(from_demo, device=self.device),
+            indices=np.concatenate(indices),
+            from_demo=from_demo,
+        )
 
     def update_priorities(self, samples: ForgERReplaySamples, td_errors: np.ndarray) -> None:
         """

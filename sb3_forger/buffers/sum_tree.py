@@ -31,11 +31,12 @@ class SumTree:
             raise ValueError(f"SumTree branching must be at least 2, got {branching}")
         self.capacity = int(capacity)
         self.branching = int(branching)
-        self._child_offsets = np.arange(self.branching)
         # levels[0] are the leaves, levels[-1] is the root (a single node)
         sizes = [self.capacity]
         while sizes[-1] > 1:
             sizes.append(-(-sizes[-1] // self.branching))
+        # index of the last real (unpadded) node of each level
+        self._last_node = [size - 1 for size in sizes]
         self.levels: List[np.ndarray] = []
         for depth, size in enumerate(sizes):
             # every level is padded to a whole number of sibling groups so children can be gathered as (n, branching)
@@ -65,8 +66,7 @@ class SumTree:
         for depth in range(1, len(self.levels)):
             # duplicate parents are harmless: each is recomputed from the same children
             nodes = nodes // self.branching
-            children = self.levels[depth - 1][nodes[:, None] * self.branching + self._child_offsets]
-            self.levels[depth][nodes] = children.sum(axis=1)
+            self.levels[depth][nodes] = self.levels[depth - 1].reshape(-1, self.branching)[nodes].sum(axis=1)
 
     def update_range(self, start: int, stop: int, priority: float) -> None:
         """
@@ -95,17 +95,28 @@ class SumTree:
         :param values: Query values, shape (batch,).
         :return: Leaf indices, shape (batch,).
         """
-        remaining = np.array(values, dtype=np.float64).ravel()
+        values = np.asarray(values, dtype=np.float64).ravel()
+        nodes = self._descend(values, avoid_empty=False)
+        empty = self.levels[0][nodes] <= 0.0
+        if empty.any():
+            # float rounding pushed a query past the last non-empty child of a node: search those again, carefully
+            nodes[empty] = self._descend(values[empty], avoid_empty=True)
+        return nodes
+
+    def _descend(self, values: np.ndarray, avoid_empty: bool) -> np.ndarray:
+        remaining = values.copy()
         nodes = np.zeros(remaining.shape[0], dtype=np.int64)
         rows = np.arange(remaining.shape[0])
         for depth in range(len(self.levels) - 2, -1, -1):
-            children = nodes[:, None] * self.branching + self._child_offsets
-            child_sums = self.levels[depth][children]
-            cumulative = np.cumsum(child_sums, axis=1)
-            choice = (cumulative <= remaining[:, None]).sum(axis=1)
-            # float rounding can push a query past the last non-empty child: clamp it there
-            last_nonempty = self.branching - 1 - np.argmax(child_sums[:, ::-1] > 0, axis=1)
-            choice = np.minimum(choice, last_nonempty)
-            remaining -= np.where(choice > 0, cumulative[rows, np.maximum(choice - 1, 0)], 0.0)
-            nodes = nodes * self.branching + choice
+            child_sums = self.levels[depth].reshape(-1, self.branching)[nodes]
+            below = np.cumsum(child_sums, axis=1)
+            choice = (below <= remaining[:, None]).sum(axis=1)
+            if avoid_empty:
+                choice = np.minimum(choice, self.branching - 1 - np.argmax(child_sums[:, ::-1] > 0, axis=1))
+            else:
+                choice = np.minimum(choice, self.branching - 1)
+            below -= child_sums  # exclusive prefix sums: the mass left of each child
+            remaining -= below[rows, choice]
+            # never step into the padding after the last real node
+            nodes = np.minimum(nodes * self.branching + choice, self._last_node[depth])
         return nodes

@@ -29,13 +29,17 @@ ObsArrays = Dict[str, np.ndarray]
 SINGLE_KEY = "obs"
 
 
-class WindowTargets(NamedTuple):
-    """Everything the loss needs about where a transition (or an n-step window) leads."""
+class TransitionBatch(NamedTuple):
+    """Transitions read from a store with their 1-step and n-step targets."""
 
-    returns: np.ndarray  # discounted reward sum over the window, (batch,)
-    discounts: np.ndarray  # gamma ** length, 0 where the window ends in a true termination, (batch,)
-    lengths: np.ndarray  # number of rewards in the window, (batch,)
-    bootstrap_observations: ObsArrays  # observation after the window, one array per key, (batch, ...)
+    observations: ObsArrays  # per key (3, batch, ...): s_t, the next observation, the n-step bootstrap observation
+    actions: np.ndarray  # (batch,)
+    rewards: np.ndarray  # r_t, (batch,)
+    discounts: np.ndarray  # gamma, or 0 after a true termination, (batch,)
+    nstep_returns: np.ndarray  # sum_j gamma^j r_{t+j} over the window, (batch,)
+    nstep_discounts: np.ndarray  # gamma ** k, or 0 when the window ends in a true termination, (batch,)
+    nstep_lengths: np.ndarray  # number of rewards k in the window, (batch,)
+    margin_weights: np.ndarray  # weight of the large-margin loss, (batch,)
 
 
 def observation_shapes(observation_space: spaces.Space) -> Dict[str, spaces.Space]:
@@ -62,7 +66,7 @@ def _check_supported(space: spaces.Space, key: str) -> spaces.Space:
 def _stored_shape(space: spaces.Space) -> tuple:
     if isinstance(space, spaces.Discrete):
         return ()
-    return tuple(space.shape)
+    return tuple(space.shape or ())
 
 
 class PrioritizedTransitionStore:
@@ -288,61 +292,58 @@ class PrioritizedTransitionStore:
         """Flat indices -> (slots, envs)."""
         return np.divmod(indices, self.n_envs)
 
-    def gather_observations(self, slots: np.ndarray, envs: np.ndarray) -> ObsArrays:
-        """Observations stored at ``(slots, envs)``."""
-        return {key: arr[slots, envs] for key, arr in self.observations.items()}
-
-    def next_observations(self, last_slots: np.ndarray, envs: np.ndarray) -> ObsArrays:
+    def gather(self, slots: np.ndarray, envs: np.ndarray) -> TransitionBatch:
         """
-        The observation that followed the transition at ``(last_slots, envs)``: the next slot, or the saved
-        final observation where that transition ended its episode.
-        """
-        following = self.gather_observations((last_slots + 1) % self.buffer_size, envs)
-        ended = self.episode_end[last_slots, envs]
-        if ended.any():
-            rows = self.final_row[last_slots[ended], envs[ended]]
-            for key, arr in following.items():
-                arr[ended] = self.final_observations[key][rows]
-        return following
+        Everything the loss needs about the transitions at ``(slots, envs)``, in one vectorised pass.
 
-    def one_step_targets(self, slots: np.ndarray, envs: np.ndarray) -> WindowTargets:
-        """Reward, discount and next observation of single transitions."""
-        terminated = self.terminated[slots, envs]
-        return WindowTargets(
-            returns=self.rewards[slots, envs].astype(np.float32),
-            discounts=np.where(terminated, 0.0, self.gamma).astype(np.float32),
-            lengths=np.ones(slots.shape[0], dtype=np.int64),
-            bootstrap_observations=self.next_observations(slots, envs),
-        )
+        n-step windows stop at the first episode end (inclusive), after ``n_step`` rewards or at the write
+        head; the bootstrap discount ``gamma ** k`` is zeroed only after a true termination. Observations are
+        gathered as one ``(3, batch, ...)`` block per key: the observation, the next observation (the saved
+        final observation where the transition ended its episode) and the n-step bootstrap observation.
 
-    def n_step_targets(self, slots: np.ndarray, envs: np.ndarray) -> WindowTargets:
-        """
-        Discounted n-step returns ``sum_j gamma^j r_{t+j}`` over windows that stop at the first episode end,
-        after ``n_step`` rewards or at the write head, with the matching ``gamma^k`` bootstrap discount
-        (0 after a true termination) and bootstrap observation.
+        :param slots: Slot of each transition, shape (batch,).
+        :param envs: Env of each transition, shape (batch,).
+        :return: The batch.
         """
         window = (slots[:, None] + self._step_offsets) % self.buffer_size
         env_column = envs[:, None]
         ends = self.episode_end[window, env_column]
-        ends_before = np.cumsum(ends, axis=1) - ends
+        rewards = self.rewards[window, env_column]
         available = (self.pos - slots) % self.buffer_size  # transitions from t up to the write head
-        inside = (ends_before == 0) & (self._step_offsets < available[:, None])
+        inside = ((np.cumsum(ends, axis=1) - ends) == 0) & (self._step_offsets < available[:, None])
         lengths = inside.sum(axis=1)
-        rewards = np.where(inside, self.rewards[window, env_column], 0.0)
-        returns = rewards @ self._discount_powers[: self.n_step]
         last = (slots + lengths - 1) % self.buffer_size
-        discounts = np.where(self.terminated[last, envs], 0.0, self._discount_powers[lengths])
-        return WindowTargets(
-            returns=returns.astype(np.float32),
-            discounts=discounts.astype(np.float32),
-            lengths=lengths,
-            bootstrap_observations=self.next_observations(last, envs),
+        nstep_returns = np.where(inside, rewards, 0.0) @ self._discount_powers[: self.n_step]
+        nstep_discounts = np.where(self.terminated[last, envs], 0.0, self._discount_powers[lengths])
+        discounts = np.where(self.terminated[slots, envs], 0.0, self.gamma)
+
+        # rows 0..B-1: s_t, B..2B-1: s_{t+1}, 2B..3B-1: s_{t+k}; final observations replace the reset ones
+        read_slots = np.concatenate([slots, (slots + 1) % self.buffer_size, (last + 1) % self.buffer_size])
+        read_envs = np.tile(envs, 3)
+        ended_at = np.concatenate([slots, slots, last])
+        ended = np.concatenate([np.zeros_like(slots, dtype=bool), ends[:, 0], self.episode_end[last, envs]])
+        final_rows = self.final_row[ended_at[ended], read_envs[ended]] if ended.any() else None
+        observations = {}
+        for key, arr in self.observations.items():
+            block = arr[read_slots, read_envs]
+            if final_rows is not None:
+                block[ended] = self.final_observations[key][final_rows]
+            observations[key] = block.reshape(3, slots.shape[0], *block.shape[1:])
+        return TransitionBatch(
+            observations=observations,
+            actions=self.actions[slots, envs],
+            rewards=rewards[:, 0],
+            discounts=discounts,
+            nstep_returns=nstep_returns,
+            nstep_discounts=nstep_discounts,
+            nstep_lengths=lengths,
+            margin_weights=self.margin_weight[slots, envs],
         )
 
 
-def as_obs_dict(obs: Union[np.ndarray, ObsArrays], dict_space: bool) -> ObsArrays:
+def as_obs_dict(obs: Union[np.ndarray, ObsArrays]) -> ObsArrays:
     """Wrap a non-dict observation batch under ``SINGLE_KEY`` so stores see one format."""
-    return dict(obs) if dict_space else {SINGLE_KEY: obs}
+    return dict(obs) if isinstance(obs, dict) else {SINGLE_KEY: obs}
 
 
 def from_obs_dict(obs: ObsArrays, dict_space: bool) -> Union[np.ndarray, ObsArrays]:

@@ -247,7 +247,7 @@ class ForgERDQN(DQN):
 
     def _excluded_save_params(self) -> List[str]:
         # loaded episodes are cached outside `demonstrations`, which the zip keeps (a path, or the episodes once)
-        return [*super()._excluded_save_params(), "_demo_episodes"]
+        return [*super()._excluded_save_params(), "_demo_episodes", "_q_net_parameters_of", "_q_net_parameter_list"]
 
     def set_demonstrations(self, demonstrations: DemonstrationSource) -> None:
         """
@@ -325,11 +325,33 @@ class ForgERDQN(DQN):
         margin_samples = batch.margin_weights.sum().clamp(min=1.0) if self.margin_normalization == "demo" else batch_size
         loss_e = (batch.weights * batch.margin_weights * margin_gap).sum() / margin_samples
 
-        loss_l2 = th.cat([param.flatten() for param in self.q_net.parameters()]).pow(2).sum()
+        # L2 on the online network. Its gradient, 2 * l2_coef * theta, is added in one fused op after backward
+        # (see _gradient_step): the same update as back-propagating it, without a graph over every parameter.
+        with th.no_grad():
+            loss_l2 = th.stack(th._foreach_norm(self._q_net_parameters())).pow(2).sum()
 
         loss = loss_dq + self.lambda_nstep * loss_n + self.lambda_margin * loss_e + self.l2_coef * loss_l2
         terms = {"td_loss": loss_dq, "nstep_loss": loss_n, "margin_loss": loss_e, "l2_loss": loss_l2, "loss": loss}
         return loss, {name: value.detach() for name, value in terms.items()}, td_1.detach()
+
+    def _q_net_parameters(self) -> List[th.Tensor]:
+        # cached: walking the module tree on every gradient step costs more than the small networks' maths
+        if getattr(self, "_q_net_parameters_of", None) is not self.q_net:
+            self._q_net_parameters_of = self.q_net
+            self._q_net_parameter_list: List[th.Tensor] = list(self.q_net.parameters())
+        return self._q_net_parameter_list
+
+    def backward(self, loss: th.Tensor) -> None:
+        """
+        Gradients of ``loss`` plus those of its L2 term ``l2_coef * ||theta||^2``, which :meth:`compute_loss`
+        reports but leaves out of the graph.
+
+        :param loss: The total loss from :meth:`compute_loss`.
+        """
+        loss.backward()
+        if self.l2_coef:
+            with_grad = [param for param in self._q_net_parameters() if param.grad is not None]
+            th._foreach_add_([param.grad for param in with_grad], with_grad, alpha=2.0 * self.l2_coef)  # type: ignore[misc]
 
     def _gradient_step(self, batch_size: int, demo_ratio: Optional[float]) -> Dict[str, th.Tensor]:
         if self.policy.noisy:
@@ -339,8 +361,8 @@ class ForgERDQN(DQN):
         )
         loss, terms, td_errors = self.compute_loss(batch)
         self.policy.optimizer.zero_grad()
-        loss.backward()
-        th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+        self.backward(loss)
+        th.nn.utils.clip_grad_norm_(self._q_net_parameters(), self.max_grad_norm)
         self.policy.optimizer.step()
         self.replay_buffer.update_priorities(batch, td_errors.cpu().numpy())
         terms["demo_fraction_sampled"] = batch.is_demo.float().mean()
