@@ -1,0 +1,191 @@
+"""
+Command-line interface: ``sb3-forger collect-demos`` and ``sb3-forger inspect-demos``
+(also ``python -m sb3_forger.cli ...``).
+
+Examples::
+
+    sb3-forger collect-demos --env LunarLander-v2 --quality medium --episodes 50 --out demos/ll-medium
+    sb3-forger collect-demos --env LunarLanderContinuous-v2 --quality high --episodes 50 \\
+        --discretize lunar-lander-4 --out demos/llc-high
+    sb3-forger collect-demos --env CartPole-v1 --return-range 100 300 --episodes 20 --out demos/cp
+    sb3-forger collect-demos --env CartPole-v1 --expert ppo_cartpole.zip --episodes 20 --out demos/cp-ppo
+    sb3-forger inspect-demos demos/ll-medium --plot ll-medium.png
+"""
+
+import argparse
+import os
+import sys
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+
+__all__ = ["main"]
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    from sb3_forger.discretize import DISCRETIZER_NAMES
+    from sb3_forger.tiers import ENV_PRESETS, NOISE_MODES, QUALITIES
+
+    presets = "; ".join(
+        f"{name}: " + ", ".join(f"{q} {lo:g}..{hi:g}" for q, (lo, hi) in preset.bands.items())
+        for name, preset in ENV_PRESETS.items()
+    )
+    parser = argparse.ArgumentParser(prog="sb3-forger", description="ForgER (Forgetful Experience Replay) utilities.")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+    commands.required = True
+
+    collect = commands.add_parser(
+        "collect-demos",
+        help="record a demonstration dataset of a given quality",
+        description=f"Record demonstrations whose episode returns fall in a band. Preset bands: {presets}.",
+    )
+    collect.add_argument("--env", required=True, help="environment id, e.g. LunarLander-v2, CartPole-v1, CarRacing-v2")
+    collect.add_argument("--quality", choices=QUALITIES, help="return tier (the preset band of the environment)")
+    collect.add_argument(
+        "--return-range", nargs=2, type=float, metavar=("LO", "HI"), help="explicit return band instead of --quality"
+    )
+    collect.add_argument("--episodes", type=int, required=True, help="number of episodes in the dataset")
+    collect.add_argument("--out", required=True, help="output folder (imitation format) or .npz path")
+    collect.add_argument("--seed", type=int, default=0, help="seed of the first reset and of the noise (default 0)")
+    collect.add_argument("--noise", choices=NOISE_MODES, default="epsilon", help="how the expert is degraded")
+    collect.add_argument("--expert", help="a saved Stable-Baselines3 model (.zip) to use instead of the scripted expert")
+    collect.add_argument("--expert-algo", help="algorithm of --expert (PPO, A2C, DQN, SAC, TD3, DDPG, ForgERDQN)")
+    collect.add_argument("--discretize", choices=DISCRETIZER_NAMES, help="relabel continuous actions to this action set")
+    collect.add_argument("--max-tries", type=int, help="most episodes to record before giving up (default 20 x episodes)")
+    collect.add_argument(
+        "--format",
+        choices=("auto", "imitation", "npz"),
+        default="auto",
+        help="imitation (HuggingFace datasets folder), npz (sb3_forger's file), auto: imitation if installed",
+    )
+    collect.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
+    collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+    inspect = commands.add_parser("inspect-demos", help="print a dataset's metadata and return histogram")
+    inspect.add_argument("path", help="dataset folder or .npz file")
+    inspect.add_argument("--bins", type=int, default=10, help="histogram bins (default 10)")
+    inspect.add_argument("--plot", metavar="PNG", help="also write the histogram as a PNG (needs matplotlib)")
+    return parser
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from sb3_forger.tiers import collect_demonstrations
+
+    path, metadata = collect_demonstrations(
+        args.env,
+        args.out,
+        args.episodes,
+        quality=args.quality,
+        return_range=tuple(args.return_range) if args.return_range else None,
+        noise=args.noise,
+        expert=args.expert,
+        expert_algo=args.expert_algo,
+        discretize=args.discretize,
+        seed=args.seed,
+        max_tries=args.max_tries,
+        fmt=args.format,
+        overwrite=args.overwrite,
+        progress_bar=not args.no_progress,
+    )
+    print(
+        f"wrote {metadata['n_episodes']} episodes ({metadata['n_transitions']} transitions, return "
+        f"{metadata['return_mean']:.1f} +- {metadata['return_std']:.1f}, {metadata['tries']} tries) to {path}"
+    )
+    return 0
+
+
+def _histogram_lines(returns: np.ndarray, bins: int, width: int = 40) -> List[str]:
+    counts, edges = np.histogram(returns, bins=bins)
+    top = max(int(counts.max()), 1)
+    return [
+        f"  [{edges[i]:9.1f}, {edges[i + 1]:9.1f}{']' if i == len(counts) - 1 else ')'} {count:5d} "
+        + "#" * round(width * count / top)
+        for i, count in enumerate(counts)
+    ]
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    from sb3_forger.tiers import read_metadata
+
+    if not os.path.exists(args.path):
+        raise FileNotFoundError(f"No dataset at {args.path!r}")
+    metadata: Optional[Dict[str, Any]]
+    try:
+        metadata = read_metadata(args.path)
+    except FileNotFoundError:
+        metadata = None
+    if metadata is not None and "episode_returns" in metadata:
+        returns = np.asarray(metadata["episode_returns"], dtype=np.float64)
+    else:
+        from sb3_forger.demonstrations import load_demonstrations
+
+        returns = np.array([episode.episode_return for episode in load_demonstrations(args.path)], dtype=np.float64)
+    print(f"dataset: {args.path}")
+    if metadata is None:
+        print("  (no metadata file)")
+    else:
+        for key in sorted(metadata):
+            if key == "episode_returns":
+                continue
+            value = metadata[key]
+            if isinstance(value, dict):
+                print(f"  {key}:")
+                for sub_key in sorted(value):
+                    print(f"    {sub_key}: {value[sub_key]}")
+            else:
+                print(f"  {key}: {value}")
+    print(
+        f"return histogram ({len(returns)} episodes, mean {returns.mean():.1f}, "
+        f"min {returns.min():.1f}, max {returns.max():.1f}):"
+    )
+    for line in _histogram_lines(returns, args.bins):
+        print(line)
+    if args.plot:
+        try:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+        except ImportError as err:
+            raise ImportError("--plot needs matplotlib: pip install sb3-forger[plots]") from err
+        figure, axes = plt.subplots(figsize=(6, 4))
+        axes.hist(returns, bins=args.bins, color="tab:blue", edgecolor="black")
+        band = metadata.get("return_band") if metadata else None
+        if band:
+            for bound in band:
+                axes.axvline(bound, color="tab:red", linestyle="--")
+        title = os.path.basename(os.path.normpath(args.path))
+        if metadata:
+            title = f"{metadata.get('env_id', '')} {metadata.get('tier') or ''} ({len(returns)} episodes)"
+        axes.set_title(title)
+        axes.set_xlabel("episode return")
+        axes.set_ylabel("episodes")
+        figure.tight_layout()
+        figure.savefig(args.plot)
+        plt.close(figure)
+        print(f"histogram written to {args.plot}")
+    return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """
+    Run the command line.
+
+    :param argv: Arguments (default ``sys.argv[1:]``).
+    :return: Exit status (0 on success, 1 on a reported error, 2 on a usage error).
+    """
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "collect-demos" and args.episodes < 1:
+        parser.error("--episodes must be at least 1")
+    try:
+        if args.command == "collect-demos":
+            return _collect(args)
+        return _inspect(args)
+    except (ValueError, ImportError, FileExistsError, FileNotFoundError) as err:
+        print(f"sb3-forger {args.command}: error: {err}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
