@@ -91,6 +91,9 @@ class EvalCurve(BaseCallback):
             self.model, self.eval_env, self.n_episodes, deterministic=True, return_episode_rewards=True
         )
         self.curve.append({"timesteps": self.num_timesteps, "mean": float(np.mean(returns)), "std": float(np.std(returns))})
+        print(
+            f"  {type(self.model).__name__:<10} {self.num_timesteps:>7} steps: eval return {np.mean(returns):7.1f}", flush=True
+        )
 
     def _on_training_start(self) -> None:
         self.evaluate()
@@ -142,7 +145,7 @@ def plot(results: List[Dict[str, Any]], demo_return: float, path: str) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--timesteps", type=int, default=50_000, help="environment steps per agent")
+    parser.add_argument("--timesteps", type=int, default=40_000, help="environment steps per agent")
     parser.add_argument("--demo-episodes", type=int, default=20)
     parser.add_argument("--epsilon", type=float, default=0.2, help="probability of a random demonstrator action")
     parser.add_argument("--eval-freq", type=int, default=5_000)

@@ -8,7 +8,6 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import configure_logger, polyak_update
-from torch.nn import functional as F
 
 from sb3_forger.buffers.forger_buffer import ForgERReplayBuffer, ForgERReplaySamples, TensorObs
 from sb3_forger.demonstrations import Episode, load_demonstrations, validate_demonstrations
@@ -303,25 +302,24 @@ class ForgERDQN(DQN):
         batch_size = batch.actions.shape[0]
         # one forward pass of the online net over s, s' and s+n; one of the target net over s' and s+n
         q_online = self.q_net(_concat_observations(batch.observations, batch.next_observations, batch.nstep_observations))
-        q, q_next_online, q_nstep_online = q_online.split(batch_size)
+        q, q_bootstrap_online = q_online[:batch_size], q_online[batch_size:]
         with th.no_grad():
-            q_target = self.q_net_target(_concat_observations(batch.next_observations, batch.nstep_observations))
-            q_next_target, q_nstep_target = q_target.split(batch_size)
+            q_bootstrap_target = self.q_net_target(_concat_observations(batch.next_observations, batch.nstep_observations))
             # double Q-learning: the online net picks the action, the target net evaluates it
-            next_value = q_next_target.gather(1, q_next_online.argmax(dim=1, keepdim=True)).squeeze(1)
-            nstep_value = q_nstep_target.gather(1, q_nstep_online.argmax(dim=1, keepdim=True)).squeeze(1)
-            target_1 = batch.rewards + batch.discounts * next_value
-            target_n = batch.nstep_returns + batch.nstep_discounts * nstep_value
+            best_actions = q_bootstrap_online.argmax(dim=1, keepdim=True)
+            bootstrap_values = q_bootstrap_target.gather(1, best_actions).view(2, batch_size)
+            # row 0: y_1 = r + gamma * Q'(s', a*);  row 1: y_n = sum_j gamma^j r_{t+j} + gamma^k * Q'(s_{t+k}, a*)
+            returns = th.stack([batch.rewards, batch.nstep_returns])
+            discounts = th.stack([batch.discounts, batch.nstep_discounts])
+            targets = returns + discounts * bootstrap_values
 
         q_taken = q.gather(1, batch.actions.unsqueeze(1)).squeeze(1)
-        td_1 = target_1 - q_taken
-        td_n = target_n - q_taken
-        loss_dq = (batch.weights * td_1.pow(2)).mean()
-        loss_n = (batch.weights * td_n.pow(2)).mean()
+        td_errors = targets - q_taken  # (2, batch): 1-step and n-step TD errors
+        loss_dq, loss_n = (batch.weights * td_errors.pow(2)).mean(dim=1)
 
-        # large margin: max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E), with l = margin for every a != a_E
-        expert_margin = self.margin * (1.0 - F.one_hot(batch.actions, q.shape[1]).float())
-        margin_gap = (q + expert_margin).max(dim=1).values - q_taken
+        # large margin: max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E), with l = margin for every a != a_E and 0 for a_E
+        q_with_margin = (q + self.margin).scatter(1, batch.actions.unsqueeze(1), q_taken.unsqueeze(1))
+        margin_gap = q_with_margin.max(dim=1).values - q_taken
         margin_samples = batch.margin_weights.sum().clamp(min=1.0) if self.margin_normalization == "demo" else batch_size
         loss_e = (batch.weights * batch.margin_weights * margin_gap).sum() / margin_samples
 
@@ -332,7 +330,7 @@ class ForgERDQN(DQN):
 
         loss = loss_dq + self.lambda_nstep * loss_n + self.lambda_margin * loss_e + self.l2_coef * loss_l2
         terms = {"td_loss": loss_dq, "nstep_loss": loss_n, "margin_loss": loss_e, "l2_loss": loss_l2, "loss": loss}
-        return loss, {name: value.detach() for name, value in terms.items()}, td_1.detach()
+        return loss, {name: value.detach() for name, value in terms.items()}, td_errors[0].detach()
 
     def _q_net_parameters(self) -> List[th.Tensor]:
         # cached: walking the module tree on every gradient step costs more than the small networks' maths
