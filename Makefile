@@ -19,7 +19,7 @@ $(VENV_LATEST)/.installed: setup.cfg
 	$(VENV_LATEST)/bin/pip install -q --upgrade pip
 	$(VENV_LATEST)/bin/pip install -q torch==2.13.0
 	$(VENV_LATEST)/bin/pip install -q --upgrade "stable-baselines3>=2.7" "gymnasium>=1.0"
-	$(VENV_LATEST)/bin/pip install -q -e ".[tests]"
+	$(VENV_LATEST)/bin/pip install -q -e ".[tests,box2d]"
 	touch $@
 
 install: $(VENV)/.installed

@@ -14,6 +14,10 @@ from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_forger.buffers import PrioritizedTransitionStore
 
+# the benchmark steps LunarLander and compares against cpprb
+pytest.importorskip("Box2D")
+pytest.importorskip("cpprb")
+
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "speed.py"
 
 GRADIENT_KEYS = ["sb3_dqn_ms_per_step", "forger_ms_per_step", "ratio", "target"]
