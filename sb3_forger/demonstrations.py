@@ -720,6 +720,43 @@ def validate_demonstrations(
 # ----------------------------------------------------------------------------------------------------------------
 
 
+def _channel_first_like(array: np.ndarray, space: gym.Space) -> np.ndarray:
+    if not (isinstance(space, spaces.Box) and len(space.shape) == 3 and array.ndim == 4):
+        return array
+    channels, height, width = space.shape
+    if array.shape[1:] == (height, width, channels) and array.shape[1:] != space.shape:
+        return np.transpose(array, (0, 3, 1, 2))
+    return array
+
+
+def match_image_layout(episodes: Sequence[Episode], observation_space: gym.Space) -> List[Episode]:
+    """
+    Transpose channel-last image observations ``(T+1, H, W, C)`` to the channel-first layout of
+    ``observation_space`` ``(C, H, W)``.
+
+    Stable-Baselines3 wraps image environments in ``VecTransposeImage``, so a model's observation space is
+    channel-first while demonstrations recorded from the raw environment are channel-last. Arrays that
+    already match, and non-image observations, are returned as they are.
+
+    :param episodes: Episodes (see :class:`Episode`).
+    :param observation_space: The model's observation space.
+    :return: Episodes whose image observations follow the space's layout.
+    """
+    matched = []
+    for episode in episodes:
+        if isinstance(episode.obs, dict) and isinstance(observation_space, spaces.Dict):
+            obs: ObsType = {
+                key: _channel_first_like(value, observation_space.spaces[key]) if key in observation_space.spaces else value
+                for key, value in episode.obs.items()
+            }
+        elif isinstance(episode.obs, np.ndarray):
+            obs = _channel_first_like(episode.obs, observation_space)
+        else:
+            obs = episode.obs
+        matched.append(episode if obs is episode.obs else dataclasses.replace(episode, obs=obs))
+    return matched
+
+
 def demonstrations_summary(episodes: Sequence[Any]) -> Dict[str, float]:
     """
     Summary statistics of a demonstration dataset.

@@ -694,3 +694,19 @@ def test_lunar_lander_expert_continuous():
         LunarLanderExpert(epsilon=1.5)
     with pytest.raises(ValueError, match="contradicts"):
         LunarLanderExpert(env, continuous=False)
+
+
+def test_match_image_layout_transposes_channel_last_frames_only():
+    from sb3_forger.demonstrations import match_image_layout
+
+    frames = np.arange(3 * 5 * 6 * 3, dtype=np.uint8).reshape(3, 5, 6, 3)  # (T+1, H, W, C)
+    episode = Episode(obs=frames, acts=np.array([0, 1]), rews=np.zeros(2), terminated=True)
+    channel_first = spaces.Box(0, 255, (3, 5, 6), dtype=np.uint8)
+    (matched,) = match_image_layout([episode], channel_first)
+    assert matched.obs.shape == (3, 3, 5, 6)
+    assert matched.obs[2, 1, 4, 5] == frames[2, 4, 5, 1]
+    # already channel-last spaces and vector observations are left alone
+    (same,) = match_image_layout([episode], spaces.Box(0, 255, (5, 6, 3), dtype=np.uint8))
+    assert same is episode
+    vector = Episode(obs=np.zeros((3, 4), np.float32), acts=np.array([0, 1]), rews=np.zeros(2), terminated=True)
+    assert match_image_layout([vector], spaces.Box(-1, 1, (4,)))[0] is vector

@@ -451,3 +451,54 @@ def test_imitation_trajectories_and_dataset_folder(tmp_path):
         obs = demo.observations["obs"][:n_transitions, 0]
         expected = (obs[:, 2] + 0.5 * obs[:, 3] > 0).astype(np.int64)
         np.testing.assert_array_equal(demo.actions[:n_transitions, 0], expected)
+
+
+class TinyImageEnv(gym.Env):
+    """40x40 RGB frames whose brightness is the step count; action 1 pays 1. Episodes last 8 steps."""
+
+    observation_space = spaces.Box(0, 255, (40, 40, 3), dtype=np.uint8)
+    action_space = spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._frame(), {}
+
+    def _frame(self):
+        return np.full((40, 40, 3), 10 * self.t, dtype=np.uint8)
+
+    def step(self, action):
+        self.t += 1
+        return self._frame(), float(action), False, self.t >= 8, {}
+
+
+def test_cnn_policy_on_images_stores_uint8_once():
+    demos = collect_episodes(TinyImageEnv(), lambda obs: 1, 3, seed=0)
+    model = ForgERDQN(
+        "CnnPolicy", TinyImageEnv(), demonstrations=demos, pretrain_steps=5, learning_starts=0, buffer_size=200, n_step=3
+    )
+    model.learn(64)
+    agent = model.replay_buffer.agent
+    # VecTransposeImage hands the buffer channel-first frames; they are kept as uint8, one per slot
+    assert agent.observations["obs"].dtype == np.uint8
+    assert agent.observations["obs"].shape == (201, 1, 3, 40, 40)
+    batch = model.replay_buffer.sample(8, demo_ratio=0.0)
+    # brightness encodes the step: the next observation is one step brighter, within the 8-step episodes
+    brightness = batch.observations.float().mean(dim=(1, 2, 3)) / 10
+    next_brightness = batch.next_observations.float().mean(dim=(1, 2, 3)) / 10
+    assert th.equal(next_brightness, brightness + 1)
+
+
+def test_set_env_and_parameters_round_trip(cartpole_demos):
+    model = small_model(demonstrations=cartpole_demos)
+    model.learn(100)
+    params = model.get_parameters()
+    assert {"policy", "policy.optimizer"} <= set(params)
+    other = small_model(demonstrations=cartpole_demos, seed=5)
+    other.set_parameters(params)
+    obs = th.randn(7, 4)
+    assert th.equal(model.q_net(obs), other.q_net(obs))
+    model.set_env(make_vec_env("CartPole-v1", n_envs=1, seed=9))
+    episodes = model.num_episodes
+    model.learn(100, reset_num_timesteps=False)
+    assert model.num_timesteps == 200 and model.num_episodes >= episodes

@@ -10,7 +10,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import configure_logger, polyak_update
 
 from sb3_forger.buffers.forger_buffer import ForgERReplayBuffer, ForgERReplaySamples, TensorObs
-from sb3_forger.demonstrations import Episode, load_demonstrations, validate_demonstrations
+from sb3_forger.demonstrations import Episode, load_demonstrations, match_image_layout, validate_demonstrations
 from sb3_forger.forger.policies import CnnPolicy, ForgERPolicy, MlpPolicy, MultiInputPolicy
 from sb3_forger.schedules import DemoRatioSchedule, parse_demo_ratio
 
@@ -262,7 +262,7 @@ class ForgERDQN(DQN):
         """Load, validate and store the demonstrations unless the buffer already holds them."""
         if self.demonstrations is None or self.replay_buffer.demo is not None:
             return
-        episodes = load_demonstrations(self.demonstrations)
+        episodes = match_image_layout(load_demonstrations(self.demonstrations), self.observation_space)
         validate_demonstrations(episodes, self.observation_space, self.action_space)
         self._demo_episodes: List[Episode] = episodes
         if not isinstance(self.demonstrations, (str, bytes)) and not hasattr(self.demonstrations, "__fspath__"):
