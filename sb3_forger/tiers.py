@@ -275,6 +275,12 @@ def _lunar_lander(env: gym.Env, seed: Optional[int]) -> Any:
     return LunarLanderExpert(env, seed=seed)
 
 
+def _car_racing(env: gym.Env, seed: Optional[int]) -> Any:
+    from sb3_forger.experts import CarRacingExpert
+
+    return CarRacingExpert(env, seed=seed)
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvPreset:
     """
@@ -328,10 +334,19 @@ _PRESETS = (
         _LUNAR_BANDS,
         discretizer="lunar-lander-4",
     ),
+    # the noise-free expert scores above 900, so even the high tier is imperfect
+    EnvPreset(
+        "CarRacing",
+        ("CarRacing-v3", "CarRacing-v2"),
+        {},
+        _car_racing,
+        {"high": (700.0, 900.0), "medium": (350.0, 700.0), "low": (0.0, 350.0)},
+        discretizer="car-racing-5",
+    ),
 )
 ENV_PRESETS: Dict[str, EnvPreset] = {preset.name: preset for preset in _PRESETS}
 """Supported environments by base name (``CartPole``, ``MountainCar``, ``Acrobot``, ``LunarLander``,
-``LunarLanderContinuous``). Other registered ids (e.g. ``CarRacing-v2``) work with a saved model as the expert
+``LunarLanderContinuous``, ``CarRacing``). Other registered ids work with a saved model as the expert
 (``--expert``) and an explicit return band."""
 
 
