@@ -1,3 +1,18 @@
-from setuptools import setup
+"""Build script. The package metadata lives in setup.cfg; this only adds the optional compiled sum-tree kernels."""
 
-setup()
+import sys
+
+from setuptools import Extension, setup
+
+setup(
+    ext_modules=[
+        Extension(
+            "sb3_forger.buffers._sum_tree",
+            ["sb3_forger/buffers/_sum_tree.c"],
+            # gcc/clang style flag; MSVC (the compiler on win32) has its own optimisation defaults
+            extra_compile_args=[] if sys.platform == "win32" else ["-O3"],
+            # without a compiler the install still succeeds and SumTree uses its numpy implementation
+            optional=True,
+        )
+    ],
+)

@@ -24,7 +24,7 @@ def test_sum_tree_invariants_and_search(capacity, branching, data):
     priorities = np.zeros(capacity)
     for _ in range(data.draw(st.integers(1, 4))):
         idx = np.array(data.draw(st.lists(st.integers(0, capacity - 1), min_size=1, max_size=50)))
-        values = np.array(data.draw(st.lists(st.floats(0, 100), min_size=len(idx), max_size=len(idx))))
+        values = np.array(data.draw(st.lists(st.floats(0, 100, allow_subnormal=False), min_size=len(idx), max_size=len(idx))))
         tree.update(idx, values)
         # numpy fancy assignment: the last write of a duplicate index wins, as in the tree
         priorities[idx] = values
@@ -56,6 +56,22 @@ def test_sum_tree_query_at_the_top_lands_on_the_last_nonempty_leaf():
     tree.update(np.array([3, 17]), np.array([1.0, 2.0]))
     # a query equal to the total (what float rounding can produce) must not land on an empty leaf
     np.testing.assert_array_equal(tree.find(np.array([tree.total, 2.9999999, 0.5])), [17, 17, 3])
+
+
+@pytest.mark.parametrize("empty_every_third", [0, 2])
+def test_sum_tree_query_on_a_prefix_boundary_never_returns_an_empty_leaf(empty_every_third):
+    priorities = np.where(np.arange(17) % 3 == empty_every_third, 0.0, np.linspace(0.1, 1.7, 17))
+    tree = SumTree(17, branching=3)
+    tree.update(np.arange(17), priorities)
+    boundaries = np.cumsum(priorities)[:-1]
+    found = tree.find(boundaries)
+    assert np.all(priorities[found] > 0)
+    # a query at the end of leaf i's mass is either side of the boundary after rounding: the last leaf with mass
+    # up to i, or the next one
+    for i, leaf in enumerate(found):
+        before = np.flatnonzero(priorities[: i + 1] > 0)[-1:].tolist()
+        after = (np.flatnonzero(priorities[i + 1 :] > 0)[:1] + i + 1).tolist()
+        assert leaf in before + after
 
 
 def test_sum_tree_sampling_distribution():

@@ -6,11 +6,45 @@ handful of numpy calls per level instead of a Python loop per sample.
 
 The tree is ``branching``-ary (16 by default) rather than binary: with 16 children per node a buffer of
 one million transitions is only five levels deep, so a search or an update is five small gathers.
+
+Two backends implement the same operations on the same arrays:
+
+* ``"c"``: the compiled kernels of :mod:`sb3_forger.buffers._sum_tree` (built by ``pip install``), one call
+  per operation whatever the batch size;
+* ``"numpy"``: the vectorised numpy code of this module, the reference and the fallback when the compiled
+  module is not available.
+
+Both give the same trees and search results bit for bit (the kernels sum children in numpy's pairwise order
+and search with numpy's arithmetic). On invalid input they can differ: the compiled backend raises
+``IndexError`` for leaf indices outside ``[0, capacity)``, where numpy indexing wraps negative ones.
+
+:data:`BACKEND` says which one is active. The environment variable ``SB3_FORGER_SUM_TREE`` (read once, at
+import) chooses: ``numpy`` forces the numpy backend, ``c`` requires the compiled one (``ImportError`` when it
+is missing), unset or ``auto`` takes the compiled one when it imports.
 """
 
-from typing import List
+import os
+from typing import Any, Dict, List
 
 import numpy as np
+
+_CHOICE = os.environ.get("SB3_FORGER_SUM_TREE", "auto").strip().lower() or "auto"
+if _CHOICE not in ("auto", "c", "numpy"):
+    raise ValueError(f"SB3_FORGER_SUM_TREE must be 'auto', 'c' or 'numpy', got {_CHOICE!r}")
+_c: Any = None
+if _CHOICE != "numpy":
+    try:
+        from sb3_forger.buffers import _sum_tree as _c
+    except ImportError as error:
+        if _CHOICE == "c":
+            raise ImportError(
+                "SB3_FORGER_SUM_TREE=c, but the compiled module sb3_forger.buffers._sum_tree is not built: "
+                "reinstall with a C compiler available (pip install -e .)"
+            ) from error
+        _c = None
+
+#: The active backend: ``"c"`` (compiled kernels) or ``"numpy"``.
+BACKEND = "numpy" if _c is None else "c"
 
 
 class SumTree:
@@ -19,6 +53,8 @@ class SumTree:
 
     Leaf ``i`` holds the priority of item ``i``; every inner node holds the sum of its children, recomputed
     from the children on each update (never accumulated), so float error cannot drift over a long run.
+
+    All levels live in one contiguous float64 array (leaves first, root last); ``levels`` are views into it.
 
     :param capacity: Number of leaves (items).
     :param branching: Number of children per inner node.
@@ -37,11 +73,40 @@ class SumTree:
             sizes.append(-(-sizes[-1] // self.branching))
         # index of the last real (unpadded) node of each level
         self._last_node = [size - 1 for size in sizes]
+        self._attach(np.zeros(sum(self._padded_sizes()), dtype=np.float64))
+
+    def _padded_sizes(self) -> List[int]:
+        # every level but the root is padded to a whole number of sibling groups so children can be gathered
+        # as (n, branching)
+        padded = [-(-(last + 1) // self.branching) * self.branching for last in self._last_node[:-1]]
+        return [*padded, 1]
+
+    def _attach(self, flat: np.ndarray) -> None:
+        """Make ``flat`` (all levels back to back) the storage of the tree and ``levels`` views into it."""
         self.levels: List[np.ndarray] = []
-        for depth, size in enumerate(sizes):
-            # every level is padded to a whole number of sibling groups so children can be gathered as (n, branching)
-            padded = size if depth == len(sizes) - 1 else -(-size // self.branching) * self.branching
-            self.levels.append(np.zeros(padded, dtype=np.float64))
+        start = 0
+        for size in self._padded_sizes():
+            self.levels.append(flat[start : start + size])
+            start += size
+        # kept as a memoryview, not an ndarray, so code that sums the nbytes of a tree's arrays counts the
+        # storage once, through ``levels``
+        self._flat = memoryview(flat)
+
+    def __getstate__(self) -> Dict[str, Any]:
+        # the pickled state is the same as that of trees with separate level arrays: the levels are pickled as
+        # arrays of their own, and __setstate__ packs them into one array again
+        state = self.__dict__.copy()
+        del state["_flat"]
+        return state
+
+    def __setstate__(self, state: Dict[str, Any]) -> None:
+        state = dict(state)
+        levels = state.pop("levels")
+        self.__dict__.update(state)
+        sizes = self._padded_sizes()
+        if [np.size(level) for level in levels] != sizes:
+            raise ValueError(f"SumTree state has levels of sizes {[np.size(level) for level in levels]}, expected {sizes}")
+        self._attach(np.concatenate([np.asarray(level, dtype=np.float64).ravel() for level in levels]))
 
     @property
     def total(self) -> float:
@@ -61,6 +126,18 @@ class SumTree:
         indices = np.asarray(indices, dtype=np.int64).ravel()
         if indices.size == 0:
             return
+        if _c is not None:
+            values = np.asarray(priorities, dtype=np.float64)
+            if values.ndim == 0 or values.shape == indices.shape:
+                _c.update(self._flat, self.capacity, self.branching, indices, values.ravel())
+                return
+        # other shapes get numpy's broadcasting rules (and its errors)
+        self._update_numpy(indices, priorities)
+
+    def _update_numpy(self, indices: np.ndarray, priorities: np.ndarray) -> None:
+        indices = np.asarray(indices, dtype=np.int64).ravel()
+        if indices.size == 0:
+            return
         self.levels[0][indices] = priorities
         nodes = indices
         for depth in range(1, len(self.levels)):
@@ -76,6 +153,12 @@ class SumTree:
         :param stop: One past the last leaf index.
         :param priority: The priority to write.
         """
+        if _c is not None and np.ndim(priority) == 0:
+            _c.update_range(self._flat, self.capacity, self.branching, start, stop, priority)
+        else:
+            self._update_range_numpy(start, stop, priority)
+
+    def _update_range_numpy(self, start: int, stop: int, priority: float) -> None:
         if stop <= start:
             return
         self.levels[0][start:stop] = priority
@@ -96,6 +179,14 @@ class SumTree:
         :return: Leaf indices, shape (batch,).
         """
         values = np.asarray(values, dtype=np.float64).ravel()
+        if _c is None:
+            return self._find_numpy(values)
+        nodes = np.empty(values.shape[0], dtype=np.int64)
+        _c.find(self._flat, self.capacity, self.branching, values, nodes)
+        return nodes
+
+    def _find_numpy(self, values: np.ndarray) -> np.ndarray:
+        values = np.asarray(values, dtype=np.float64).ravel()
         nodes = self._descend(values, avoid_empty=False)
         empty = self.levels[0][nodes] <= 0.0
         if empty.any():
@@ -112,11 +203,17 @@ class SumTree:
             below = np.cumsum(child_sums, axis=1)
             choice = (below <= remaining[:, None]).sum(axis=1)
             if avoid_empty:
-                choice = np.minimum(choice, self.branching - 1 - np.argmax(child_sums[:, ::-1] > 0, axis=1))
+                # only children with mass: rounding can leave the query just outside them on either side
+                positive = child_sums > 0
+                first = np.argmax(positive, axis=1)
+                last = self.branching - 1 - np.argmax(positive[:, ::-1], axis=1)
+                choice = np.clip(choice, first, last)
             else:
                 choice = np.minimum(choice, self.branching - 1)
             below -= child_sums  # exclusive prefix sums: the mass left of each child
             remaining -= below[rows, choice]
+            if avoid_empty:
+                np.maximum(remaining, 0.0, out=remaining)
             # never step into the padding after the last real node
             nodes = np.minimum(nodes * self.branching + choice, self._last_node[depth])
         return nodes
