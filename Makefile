@@ -37,6 +37,7 @@ test-latest: $(VENV_LATEST)/.installed
 lint: $(VENV)/.installed
 	$(VENV)/bin/ruff check sb3_forger tests benchmarks examples
 	$(VENV)/bin/black --check sb3_forger tests benchmarks examples
+	$(VENV)/bin/mypy sb3_forger
 
 format: $(VENV)/.installed
 	$(VENV)/bin/ruff check --fix sb3_forger tests benchmarks examples

@@ -471,7 +471,7 @@ def _check_obs_array(array: np.ndarray, space: gym.Space, field: str, n_rows: in
                     f"{space} has dtype {space.dtype}: record the raw {space.dtype} observations (e.g. undo a /255 scaling)"
                 )
             if array.size and not np.issubdtype(array.dtype, np.bool_):
-                info = np.iinfo(space.dtype) if space.dtype != np.bool_ else None
+                info = np.iinfo(space.dtype) if space.dtype != np.bool_ else None  # type: ignore[type-var]
                 low = np.maximum(space.low, info.min) if info is not None else 0
                 high = np.minimum(space.high, info.max) if info is not None else 1
                 bad = (array < low) | (array > high)
@@ -636,7 +636,7 @@ def _cast_acts(acts: np.ndarray, space: gym.Space) -> np.ndarray:
     if isinstance(space, spaces.Discrete):
         shape: Tuple[int, ...] = (n_acts,)
     else:
-        shape = (n_acts, *space.shape)
+        shape = (n_acts, *(space.shape or ()))
     acts = acts.reshape(shape)
     dtype = _space_dtype(space)
     if np.issubdtype(dtype, np.integer) and np.issubdtype(acts.dtype, np.inexact):

@@ -204,7 +204,7 @@ class DiscreteActionWrapper(gym.ActionWrapper):
         if isinstance(actions, str):
             actions = get_discretizer(actions, env.action_space)
         elif not isinstance(actions, NearestActionDiscretizer):
-            actions = NearestActionDiscretizer(actions, env.action_space)
+            actions = NearestActionDiscretizer(actions, env.action_space)  # type: ignore[arg-type]
         else:
             actions.check_action_space(env.action_space)
         self.discretizer = actions
@@ -241,7 +241,7 @@ def get_discretizer(name: str, action_space: Optional[gym.Space] = None) -> Near
     """
     if name not in _NAMED_SETS:
         raise ValueError(f"Unknown discretizer {name!r}: choose one of {', '.join(DISCRETIZER_NAMES)}")
-    return NearestActionDiscretizer(_NAMED_SETS[name][0], action_space, name=name)
+    return NearestActionDiscretizer(_NAMED_SETS[name][0], action_space, name=name)  # type: ignore[arg-type]
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -34,7 +34,7 @@ if _CHOICE not in ("auto", "c", "numpy"):
 _c: Any = None
 if _CHOICE != "numpy":
     try:
-        from sb3_forger.buffers import _sum_tree as _c
+        from sb3_forger.buffers import _sum_tree as _c  # type: ignore[attr-defined,no-redef]
     except ImportError as error:
         if _CHOICE == "c":
             raise ImportError(
@@ -90,7 +90,7 @@ class SumTree:
             start += size
         # kept as a memoryview, not an ndarray, so code that sums the nbytes of a tree's arrays counts the
         # storage once, through ``levels``
-        self._flat = memoryview(flat)
+        self._flat = memoryview(flat)  # type: ignore[arg-type]
 
     def __getstate__(self) -> Dict[str, Any]:
         # the pickled state is the same as that of trees with separate level arrays: the levels are pickled as

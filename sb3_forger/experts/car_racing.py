@@ -155,7 +155,7 @@ class CarRacingExpert:
 
         :return: ``[steer, gas, brake]`` as float32.
         """
-        car_env = self.env.unwrapped
+        car_env: Any = self.env.unwrapped
         car = car_env.car
         self._update_track(car_env.track)
         hull = car.hull
