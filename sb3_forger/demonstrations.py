@@ -313,11 +313,17 @@ def load_demonstrations(source: Union[PathType, Sequence[Any]]) -> List[Episode]
     return episodes
 
 
-def _to_jsonable(value: Any) -> Any:
+def to_jsonable(value: Any) -> Any:
+    """
+    Convert numpy arrays and scalars (also inside mappings, lists and tuples) to plain Python for ``json``.
+
+    :param value: Any value.
+    :return: The value with numpy types replaced by lists and Python numbers.
+    """
     if isinstance(value, Mapping):
-        return {str(key): _to_jsonable(item) for key, item in value.items()}
+        return {str(key): to_jsonable(item) for key, item in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_to_jsonable(item) for item in value]
+        return [to_jsonable(item) for item in value]
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
@@ -389,7 +395,7 @@ def save_demonstrations_npz(episodes: Sequence[Episode], path: PathType, include
             if episode.infos is None:
                 raise ValueError(f"demonstrations[{i}].infos is None: include_infos=True needs infos for every episode")
             try:
-                encoded.extend(json.dumps(_to_jsonable(info)) for info in episode.infos)
+                encoded.extend(json.dumps(to_jsonable(info)) for info in episode.infos)
             except TypeError as err:
                 raise ValueError(f"demonstrations[{i}].infos cannot be stored as JSON ({err})") from err
         arrays["infos"] = np.array(encoded, dtype=np.str_)

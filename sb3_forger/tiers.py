@@ -32,6 +32,7 @@ from sb3_forger.demonstrations import (
     collect_episodes,
     demonstrations_summary,
     save_demonstrations_npz,
+    to_jsonable,
 )
 
 __all__ = [
@@ -469,18 +470,6 @@ def episodes_to_trajectories(episodes: Sequence[Episode]) -> List[Any]:
     return trajectories
 
 
-def _to_jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(key): _to_jsonable(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_to_jsonable(item) for item in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def _remove(path: str) -> None:
     if os.path.isdir(path) and not os.path.islink(path):
         shutil.rmtree(path)
@@ -524,7 +513,7 @@ def write_dataset(
     meta.update(_summary_metadata(episodes))
     meta["format"] = METADATA_FORMAT
     meta["storage"] = fmt
-    text = json.dumps(_to_jsonable(meta), indent=2, sort_keys=True)
+    text = json.dumps(to_jsonable(meta), indent=2, sort_keys=True)
     parent = os.path.dirname(os.path.abspath(data_path))
     os.makedirs(parent, exist_ok=True)
     tmp_dir = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(data_path)}.", suffix=".tmp")
