@@ -6,15 +6,20 @@ PYTEST_WORKERS ?= 2
 
 .PHONY: install quickstart test test-latest lint format bench-speed clean
 
-$(VENV)/.installed: setup.cfg constraints.txt
+# What the quickstart needs (the package, Box2D, matplotlib), then everything else for the tests and tools.
+$(VENV)/.installed-core: setup.cfg setup.py constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q --upgrade pip
 	$(VENV)/bin/pip install -q -c constraints.txt torch==2.13.0
+	$(VENV)/bin/pip install -q -c constraints.txt -e ".[box2d,plots]"
+	touch $@
+
+$(VENV)/.installed: $(VENV)/.installed-core
 	$(VENV)/bin/pip install -q -c constraints.txt -e ".[demos,box2d,zoo,plots,tests,dev]"
 	touch $@
 
 # The core (everything but what needs imitation) on the newest stable-baselines3 and gymnasium 1.x, without imitation.
-$(VENV_LATEST)/.installed: setup.cfg
+$(VENV_LATEST)/.installed: setup.cfg setup.py
 	$(PYTHON) -m venv $(VENV_LATEST)
 	$(VENV_LATEST)/bin/pip install -q --upgrade pip
 	$(VENV_LATEST)/bin/pip install -q torch==2.13.0
@@ -24,7 +29,7 @@ $(VENV_LATEST)/.installed: setup.cfg
 
 install: $(VENV)/.installed
 
-quickstart: $(VENV)/.installed
+quickstart: $(VENV)/.installed-core
 	$(VENV)/bin/python examples/quickstart.py
 
 test: $(VENV)/.installed
