@@ -412,6 +412,10 @@ def save_demonstrations_npz(episodes: Sequence[Episode], path: PathType, include
             np.savez_compressed(file, **arrays)
             file.flush()
             os.fsync(file.fileno())
+        # mkstemp creates the file private (0600): give it the permissions a plain open() would have
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp_path, 0o666 & ~umask)
         os.replace(tmp_path, path)
     except BaseException:
         if os.path.exists(tmp_path):

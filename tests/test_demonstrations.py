@@ -710,3 +710,18 @@ def test_match_image_layout_transposes_channel_last_frames_only():
     assert same is episode
     vector = Episode(obs=np.zeros((3, 4), np.float32), acts=np.array([0, 1]), rews=np.zeros(2), terminated=True)
     assert match_image_layout([vector], spaces.Box(-1, 1, (4,)))[0] is vector
+
+
+def test_npz_gets_the_usual_file_permissions(tmp_path):
+    import os
+    import stat
+
+    from sb3_forger.demonstrations import save_demonstrations_npz
+
+    episode = Episode(obs=np.zeros((3, 4), np.float32), acts=np.array([0, 1]), rews=np.zeros(2), terminated=True)
+    umask = os.umask(0o022)
+    try:
+        save_demonstrations_npz([episode], tmp_path / "d.npz")
+    finally:
+        os.umask(umask)
+    assert stat.S_IMODE(os.stat(tmp_path / "d.npz").st_mode) == 0o644
