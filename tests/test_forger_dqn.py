@@ -235,7 +235,7 @@ def test_zip_carries_demonstrations_once(tmp_path, cartpole_demos):
     with zipfile.ZipFile(tmp_path / "model.zip") as archive:
         saved = set(json.loads(archive.read("data")))
     assert "demonstrations" in saved
-    assert "replay_buffer" not in saved and "_demo_episodes" not in saved
+    assert "replay_buffer" not in saved
     loaded = ForgERDQN.load(tmp_path / "model", env=gym.make("CartPole-v1"))
     loaded.learn(10)  # demonstrations come back from the zip
     assert loaded.replay_buffer.num_demo_transitions == sum(len(e) for e in cartpole_demos)
@@ -386,6 +386,16 @@ def test_bad_demonstrations_fail_before_training(demonstrations, match):
 def test_bad_arguments_raise_value_error(kwargs, match):
     with pytest.raises(ValueError, match=match):
         ForgERDQN("MlpPolicy", "CartPole-v1", **kwargs)
+
+
+def test_set_demonstrations_validates_before_changing_anything(cartpole_demos):
+    model = small_model(demonstrations=cartpole_demos)
+    before = model.replay_buffer.demo
+    with pytest.raises(ValueError, match="T\\+1"):
+        model.set_demonstrations([_episode(np.zeros((3, 4)), [0, 1, 0])])
+    assert model.replay_buffer.demo is before and model.demonstrations is not None
+    model.set_demonstrations(cartpole_demos[:1])
+    assert model.replay_buffer.num_demo_transitions == len(cartpole_demos[0])
 
 
 def test_pretrain_without_demonstrations_is_a_clear_error():

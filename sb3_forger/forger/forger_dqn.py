@@ -10,7 +10,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import configure_logger, polyak_update
 
 from sb3_forger.buffers.forger_buffer import ForgERReplayBuffer, ForgERReplaySamples, TensorObs
-from sb3_forger.demonstrations import Episode, load_demonstrations, match_image_layout, validate_demonstrations
+from sb3_forger.demonstrations import load_demonstrations, match_image_layout, validate_demonstrations
 from sb3_forger.forger.policies import CnnPolicy, ForgERPolicy, MlpPolicy, MultiInputPolicy
 from sb3_forger.schedules import DemoRatioSchedule, parse_demo_ratio
 
@@ -245,30 +245,26 @@ class ForgERDQN(DQN):
             self.replay_buffer.rng = np.random.default_rng(seed)
 
     def _excluded_save_params(self) -> List[str]:
-        # loaded episodes are cached outside `demonstrations`, which the zip keeps (a path, or the episodes once)
-        return [*super()._excluded_save_params(), "_demo_episodes", "_q_net_parameters_of", "_q_net_parameter_list"]
+        # `demonstrations` stays in the zip (a path, or the episodes once); the buffers holding them do not
+        return [*super()._excluded_save_params(), "_q_net_parameters_of", "_q_net_parameter_list"]
 
     def set_demonstrations(self, demonstrations: DemonstrationSource) -> None:
         """
-        Replace the demonstrations (validated against the model's spaces before anything changes).
+        Replace the demonstrations. They are validated against the model's spaces before anything changes.
 
         :param demonstrations: Same forms as the constructor's ``demonstrations``.
         """
-        self.demonstrations = demonstrations
-        self.replay_buffer.demo = None
-        self._ensure_demonstrations()
+        episodes = match_image_layout(load_demonstrations(demonstrations), self.observation_space)
+        validate_demonstrations(episodes, self.observation_space, self.action_space)
+        is_path = isinstance(demonstrations, (str, bytes)) or hasattr(demonstrations, "__fspath__")
+        # in-memory data: keep the validated episodes, so a saved model carries them exactly once
+        self.demonstrations = demonstrations if is_path else episodes
+        self.replay_buffer.set_demonstrations(episodes)
 
     def _ensure_demonstrations(self) -> None:
         """Load, validate and store the demonstrations unless the buffer already holds them."""
-        if self.demonstrations is None or self.replay_buffer.demo is not None:
-            return
-        episodes = match_image_layout(load_demonstrations(self.demonstrations), self.observation_space)
-        validate_demonstrations(episodes, self.observation_space, self.action_space)
-        self._demo_episodes: List[Episode] = episodes
-        if not isinstance(self.demonstrations, (str, bytes)) and not hasattr(self.demonstrations, "__fspath__"):
-            # in-memory data: keep the validated episodes so a saved model carries them exactly once
-            self.demonstrations = episodes
-        self.replay_buffer.set_demonstrations(episodes)
+        if self.demonstrations is not None and self.replay_buffer.demo is None:
+            self.set_demonstrations(self.demonstrations)
 
     # ------------------------------------------------------------------ schedules
     @property
