@@ -254,6 +254,8 @@ class ForgERDQN(DQN):
 
         :param demonstrations: Same forms as the constructor's ``demonstrations``.
         """
+        if demonstrations is None:
+            raise ValueError("set_demonstrations(None): pass demonstrations (episodes, a dataset folder or a .npz file).")
         episodes = match_image_layout(load_demonstrations(demonstrations), self.observation_space)
         validate_demonstrations(episodes, self.observation_space, self.action_space)
         is_path = isinstance(demonstrations, (str, bytes)) or hasattr(demonstrations, "__fspath__")
