@@ -512,3 +512,26 @@ def test_set_env_and_parameters_round_trip(cartpole_demos):
     episodes = model.num_episodes
     model.learn(100, reset_num_timesteps=False)
     assert model.num_timesteps == 200 and model.num_episodes >= episodes
+
+
+def test_interrupted_saves_keep_the_previous_files(tmp_path, cartpole_demos, monkeypatch):
+    import stable_baselines3.common.save_util as save_util
+
+    model = small_model(demonstrations=cartpole_demos)
+    model.learn(100)
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "buffer")
+    saved_model, saved_buffer = (tmp_path / "model.zip").read_bytes(), (tmp_path / "buffer.pkl").read_bytes()
+    model.learn(100)
+
+    def crash(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(save_util.pickle, "dump", crash)
+    monkeypatch.setattr(save_util.zipfile.ZipFile, "writestr", crash)
+    for save in (lambda: model.save(tmp_path / "model"), lambda: model.save_replay_buffer(tmp_path / "buffer")):
+        with pytest.raises(KeyboardInterrupt):
+            save()
+    assert (tmp_path / "model.zip").read_bytes() == saved_model
+    assert (tmp_path / "buffer.pkl").read_bytes() == saved_buffer
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["buffer.pkl", "model.zip"]  # no partial files left

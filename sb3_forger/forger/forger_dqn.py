@@ -1,4 +1,7 @@
-from typing import Any, ClassVar, Dict, List, Optional, Sequence, Tuple, Type, TypeVar, Union
+import io
+import os
+import pathlib
+from typing import Any, Callable, ClassVar, Dict, Iterable, List, Optional, Sequence, Tuple, Type, TypeVar, Union
 
 import numpy as np
 import torch as th
@@ -248,6 +251,31 @@ class ForgERDQN(DQN):
         # `demonstrations` stays in the zip (a path, or the episodes once); the buffers holding them do not
         return [*super()._excluded_save_params(), "_q_net_parameters_of", "_q_net_parameter_list"]
 
+    def save(
+        self,
+        path: Union[str, pathlib.Path, io.BufferedIOBase],
+        exclude: Optional[Iterable[str]] = None,
+        include: Optional[Iterable[str]] = None,
+    ) -> None:
+        """
+        Save the model to a zip file, as SB3 does, but atomically: written next to ``path`` and moved into place,
+        so an interruption never leaves a truncated file or destroys an earlier save.
+
+        :param path: Path to the file (``.zip`` is added when it has no suffix), or a file-like object.
+        :param exclude: Name of parameters that should be excluded in addition to the default ones
+        :param include: Name of parameters that might be excluded but should be included anyway
+        """
+        _write_atomically(path, "zip", lambda target: super(ForgERDQN, self).save(target, exclude=exclude, include=include))
+
+    def save_replay_buffer(self, path: Union[str, pathlib.Path, io.BufferedIOBase]) -> None:
+        """
+        Save both buffers (demonstrations and agent experience, with their priorities) to a pickle file,
+        atomically like :meth:`save`.
+
+        :param path: Path to the file (``.pkl`` is added when it has no suffix), or a file-like object.
+        """
+        _write_atomically(path, "pkl", lambda target: super(ForgERDQN, self).save_replay_buffer(target))
+
     def set_demonstrations(self, demonstrations: DemonstrationSource) -> None:
         """
         Replace the demonstrations. They are validated against the model's spaces before anything changes.
@@ -481,6 +509,23 @@ class ForgERDQN(DQN):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+
+
+def _write_atomically(path: Union[str, pathlib.Path, io.BufferedIOBase], suffix: str, write: Callable[[Any], None]) -> None:
+    if not isinstance(path, (str, os.PathLike)):
+        write(path)  # a file-like object: the caller owns it
+        return
+    final = pathlib.Path(path)
+    if not final.suffix:
+        final = final.with_suffix(f".{suffix}")
+    final.parent.mkdir(parents=True, exist_ok=True)
+    partial = final.with_name(f".{final.name}.partial")
+    try:
+        write(partial)
+        os.replace(partial, final)
+    finally:
+        if partial.exists():
+            partial.unlink()
 
 
 def _progress(total: int, enabled: bool, description: str) -> Any:
