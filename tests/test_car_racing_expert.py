@@ -4,14 +4,14 @@ import pytest
 
 pytest.importorskip("Box2D")
 
-from sb3_forger.experts.car_racing import CarRacingExpert  # noqa: E402
+from sb3_forger.experts.car_racing import CarRacingExpert, car_racing_env_id  # noqa: E402
 
 N_STEPS = 300
 
 
 def _drive(expert_factory, seed=0, blank_pixels=False):
     """Run one seeded episode of ``N_STEPS`` steps; return (return, tiles visited, actions)."""
-    env = gym.make("CarRacing-v2", max_episode_steps=N_STEPS)
+    env = gym.make(car_racing_env_id(), max_episode_steps=N_STEPS)
     expert = expert_factory(env)
     obs, _ = env.reset(seed=seed)
     total, actions = 0.0, []
@@ -57,10 +57,10 @@ def test_car_racing_expert_epsilon_one_is_much_worse(expert_run):
 
 
 def test_car_racing_expert_rejects_bad_arguments():
-    env = gym.make("CarRacing-v2")
+    env = gym.make(car_racing_env_id())
     with pytest.raises(ValueError, match="epsilon"):
         CarRacingExpert(env, epsilon=1.5)
     with pytest.raises(ValueError, match="continuous"):
-        CarRacingExpert(gym.make("CarRacing-v2", continuous=False))
+        CarRacingExpert(gym.make(car_racing_env_id(), continuous=False))
     with pytest.raises(TypeError, match="CarRacing"):
         CarRacingExpert(gym.make("CartPole-v1"))

@@ -10,7 +10,7 @@ from typing import Any, Callable, Dict, Optional, Tuple
 import gymnasium as gym
 import numpy as np
 
-from sb3_forger.experts.car_racing import CarRacingExpert
+from sb3_forger.experts.car_racing import CarRacingExpert, car_racing_env_id
 from sb3_forger.experts.classic_control import AcrobotExpert, CartPoleExpert, MountainCarExpert, ScriptedExpert
 from sb3_forger.experts.lunar_lander import LunarLanderExpert, lunar_lander_env_id
 from sb3_forger.experts.sb3_model import SB3ModelExpert, load_sb3_model
@@ -18,6 +18,7 @@ from sb3_forger.experts.sb3_model import SB3ModelExpert, load_sb3_model
 __all__ = [
     "AcrobotExpert",
     "CarRacingExpert",
+    "car_racing_env_id",
     "CartPoleExpert",
     "LunarLanderExpert",
     "MountainCarExpert",

@@ -6,12 +6,23 @@ from typing import Any, Dict, Optional
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["CarRacingExpert"]
+__all__ = ["CarRacingExpert", "car_racing_env_id"]
 
 WHEELBASE = 162 * 0.02
 """Distance between the front and rear axles in metres (``car_dynamics.WHEELPOS`` times ``SIZE``)."""
 REAR_AXLE = 82 * 0.02
 """Distance from the hull's origin back to the rear axle in metres."""
+
+
+def car_racing_env_id() -> str:
+    """
+    Id of the newest CarRacing version registered in the installed gymnasium.
+
+    gymnasium 0.29 registers ``CarRacing-v2``; gymnasium 1.x replaced it with ``CarRacing-v3``.
+
+    :return: ``"CarRacing-v3"`` when it is registered, else ``"CarRacing-v2"``
+    """
+    return "CarRacing-v3" if "CarRacing-v3" in gym.registry else "CarRacing-v2"
 
 
 def _wrap(angle: float) -> float:
