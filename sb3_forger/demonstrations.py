@@ -494,16 +494,8 @@ def _check_obs_array(array: np.ndarray, space: gym.Space, field: str, n_rows: in
         if array.shape not in ((n_rows,), (n_rows, 1)):
             raise ValueError(f"{field} has shape {array.shape}, expected ({n_rows},) for observation space {space}")
         _check_discrete_values(array, int(space.start), int(space.n), field, "observation")
-    elif isinstance(space, spaces.MultiDiscrete):
-        expected = _expected_shape(n_rows, space.shape)
-        if array.shape != expected:
-            raise ValueError(f"{field} has shape {array.shape}, expected {expected} for observation space {space}")
-        _check_multidiscrete_values(array, space, field, "observation")
-    elif isinstance(space, spaces.MultiBinary):
-        expected = _expected_shape(n_rows, space.shape)
-        if array.shape != expected:
-            raise ValueError(f"{field} has shape {array.shape}, expected {expected} for observation space {space}")
-        _check_binary_values(array, field)
+    elif isinstance(space, (spaces.MultiDiscrete, spaces.MultiBinary)):
+        _check_multi_space(array, space, n_rows, field, "observation")
     else:
         raise ValueError(
             f"{field}: unsupported observation space {space} (supported: Box, Discrete, MultiDiscrete, MultiBinary, Dict)"
@@ -552,6 +544,17 @@ def _check_binary_values(array: np.ndarray, field: str) -> None:
             raise ValueError(
                 f"{field} has values other than 0 and 1 (first at step {_first_bad_row(bad)}) for a MultiBinary space"
             )
+
+
+def _check_multi_space(array: np.ndarray, space: gym.Space, n_rows: int, field: str, what: str) -> None:
+    """Shape and values of ``n_rows`` entries of a MultiDiscrete or MultiBinary ``what`` (observation/action) space."""
+    expected = _expected_shape(n_rows, space.shape or ())
+    if array.shape != expected:
+        raise ValueError(f"{field} has shape {array.shape}, expected {expected} for {what} space {space}")
+    if isinstance(space, spaces.MultiDiscrete):
+        _check_multidiscrete_values(array, space, field, what)
+    else:
+        _check_binary_values(array, field)
 
 
 def _check_obs(obs: ObsType, space: gym.Space, field: str, n_rows: int) -> None:
@@ -605,16 +608,8 @@ def _check_acts(acts: np.ndarray, space: gym.Space, field: str) -> Optional[str]
         outside = (acts < space.low) | (acts > space.high)
         if outside.any():
             return f"{field} (first at step {_first_bad_row(outside)})"
-    elif isinstance(space, spaces.MultiDiscrete):
-        expected = _expected_shape(n_acts, space.shape)
-        if acts.shape != expected:
-            raise ValueError(f"{field} has shape {acts.shape}, expected {expected} for action space {space}")
-        _check_multidiscrete_values(acts, space, field, "action")
-    elif isinstance(space, spaces.MultiBinary):
-        expected = _expected_shape(n_acts, space.shape)
-        if acts.shape != expected:
-            raise ValueError(f"{field} has shape {acts.shape}, expected {expected} for action space {space}")
-        _check_binary_values(acts, field)
+    elif isinstance(space, (spaces.MultiDiscrete, spaces.MultiBinary)):
+        _check_multi_space(acts, space, n_acts, field, "action")
     else:
         raise ValueError(f"{field}: unsupported action space {space} (supported: Discrete, Box, MultiDiscrete, MultiBinary)")
     return None
