@@ -535,3 +535,19 @@ def test_interrupted_saves_keep_the_previous_files(tmp_path, cartpole_demos, mon
     assert (tmp_path / "model.zip").read_bytes() == saved_model
     assert (tmp_path / "buffer.pkl").read_bytes() == saved_buffer
     assert sorted(p.name for p in tmp_path.iterdir()) == ["buffer.pkl", "model.zip"]  # no partial files left
+
+
+def test_relative_demonstration_path_is_kept_absolute(tmp_path, monkeypatch, cartpole_demos):
+    from sb3_forger.demonstrations import save_demonstrations_npz
+
+    monkeypatch.chdir(tmp_path)
+    save_demonstrations_npz(cartpole_demos, "demos.npz")
+    model = small_model(demonstrations="demos.npz")
+    assert model.demonstrations == str(tmp_path / "demos.npz")
+    model.save(tmp_path / "m")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    loaded = ForgERDQN.load(tmp_path / "m", env=gym.make("CartPole-v1"))
+    loaded.learn(10)
+    assert loaded.replay_buffer.num_demo_transitions == sum(len(e) for e in cartpole_demos)

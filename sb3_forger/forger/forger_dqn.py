@@ -287,8 +287,9 @@ class ForgERDQN(DQN):
         episodes = match_image_layout(load_demonstrations(demonstrations), self.observation_space)
         validate_demonstrations(episodes, self.observation_space, self.action_space)
         is_path = isinstance(demonstrations, (str, bytes)) or hasattr(demonstrations, "__fspath__")
-        # in-memory data: keep the validated episodes, so a saved model carries them exactly once
-        self.demonstrations = demonstrations if is_path else episodes
+        # a path is kept absolute, so a saved model finds its data from any working directory; in-memory data:
+        # keep the validated episodes, so a saved model carries them exactly once
+        self.demonstrations = os.path.abspath(os.fsdecode(demonstrations)) if is_path else episodes  # type: ignore[arg-type]
         self.replay_buffer.set_demonstrations(episodes)
 
     def _ensure_demonstrations(self) -> None:
