@@ -204,8 +204,9 @@ class ForgERReplayBuffer(ReplayBuffer):
         if w_demo == 0.0 and self.agent.total_priority <= 0.0:
             raise RuntimeError("Cannot sample: there are neither demonstrations nor agent transitions in the buffer.")
         strata = (np.arange(batch_size) + self.rng.random(batch_size)) / batch_size
-        demo_rows = strata < w_demo
-        n_demo = int(demo_rows.sum())
+        # strata are sorted, so the demonstration items are the first n_demo of the batch
+        from_demo = strata < w_demo
+        n_demo = int(from_demo.sum())
         parts: List[Tuple[PrioritizedTransitionStore, np.ndarray, float]] = []
         if n_demo:
             assert self.demo is not None  # w_demo > 0 only with demonstrations
@@ -218,8 +219,6 @@ class ForgERReplayBuffer(ReplayBuffer):
             indices.append(store_indices)
             probabilities.append(share * store.priorities(store_indices) / store.total_priority)
             batches.append(store.gather(*store.split(store_indices)))
-        # strata are sorted, so the demonstration items are the first n_demo of the batch
-        from_demo = np.arange(batch_size) < n_demo
         probabilities = np.concatenate(probabilities)
         weights = probabilities ** (-beta)
         weights /= weights.max()

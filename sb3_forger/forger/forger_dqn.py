@@ -22,7 +22,6 @@ SelfForgERDQN = TypeVar("SelfForgERDQN", bound="ForgERDQN")
 DemonstrationSource = Union[str, Sequence[Any], None]
 BUFFER_MODES = ("forger", "dqfd")
 MARGIN_NORMALIZATIONS = ("demo", "batch")
-LOSS_TERMS = ("td_loss", "nstep_loss", "margin_loss", "l2_loss", "loss")
 
 
 def _concat_observations(*batches: TensorObs) -> TensorObs:
