@@ -2,6 +2,7 @@
 
 import os
 
+import sb3_forger.envs  # noqa: F401  (registers the sb3_forger/... gymnasium ids)
 from sb3_forger.forger import ForgERDQN
 from sb3_forger.schedules import ConstantRatio, DemoRatioSchedule, ExponentialForgetting, LinearForgetting, StepForgetting
 

@@ -25,6 +25,7 @@ from gymnasium import spaces
 from sb3_forger.demonstrations import Episode
 
 __all__ = [
+    "CAR_RACING_4_ACTIONS",
     "CAR_RACING_ACTIONS",
     "DISCRETIZER_NAMES",
     "LUNAR_LANDER_ACTIONS",
@@ -54,6 +55,13 @@ CAR_RACING_ACTIONS = np.array(
 5 CarRacing ``(steer, gas, brake)`` actions: 0 no-op, 1 steer left, 2 steer right, 3 gas, 4 brake. They are the
 actions of gymnasium's own ``CarRacing(continuous=False)``, so an agent trained on the wrapped continuous env can
 also be run on the discrete one.
+"""
+
+CAR_RACING_4_ACTIONS = CAR_RACING_ACTIONS[1:]
+"""
+4 CarRacing actions, the paper's size of action set: 0 steer left, 1 steer right, 2 gas, 3 brake (gymnasium's
+discrete actions without the no-op, so the agent always steers, accelerates or brakes; coasting expert actions map
+to the nearest of the four).
 """
 
 
@@ -222,6 +230,7 @@ class DiscreteActionWrapper(gym.ActionWrapper):
 _NAMED_SETS: Dict[str, Tuple[np.ndarray, str]] = {
     "lunar-lander-4": (LUNAR_LANDER_ACTIONS, "LunarLander continuous -> the 4 discrete LunarLander actions"),
     "car-racing-5": (CAR_RACING_ACTIONS, "CarRacing -> no-op, left, right, gas, brake (gymnasium's discrete CarRacing)"),
+    "car-racing-4": (CAR_RACING_4_ACTIONS, "CarRacing -> left, right, gas, brake (the paper's 4 actions)"),
 }
 DISCRETIZER_NAMES: Tuple[str, ...] = tuple(_NAMED_SETS)
 """Names accepted by :func:`get_discretizer` (and by ``sb3-forger collect-demos --discretize``)."""
@@ -232,7 +241,8 @@ def get_discretizer(name: str, action_space: Optional[gym.Space] = None) -> Near
     A registered nearest-action discretizer.
 
     - ``"lunar-lander-4"``: :data:`LUNAR_LANDER_ACTIONS` (LunarLander with ``continuous=True``, ``Box(2)``);
-    - ``"car-racing-5"``: :data:`CAR_RACING_ACTIONS` (CarRacing, ``Box(3)``).
+    - ``"car-racing-5"``: :data:`CAR_RACING_ACTIONS` (CarRacing, ``Box(3)``);
+    - ``"car-racing-4"``: :data:`CAR_RACING_4_ACTIONS` (CarRacing, ``Box(3)``).
 
     :param name: One of :data:`DISCRETIZER_NAMES`.
     :param action_space: The expert's action space: checked against the set (a mismatch raises ``ValueError``)

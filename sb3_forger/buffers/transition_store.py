@@ -69,6 +69,13 @@ def _stored_shape(space: spaces.Space) -> tuple:
     return tuple(space.shape or ())
 
 
+class DivergenceError(FloatingPointError, ValueError):
+    """
+    The Q-network diverged: a TD error is not finite. A ``ValueError`` too, so that tools that treat bad
+    hyperparameters as ``ValueError`` (rl-zoo3's optuna objective prunes such trials) handle it.
+    """
+
+
 class PrioritizedTransitionStore:
     """
     Ring storage of transitions from ``n_envs`` parallel envs with a priority per transition.
@@ -155,7 +162,7 @@ class PrioritizedTransitionStore:
         """
         priorities = np.abs(np.asarray(td_errors, dtype=np.float64)) + self.priority_eps
         if not np.all(np.isfinite(priorities)):
-            raise FloatingPointError(
+            raise DivergenceError(
                 "Non-finite TD error in a priority update: the Q-network diverged (lower the learning rate, "
                 "clip rewards or gradients)."
             )

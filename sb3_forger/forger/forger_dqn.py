@@ -13,6 +13,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import configure_logger, polyak_update
 
 from sb3_forger.buffers.forger_buffer import ForgERReplayBuffer, ForgERReplaySamples, TensorObs
+from sb3_forger.datasets import ensure_dataset, is_dataset_name
 from sb3_forger.demonstrations import load_demonstrations, match_image_layout, validate_demonstrations
 from sb3_forger.forger.policies import CnnPolicy, ForgERPolicy, MlpPolicy, MultiInputPolicy
 from sb3_forger.schedules import DemoRatioSchedule, parse_demo_ratio
@@ -74,7 +75,8 @@ class ForgERDQN(DQN):
     :param max_grad_norm: The maximum value for the gradient clipping
     :param demonstrations: Demonstrations: a sequence of ``imitation`` ``TrajectoryWithRew`` (or
         :class:`sb3_forger.demonstrations.Episode`), a folder saved with ``imitation.data.serialize.save``,
-        or a ``.npz`` file written by :func:`sb3_forger.demonstrations.save_demonstrations_npz`
+        a ``.npz`` file written by :func:`sb3_forger.demonstrations.save_demonstrations_npz`, or the name of a
+        dataset in :data:`sb3_forger.datasets.DATASETS` (``"lunarlander-high"``), recorded on first use
     :param pretrain_steps: Gradient steps of the imitating phase, run once at the start of the first ``learn()``
     :param demo_ratio: Forgetting schedule: share of each batch drawn from demonstrations. A
         :class:`sb3_forger.schedules.DemoRatioSchedule`, a number, or a string such as ``"linear(500)"``
@@ -153,24 +155,6 @@ class ForgERDQN(DQN):
         device: Union[th.device, str] = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        # everything a user can get wrong is checked before any model is built
-        self.demo_ratio = parse_demo_ratio(demo_ratio)
-        _check_choice("buffer_mode", buffer_mode, BUFFER_MODES, "'forger' for ForgER's two buffers, 'dqfd' for DQfD")
-        _check_choice("margin_normalization", margin_normalization, MARGIN_NORMALIZATIONS, "'demo' or 'batch'")
-        _check_range("n_step", n_step, 1, None, "an integer >= 1 (the paper uses 10)", integer=True)
-        _check_range("pretrain_steps", pretrain_steps, 0, None, "an integer >= 0", integer=True)
-        _check_range("margin", margin, 0.0, None, "a non-negative number (the paper uses 0.4)")
-        _check_range("prioritized_alpha", prioritized_alpha, 0.0, None, "a number >= 0 (the paper uses 0.4)")
-        _check_range("prioritized_beta0", prioritized_beta0, 0.0, 1.0, "a number in [0, 1] (the paper uses 0.6)")
-        _check_range("eps_agent", eps_agent, 0.0, None, "a positive number (the paper uses 1e-4)", strict=True)
-        _check_range("eps_demo", eps_demo, 0.0, None, "a positive number (the paper uses 1.0)", strict=True)
-        if exploration_decay is not None:
-            _check_range("exploration_decay", exploration_decay, 0.0, 1.0, "a number in (0, 1], or None", strict=True)
-        if replay_buffer_class is not None and not issubclass(replay_buffer_class, ForgERReplayBuffer):
-            raise ValueError(
-                f"replay_buffer_class={replay_buffer_class.__name__} is not supported: ForgERDQN needs its prioritized "
-                "demonstration/agent buffer. Leave replay_buffer_class=None (or pass a ForgERReplayBuffer subclass)."
-            )
         self.demonstrations = demonstrations
         self.pretrain_steps = pretrain_steps
         self.buffer_mode = buffer_mode
@@ -185,6 +169,10 @@ class ForgERDQN(DQN):
         self.eps_agent = eps_agent
         self.eps_demo = eps_demo
         self.exploration_decay = exploration_decay
+        self.demo_ratio = parse_demo_ratio(demo_ratio)
+        self.replay_buffer_class = replay_buffer_class  # type: ignore[assignment]
+        # everything a user can get wrong is checked before any model is built
+        self._check_settings()
         # SB3 restarts num_timesteps and _episode_num at every learn(reset_num_timesteps=True): these offsets
         # carry the earlier counts, so the forgetting schedule keeps its position (also across save/load)
         self._episodes_offset = 0
@@ -223,7 +211,31 @@ class ForgERDQN(DQN):
             self._ensure_demonstrations()
 
     # ------------------------------------------------------------------ set-up
+    def _check_settings(self) -> None:
+        """
+        Validate the ForgER settings and parse ``demo_ratio``. Runs in the constructor and again in ``_setup_model``,
+        because ``load(path, **kwargs)`` sets keyword arguments as attributes without calling the constructor.
+        """
+        self.demo_ratio = parse_demo_ratio(self.demo_ratio)
+        _check_choice("buffer_mode", self.buffer_mode, BUFFER_MODES, "'forger' for ForgER's two buffers, 'dqfd' for DQfD")
+        _check_choice("margin_normalization", self.margin_normalization, MARGIN_NORMALIZATIONS, "'demo' or 'batch'")
+        _check_range("n_step", self.n_step, 1, None, "an integer >= 1 (the paper uses 10)", integer=True)
+        _check_range("pretrain_steps", self.pretrain_steps, 0, None, "an integer >= 0", integer=True)
+        _check_range("margin", self.margin, 0.0, None, "a non-negative number (the paper uses 0.4)")
+        _check_range("prioritized_alpha", self.prioritized_alpha, 0.0, None, "a number >= 0 (the paper uses 0.4)")
+        _check_range("prioritized_beta0", self.prioritized_beta0, 0.0, 1.0, "a number in [0, 1] (the paper uses 0.6)")
+        _check_range("eps_agent", self.eps_agent, 0.0, None, "a positive number (the paper uses 1e-4)", strict=True)
+        _check_range("eps_demo", self.eps_demo, 0.0, None, "a positive number (the paper uses 1.0)", strict=True)
+        if self.exploration_decay is not None:
+            _check_range("exploration_decay", self.exploration_decay, 0.0, 1.0, "a number in (0, 1], or None", strict=True)
+        if self.replay_buffer_class is not None and not issubclass(self.replay_buffer_class, ForgERReplayBuffer):
+            raise ValueError(
+                f"replay_buffer_class={self.replay_buffer_class.__name__} is not supported: ForgERDQN needs its prioritized "
+                "demonstration/agent buffer. Leave replay_buffer_class=None (or pass a ForgERReplayBuffer subclass)."
+            )
+
     def _setup_model(self) -> None:
+        self._check_settings()
         if self.replay_buffer is None:
             self.replay_buffer = self.replay_buffer_class(  # type: ignore[assignment]
                 self.buffer_size,
@@ -283,12 +295,20 @@ class ForgERDQN(DQN):
         """
         if demonstrations is None:
             raise ValueError("set_demonstrations(None): pass demonstrations (episodes, a dataset folder or a .npz file).")
-        episodes = match_image_layout(load_demonstrations(demonstrations), self.observation_space)
+        source = demonstrations
+        is_name = is_dataset_name(demonstrations) and not os.path.exists(demonstrations)  # type: ignore[arg-type]
+        if is_name:
+            source = ensure_dataset(demonstrations, progress_bar=self.verbose >= 1)  # type: ignore[arg-type]
+        episodes = match_image_layout(load_demonstrations(source), self.observation_space)
         validate_demonstrations(episodes, self.observation_space, self.action_space)
         is_path = isinstance(demonstrations, (str, bytes)) or hasattr(demonstrations, "__fspath__")
-        # a path is kept absolute, so a saved model finds its data from any working directory; in-memory data:
-        # keep the validated episodes, so a saved model carries them exactly once
-        self.demonstrations = os.path.abspath(os.fsdecode(demonstrations)) if is_path else episodes  # type: ignore[arg-type]
+        # a dataset name stays a name (it resolves on any machine); a path is kept absolute, so a saved model finds
+        # its data from any working directory; in-memory data: keep the validated episodes, so a saved model
+        # carries them exactly once
+        if is_name:
+            self.demonstrations = demonstrations
+        else:
+            self.demonstrations = os.path.abspath(os.fsdecode(demonstrations)) if is_path else episodes  # type: ignore[arg-type]
         self.replay_buffer.set_demonstrations(episodes)
 
     def _ensure_demonstrations(self) -> None:
