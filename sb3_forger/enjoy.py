@@ -1,0 +1,40 @@
+"""
+Run an agent trained with ``python -m sb3_forger.train``: ``python -m sb3_forger.enjoy --algo forger_dqn
+--env LunarLander-v2 -f logs``.
+
+This registers the ``forger_dqn`` and ``dqfd`` algorithms (:func:`sb3_forger.zoo.register_zoo`) and runs rl_zoo3's
+own ``enjoy()`` with the command line untouched (``--exp-id``, ``--load-best``, ``--load-checkpoint``, ``-n``,
+``--no-render``, ``--deterministic``, ...). Playing needs no demonstrations. See ``docs/zoo.md``.
+"""
+
+import sys
+from typing import List, Optional
+
+__all__ = ["main"]
+
+
+def main(argv: Optional[List[str]] = None) -> None:
+    """
+    Run rl_zoo3's enjoy script with ForgERDQN registered.
+
+    :param argv: Command-line arguments without the program name (default: ``sys.argv[1:]``).
+    """
+    import rl_zoo3.enjoy
+
+    from sb3_forger.zoo import register_zoo
+
+    register_zoo()
+    if argv is None:
+        rl_zoo3.enjoy.enjoy()
+        return
+    # the zoo's enjoy() parses sys.argv itself
+    saved = sys.argv
+    sys.argv = [saved[0] if saved else "sb3_forger.enjoy", *argv]
+    try:
+        rl_zoo3.enjoy.enjoy()
+    finally:
+        sys.argv = saved
+
+
+if __name__ == "__main__":
+    main()
