@@ -15,7 +15,7 @@ $(VENV)/.installed-core: setup.cfg setup.py constraints.txt
 	touch $@
 
 $(VENV)/.installed: $(VENV)/.installed-core
-	$(VENV)/bin/pip install -q -c constraints.txt -e ".[demos,box2d,zoo,plots,tests,dev]"
+	$(VENV)/bin/pip install -q -c constraints.txt -e ".[demos,box2d,zoo,plots,bench,ray,tests,dev]"
 	touch $@
 
 # The core (everything but what needs imitation) on the newest stable-baselines3 and gymnasium 1.x, without imitation.

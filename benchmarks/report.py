@@ -1,0 +1,356 @@
+"""
+Turn the benchmark's run files into tables, plots, a JSON summary and ``REPORT.md``.
+
+Usage::
+
+    python benchmarks/report.py [--results benchmarks/results/paper] [--out benchmarks] [--reps 2000] [--seed 0]
+
+Reads every run file under ``<results>/runs`` (see :func:`sb3_forger.benchmark.aggregate.load_runs`) and writes
+
+- ``<results>/tables.md``: one table per (experiment, env, demos) group, methods as rows;
+- ``<results>/summary.json``: every aggregated number (per-cell IQMs and intervals of both scores, mean curves
+  with their bands, the claims and their verdicts, the protocol read from the runs);
+- ``<results>/plots/*.png``: the learning curves, one per group;
+- ``<out>/REPORT.md``: intro, per experiment its tables, plots and claim sentences, and the seeds of every cell.
+
+``REPORT.md`` is regenerated from scratch every time, so each number in it comes from the run files; the one
+hand-written part is the block between ``<!-- notes:start -->`` and ``<!-- notes:end -->``, which is carried over
+from the existing file (a placeholder is written the first time).
+"""
+
+import argparse
+import datetime
+import json
+import math
+import os
+import sys
+from collections import Counter, defaultdict
+from typing import Any, Dict, List, Mapping, Optional, Sequence
+
+import numpy as np
+
+from sb3_forger.benchmark.aggregate import (
+    DEFAULT_CONFIDENCE,
+    DEFAULT_REPS,
+    DEFAULT_SEED,
+    EXPERIMENT_ORDER,
+    METRICS,
+    aggregate_curve,
+    bootstrap_backend,
+    cell_table,
+    evaluate_claims,
+    group_keys,
+    group_runs,
+    group_title,
+    load_runs,
+    markdown_group_table,
+    method_sort_key,
+    paper_claims,
+)
+from sb3_forger.benchmark.plots import plot_all
+
+SUMMARY_FORMAT = "sb3_forger.benchmark.summary/1"
+NOTES_START, NOTES_END = "<!-- notes:start -->", "<!-- notes:end -->"
+DEFAULT_NOTES = (
+    f"{NOTES_START}\n_Hand-written notes: everything between the two markers is kept when `benchmarks/report.py` "
+    f"regenerates this file; everything else is overwritten._\n{NOTES_END}"
+)
+EXPERIMENT_TITLES = {
+    "tiers": "Demonstration quality tiers (LunarLander)",
+    "discretization": "Continuous control through discretization",
+    "classic": "Classic control",
+    "smoke": "Smoke test",
+}
+
+
+def _clean(value: Any) -> Any:
+    """Replace non-finite floats (not valid JSON) by ``None``, recursively; numpy scalars become Python numbers."""
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def _experiments(runs: Sequence[Mapping[str, Any]], claim_results: Sequence[Any] = ()) -> List[str]:
+    """Experiments with runs or claims: the paper's first, in its order, then the others alphabetically."""
+    names = {r["experiment"] for r in runs} | {c.claim.experiment for c in claim_results}
+    return sorted(names, key=lambda e: (EXPERIMENT_ORDER.index(e) if e in EXPERIMENT_ORDER else len(EXPERIMENT_ORDER), e))
+
+
+def _recorded(run: Mapping[str, Any], key: str) -> Any:
+    """A protocol setting of a run: top-level, else in its ``spec`` (the runner stores the cell there)."""
+    spec = run.get("spec")
+    return run.get(key, spec.get(key) if isinstance(spec, dict) else None)
+
+
+def _protocol(runs: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
+    """
+    What was run, read from the runs: per experiment its budgets, envs, demos, methods and evaluation protocol.
+
+    The evaluation interval is the runs' ``eval_freq`` when they record it (top-level or in ``spec``), else the most
+    common gap between consecutive evaluation points (the last gap may be shorter: training ends between two
+    evaluations); episodes per point are the runs' ``eval_episodes``, else the lengths of the points' ``returns``.
+
+    :param runs: Runs.
+    :return: Experiment name to its description.
+    """
+    out: Dict[str, Dict[str, Any]] = {}
+    for experiment in _experiments(runs):
+        chosen = [r for r in runs if r["experiment"] == experiment]
+        online = [r for r in chosen if not r.get("offline")]
+        gaps: Counter = Counter()
+        for run in online:
+            steps = np.array([p["timesteps"] for p in run["curve"]], dtype=np.int64)
+            gaps.update(int(g) for g in np.diff(steps) if g > 0)
+        recorded_freq = sorted({v for v in (_recorded(r, "eval_freq") for r in online) if isinstance(v, int)})
+        recorded_eps = sorted({v for v in (_recorded(r, "eval_episodes") for r in chosen) if isinstance(v, int)})
+        episodes = sorted({len(p.get("returns", [])) for r in chosen for p in r["curve"] if p.get("returns")})
+        out[experiment] = {
+            "n_runs": len(chosen),
+            "budgets": sorted({int(r["budget"]) for r in online if isinstance(r.get("budget"), (int, float))}),
+            "envs": sorted({r["env"] for r in chosen}),
+            "demos": sorted({r["demos"] for r in chosen if r.get("demos")}),
+            "methods": sorted({r["method"] for r in chosen}, key=method_sort_key),
+            "offline_methods": sorted({r["method"] for r in chosen if r.get("offline")}, key=method_sort_key),
+            "eval_every": recorded_freq or ([gaps.most_common(1)[0][0]] if gaps else []),
+            "eval_every_source": "eval_freq" if recorded_freq else "curve spacing",
+            "eval_episodes": recorded_eps or episodes,
+            "points_per_curve": sorted({len(r["curve"]) for r in online}),
+            "seeds": sorted({r["seed"] for r in chosen}),
+            "wall_hours": float(sum(float(r.get("wall_seconds") or 0.0) for r in chosen) / 3600.0),
+            "grids": sorted({str(r.get("grid")) for r in chosen if r.get("grid")}),
+        }
+    return out
+
+
+def _configs(runs: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
+    """Per experiment, env and method the distinct configs, so hyperparameters are in the summary too."""
+    out: Dict[str, List[Dict[str, Any]]] = defaultdict(list)
+    for run in runs:
+        key = f"{run['experiment']}/{run['env']}/{run['method']}"
+        if run.get("config") not in out[key]:
+            out[key].append(run.get("config"))
+    return dict(sorted(out.items()))
+
+
+def _join(values: Sequence[Any]) -> str:
+    return ", ".join(f"`{v}`" if isinstance(v, str) else f"{v:,}" for v in values) if values else "n/a"
+
+
+def _intro(results: str, runs: Sequence[Mapping[str, Any]], protocol: Mapping[str, Any], backend: str, reps: int) -> str:
+    finished = sorted(str(r["finished_at"]) for r in runs if r.get("finished_at"))
+    grids = sorted({str(r.get("grid")) for r in runs if r.get("grid")})
+    lines = [
+        "# ForgER benchmark report",
+        "",
+        "<!-- Generated by benchmarks/report.py from the run files; edit only the notes block below. -->",
+        "",
+        f"{len(runs)} runs from `{results}` (grid: {_join(grids)}; last run finished {finished[-1] if finished else 'n/a'}).",
+        "",
+        "## What was run",
+        "",
+        "| experiment | envs | demos | methods | env-step budget | evaluation | seeds | compute |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    if not protocol:
+        lines.append("| no runs yet | | | | | | | |")
+    for experiment, p in protocol.items():
+        every = ", ".join(f"{v:,}" for v in p["eval_every"]) or "n/a"
+        episodes = ", ".join(str(v) for v in p["eval_episodes"]) or "n/a"
+        points = ", ".join(str(v) for v in p["points_per_curve"]) or "n/a"
+        evaluation = f"every {every} steps ({p['eval_every_source']}), {episodes} episodes per point, {points} points"
+        offline = f" ({_join(p['offline_methods'])} offline)" if p["offline_methods"] else ""
+        lines.append(
+            f"| {experiment} | {_join(p['envs'])} | {_join(p['demos'])} | {_join(p['methods'])}{offline} | "
+            f"{_join(p['budgets'])} | {evaluation} | {len(p['seeds'])} ({_join(p['seeds'])}) | {p['wall_hours']:.1f} h |"
+        )
+    lines += [
+        "",
+        "Each evaluation point is the mean return of its evaluation episodes. A method's *final return* is that of its "
+        "last point, its *mean over the curve* the average of all its points (area under the learning curve divided by "
+        "the number of points: higher means it learned faster). Offline methods never act in the environment: their "
+        "curve is one point, drawn as a dotted line.",
+        "",
+        f"Every cell (experiment, env, demos, method) is summarised over its seeds by the interquartile mean (IQM, "
+        f"25% trimmed mean) with a {DEFAULT_CONFIDENCE:.0%} percentile bootstrap confidence interval over seeds "
+        f'({reps:,} resamples, {backend} implementation). A claim "A beats B" *held* if A\'s whole interval lies above '
+        "B's, is *reversed* if it lies wholly below, and is *not resolved* if the intervals overlap; against the "
+        "demonstrations' mean return, A's interval is compared with that number. Non-overlapping 95% intervals are a "
+        'stricter test than a 5% significance test, so "not resolved" is not evidence of no difference. With one '
+        "seed the interval is the point itself. DQN learns without demonstrations and appears in every tier of its env.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _seed_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    lines = ["## Seeds per cell", "", "| experiment | env | demos | method | seeds | n |", "|---|---|---|---|---|---:|"]
+    for row in rows:
+        seeds = ", ".join(str(s) for s in row["seeds"])
+        lines.append(
+            f"| {row['experiment']} | {row['env']} | {row['demos'] or '—'} | `{row['method']}` | {seeds} | {row['n_seeds']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _existing_notes(path: str) -> str:
+    """The notes block of an existing report (markers included), or the placeholder."""
+    try:
+        with open(path, encoding="utf-8") as file:
+            text = file.read()
+    except OSError:
+        return DEFAULT_NOTES
+    start, end = text.find(NOTES_START), text.find(NOTES_END)
+    if start < 0 or end < start:
+        return DEFAULT_NOTES
+    return text[start : end + len(NOTES_END)]
+
+
+def _write(path: str, text: str) -> None:
+    """Write through a temporary file and a rename, so a reader never sees half a report."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp"
+    with open(tmp, "w", encoding="utf-8") as file:
+        file.write(text)
+    os.replace(tmp, path)
+
+
+def build_report(
+    results: str, out: str, reps: int = DEFAULT_REPS, seed: int = DEFAULT_SEED, backend: str = "auto"
+) -> Dict[str, Any]:
+    """
+    Load the runs of ``results`` and write its tables, summary and plots, and ``<out>/REPORT.md``.
+
+    :param results: Results folder of one grid (``benchmarks/results/paper``).
+    :param out: Folder of ``REPORT.md``.
+    :param reps: Bootstrap resamples.
+    :param seed: Seed of the resampling.
+    :param backend: Bootstrap implementation, see :func:`sb3_forger.benchmark.aggregate.interval_estimate`.
+    :return: The summary written to ``summary.json``.
+    """
+    runs = load_runs(results)
+    backend_used = bootstrap_backend(backend)
+    tables = {metric: cell_table(runs, metric, reps=reps, seed=seed, backend=backend_used) for metric in METRICS}
+    claim_results = evaluate_claims(tables, paper_claims(runs))
+    protocol = _protocol(runs)
+    groups = group_keys(runs)
+    plot_paths = plot_all(runs, os.path.join(results, "plots"), reps=reps, seed=seed)
+
+    report_path = os.path.join(out, "REPORT.md")
+    tables_md = ["# Benchmark tables", "", f"From `{results}`; IQM over seeds [95% percentile bootstrap CI].", ""]
+    sections: List[str] = []
+    for experiment in _experiments(runs, claim_results):
+        title = EXPERIMENT_TITLES.get(experiment, experiment)
+        tables_md += [f"## {title} (`{experiment}`)", ""]
+        sections += [f"## {title} (`{experiment}`)", ""]
+        experiment_groups = [g for g in groups if g[0] == experiment]
+        if not experiment_groups:
+            sections += ["No runs yet.", ""]
+        for group in experiment_groups:
+            table = markdown_group_table(group, tables)
+            tables_md += [f"### {group_title(group)}", "", table, ""]
+            image = os.path.relpath(plot_paths[group], os.path.dirname(os.path.abspath(report_path)))
+            sections += [
+                f"### {group_title(group)}",
+                "",
+                table,
+                "",
+                f"![{group_title(group)}]({image.replace(os.sep, '/')})",
+                "",
+            ]
+            group_claims = [c for c in claim_results if (c.claim.experiment, c.claim.env, c.claim.demos) == group]
+            if group_claims:
+                sections += ["Claims:", ""] + [f"- {c.sentence}" for c in group_claims] + [""]
+        # claims of groups with no runs at all (the paper's grid not run yet)
+        unrun = [
+            c
+            for c in claim_results
+            if c.claim.experiment == experiment and (c.claim.experiment, c.claim.env, c.claim.demos) not in groups
+        ]
+        if unrun:
+            sections += ["Claims of groups without runs:", ""] + [f"- {c.sentence}" for c in unrun] + [""]
+
+    counts = Counter(c.status for c in claim_results)
+    verdicts = ", ".join(
+        f"{counts[s]} {name}"
+        for s, name in [("held", "held"), ("reversed", "reversed"), ("overlap", "not resolved"), ("not_run", "not run yet")]
+    )
+    report = "\n".join(
+        [
+            _intro(results, runs, protocol, backend_used, reps),
+            f"Claims: {verdicts} (of {len(claim_results)}).",
+            "",
+            "## Notes",
+            "",
+            _existing_notes(report_path),
+            "",
+            *sections,
+            _seed_table(tables["final_return"]),
+        ]
+    )
+    summary = {
+        "format": SUMMARY_FORMAT,
+        "results": results,
+        "generated_from": sorted(os.path.relpath(r["_path"], results) for r in runs),
+        "bootstrap": {
+            "reps": reps,
+            "seed": seed,
+            "confidence": DEFAULT_CONFIDENCE,
+            "backend": backend_used,
+            "method": "percentile",
+        },
+        "protocol": protocol,
+        "configs": _configs(runs),
+        "cells": {metric: [dict(row) for row in rows] for metric, rows in tables.items()},
+        "curves": [
+            {
+                "experiment": e,
+                "env": v,
+                "demos": d,
+                "method": m,
+                "plot": os.path.relpath(plot_paths[(e, v, d)], results),
+                **aggregate_curve(cell, reps=reps, seed=seed),
+            }
+            for (e, v, d) in groups
+            for m, cell in group_runs(runs, (e, v, d)).items()
+        ],
+        "claims": [c.to_dict() for c in claim_results],
+        "claim_counts": dict(counts),
+    }
+    _write(os.path.join(results, "tables.md"), "\n".join(tables_md))
+    _write(os.path.join(results, "summary.json"), json.dumps(_clean(summary), indent=2, allow_nan=False) + "\n")
+    _write(report_path, report)
+    return summary
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """
+    :param argv: Command-line arguments (default ``sys.argv[1:]``).
+    :return: Exit status (0, also when there are no runs yet: the report then says so).
+    """
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[1], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--results", default=os.path.join("benchmarks", "results", "paper"), help="results folder of one grid")
+    parser.add_argument("--out", default="benchmarks", help="folder of REPORT.md")
+    parser.add_argument("--reps", type=int, default=DEFAULT_REPS, help="bootstrap resamples (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the bootstrap (default %(default)s)")
+    parser.add_argument("--backend", choices=("auto", "rliable", "numpy"), default="auto", help="bootstrap implementation")
+    args = parser.parse_args(argv)
+    summary = build_report(args.results, args.out, reps=args.reps, seed=args.seed, backend=args.backend)
+    n_cells = len(summary["cells"]["final_return"])
+    print(
+        f"{len(summary['generated_from'])} runs, {n_cells} cells, {len(summary['claims'])} claims "
+        f"({summary['claim_counts']}); wrote {os.path.join(args.results, 'tables.md')}, summary.json, plots/ and "
+        f"{os.path.join(args.out, 'REPORT.md')} at {datetime.datetime.now().isoformat(timespec='seconds')}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,80 @@
+"""
+Run a benchmark grid (see ``sb3_forger/benchmark/grids.py``), resuming where it stopped.
+
+    python benchmarks/run.py --grid paper --seeds 5 --workers 2          # the paper's comparisons
+    python benchmarks/run.py --smoke                                      # a few tiny runs, minutes
+    python benchmarks/run.py --grid paper --experiments tiers --methods forger dqfd --seeds 0 1
+    python benchmarks/run.py --grid paper --ray-address auto              # on a running Ray cluster
+    python benchmarks/run.py --grid paper --dry-run                       # what is done, what is left
+
+Every finished run is written to ``<results>/runs/<experiment>/<env>/<demos>/<method>/seed<k>.json``; running the
+same command again skips those. ``python benchmarks/report.py`` turns the files into tables, plots and REPORT.md.
+Demonstrations are recorded on first use into ``--data-dir`` (default ``$SB3_FORGER_DATA``, else
+``benchmarks/demos``).
+"""
+
+import argparse
+import os
+import sys
+from typing import List, Optional, Sequence
+
+from sb3_forger.benchmark.grids import GRIDS, grid_runs
+from sb3_forger.benchmark.runner import grid_status, run_grid
+
+BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
+
+
+def _seeds(values: List[str]) -> List[int]:
+    # "--seeds 5" means seeds 0..4; "--seeds 0 3" means exactly those
+    numbers = [int(v) for v in values]
+    return list(range(numbers[0])) if len(numbers) == 1 else numbers
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--grid", choices=sorted(GRIDS), default="paper")
+    parser.add_argument("--smoke", action="store_true", help="the smoke grid (same as --grid smoke --seeds 2)")
+    parser.add_argument("--seeds", nargs="+", default=["5"], help="a count N (seeds 0..N-1) or a list of seeds")
+    parser.add_argument("--experiments", nargs="+", help="only these experiments")
+    parser.add_argument("--methods", nargs="+", help="only these methods")
+    parser.add_argument("--envs", nargs="+", help="only these environments")
+    parser.add_argument("--workers", type=int, default=2, help="parallel runs of the local process pool")
+    parser.add_argument("--results", help="results folder (default benchmarks/results/<grid>)")
+    parser.add_argument("--data-dir", help="demonstration datasets folder")
+    parser.add_argument("--ray-address", help="run on Ray: 'local' (a local instance), 'auto' or host:port")
+    parser.add_argument("--ray-num-cpus", type=int, help="CPUs of a local Ray instance")
+    parser.add_argument("--rerun-stale", action="store_true", help="rerun runs whose file holds another spec")
+    parser.add_argument("--dry-run", action="store_true", help="print what is done and what is left, run nothing")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
+    args = parser.parse_args(argv)
+
+    grid = "smoke" if args.smoke else args.grid
+    seeds = [0, 1] if args.smoke and args.seeds == ["5"] else _seeds(args.seeds)
+    specs = grid_runs(grid, seeds, experiments=args.experiments, methods=args.methods, envs=args.envs)
+    results = args.results or os.path.join(BENCHMARKS_DIR, "results", grid)
+    data_dir = args.data_dir or os.environ.get("SB3_FORGER_DATA") or os.path.join(BENCHMARKS_DIR, "demos")
+    if args.dry_run:
+        status = grid_status(specs, results)
+        print(f"{len(specs)} runs in {results}: {len(status.done)} done, {len(status.todo)} to run, {len(status.stale)} stale")
+        for spec in status.todo + status.stale:
+            print("  to run:", spec.run_id)
+        return 0
+    written, failed = run_grid(
+        specs,
+        results,
+        workers=args.workers,
+        data_dir=data_dir,
+        ray_address=args.ray_address,
+        ray_num_cpus=args.ray_num_cpus,
+        rerun_stale=args.rerun_stale,
+        progress_bar=not args.no_progress,
+        log=lambda line: print(line, flush=True),
+    )
+    print(f"{len(written)} runs written to {results}; {len(failed)} failed")
+    for run_id, error in failed:
+        print(f"  {run_id}: {error}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,418 @@
+"""
+The methods of the benchmark: how each one is built from its hyperparameters, trained for an env-step budget and
+evaluated on the same protocol.
+
+Every method is evaluated with its deterministic policy every ``eval_freq`` env steps (and at step 0, after any
+imitating phase) on ``eval_episodes`` episodes whose start states are fixed by the run's seed, so all methods of a
+seed see the same evaluation episodes. The ForgER family (ForgER with any forgetting schedule, fixed shares, DQfD)
+starts from the environment's entry in ``zoo_hyperparams/forger_dqn.yml``; DQN from scratch and SQIL's DQN use
+rl-zoo3's tuned DQN settings for the environment.
+"""
+
+import ast
+import dataclasses
+import os
+import time
+from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_forger.datasets import ensure_dataset
+from sb3_forger.tiers import make_env, read_metadata, resolve_env
+
+__all__ = [
+    "METHODS",
+    "EvaluationCurve",
+    "Method",
+    "forger_hyperparams",
+    "make_env_fn",
+    "train_and_evaluate",
+    "zoo_dqn_hyperparams",
+]
+
+ZOO_HYPERPARAMS_DIR = os.path.join(
+    os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "zoo_hyperparams"
+)
+# offset of evaluation seeds from training seeds, so no evaluation episode starts where a training episode did
+EVAL_SEED_OFFSET = 1_000_000
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """
+    A benchmark method.
+
+    :param name: Short name used in run ids and tables (``"forger"``, ``"dqfd"``, ...).
+    :param label: Human-readable name for plots and the report.
+    :param family: How it is trained: ``"forger"`` (ForgERDQN), ``"dqn"``, ``"sqil"``, ``"bc"`` or ``"gail"``.
+    :param overrides: For the ForgER family, the settings that differ from the environment's ForgER entry.
+    :param needs_demos: Whether the method learns from demonstrations.
+    :param offline: Whether it never acts in the environment while learning (its curve is one point at step 0).
+    """
+
+    name: str
+    label: str
+    family: str
+    overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    needs_demos: bool = True
+    offline: bool = False
+
+
+_DROP = object()  # an override that removes the key from the base settings
+
+METHODS: Dict[str, Method] = {
+    method.name: method
+    for method in (
+        Method("forger", "ForgER (linear forgetting, budget-matched d)", "forger"),
+        Method("forger-d500", "ForgER (linear to episode 500)", "forger", {"demo_ratio": "linear(500)"}),
+        Method("forger-d2500", "ForgER (linear to episode 2500)", "forger", {"demo_ratio": "linear(2500)"}),
+        Method("forget-at-once", "Forget at once", "forger", {"demo_ratio": "forget_at_once"}),
+        Method("constant-0.5", "Constant share 0.5", "forger", {"demo_ratio": "constant(0.5)"}),
+        Method("constant-0.1", "Constant share 0.1", "forger", {"demo_ratio": "constant(0.1)"}),
+        Method("dqfd", "DQfD", "forger", {"buffer_mode": "dqfd", "demo_ratio": _DROP}),
+        Method("dqn", "DQN (rl-zoo settings, no demonstrations)", "dqn", needs_demos=False),
+        Method("sqil", "SQIL (imitation)", "sqil"),
+        Method("bc", "BC (imitation)", "bc", offline=True),
+        Method("gail", "GAIL + PPO (imitation)", "gail"),
+    )
+}
+"""Every method by name."""
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Hyperparameters
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _read_zoo_entry(path: str, env: str) -> Dict[str, Any]:
+    try:
+        import yaml
+    except ImportError as err:
+        raise ImportError("reading hyperparameter files needs PyYAML: pip install sb3-forger[bench]") from err
+    with open(path) as file:
+        entries = yaml.safe_load(file)
+    if env not in entries:
+        raise ValueError(f"{path} has no entry for {env!r}: add one (entries: {', '.join(entries)})")
+    settings = dict(entries[env])
+    unsupported = sorted(set(settings) & {"normalize", "env_wrapper", "frame_stack", "callback", "n_envs"})
+    if unsupported:
+        raise ValueError(f"{path} [{env}]: the benchmark does not apply {unsupported}; remove them or extend methods.py")
+    settings.pop("n_timesteps", None)
+    # rl-zoo3 evaluates these strings; only literal dicts are used here, so a restricted evaluation suffices
+    for key in ("policy_kwargs", "replay_buffer_kwargs"):
+        if isinstance(settings.get(key), str):
+            settings[key] = _literal_dict(settings[key], f"{path} [{env}] {key}")
+    return settings
+
+
+def _literal_dict(text: str, where: str) -> Dict[str, Any]:
+    tree = ast.parse(text.strip(), mode="eval").body
+    if isinstance(tree, ast.Call) and isinstance(tree.func, ast.Name) and tree.func.id == "dict" and not tree.args:
+        return {keyword.arg: ast.literal_eval(keyword.value) for keyword in tree.keywords if keyword.arg is not None}
+    if isinstance(tree, ast.Dict):
+        return dict(ast.literal_eval(tree))
+    raise ValueError(f"{where}: expected dict(...) or {{...}} of literals, got {text!r}")
+
+
+def forger_hyperparams(
+    env: str, overrides: Optional[Mapping[str, Any]] = None, directory: Optional[str] = None
+) -> Dict[str, Any]:
+    """
+    ForgERDQN settings for ``env``: its entry in ``zoo_hyperparams/forger_dqn.yml`` with ``overrides`` applied.
+
+    :param env: The yaml key (environment id as rl-zoo3 names it, e.g. ``"LunarLander-v2"``).
+    :param overrides: Settings to replace; the value ``METHODS["dqfd"].overrides["demo_ratio"]`` removes a key.
+    :param directory: Folder of the yaml files (default: the repository's ``zoo_hyperparams/``).
+    :return: Constructor keyword arguments, ``policy`` included.
+    """
+    settings = _read_zoo_entry(os.path.join(directory or ZOO_HYPERPARAMS_DIR, "forger_dqn.yml"), env)
+    for key, value in (overrides or {}).items():
+        if value is _DROP:
+            settings.pop(key, None)
+        else:
+            settings[key] = value
+    return settings
+
+
+def zoo_dqn_hyperparams(env: str) -> Dict[str, Any]:
+    """
+    rl-zoo3's tuned DQN settings for ``env`` (from the installed rl-zoo3's ``hyperparams/dqn.yml``).
+
+    :param env: The yaml key (``"LunarLander-v2"``, ``"CartPole-v1"``, ...).
+    :return: Constructor keyword arguments, ``policy`` included.
+    """
+    try:
+        import rl_zoo3
+    except ImportError as err:
+        raise ImportError("the dqn and sqil methods use rl-zoo3's tuned DQN settings: pip install sb3-forger[zoo]") from err
+    return _read_zoo_entry(os.path.join(os.path.dirname(rl_zoo3.__file__), "hyperparams", "dqn.yml"), env)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Environments and evaluation
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def make_env_fn(env: str, seed: Optional[int] = None) -> Callable[[], gym.Env]:
+    """
+    A factory of Monitor-wrapped environments for ``env`` (a preset name with any version suffix, or a registered id).
+
+    :param env: Environment name.
+    :param seed: Seed of the action space.
+    :return: The factory.
+    """
+    env_id, env_kwargs, _ = resolve_env(env)
+
+    def factory() -> gym.Env:
+        environment: gym.Env = Monitor(make_env(env_id, env_kwargs))
+        if seed is not None:
+            environment.action_space.seed(seed)
+        return environment
+
+    return factory
+
+
+class EvaluationCurve:
+    """
+    The evaluation protocol: ``n_episodes`` episodes of the deterministic policy, run side by side, starting from
+    the same ``n_episodes`` seeded states at every evaluation point.
+
+    :param env: Environment name.
+    :param n_episodes: Episodes per evaluation point.
+    :param seed: Run seed; the evaluation episodes use seeds ``EVAL_SEED_OFFSET + 1000 * seed + i``.
+    """
+
+    def __init__(self, env: str, n_episodes: int, seed: int) -> None:
+        self.venv = DummyVecEnv([make_env_fn(env)] * n_episodes)
+        self.n_episodes = n_episodes
+        self.first_seed = EVAL_SEED_OFFSET + 1000 * seed
+        self.points: List[Dict[str, Any]] = []
+
+    def evaluate(self, policy: Any, timesteps: int) -> float:
+        """
+        Evaluate ``policy`` (anything with SB3's ``predict``) and record the point.
+
+        :param policy: Model or policy.
+        :param timesteps: Env steps of training so far.
+        :return: The mean return.
+        """
+        self.venv.seed(self.first_seed)  # DummyVecEnv seeds env i with first_seed + i at the next reset
+        returns, _ = evaluate_policy(
+            policy, self.venv, n_eval_episodes=self.n_episodes, deterministic=True, return_episode_rewards=True
+        )
+        episode_returns = [float(r) for r in np.atleast_1d(returns)]
+        mean = float(np.mean(episode_returns))
+        self.points.append({"timesteps": int(timesteps), "returns": episode_returns, "mean": mean})
+        return mean
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+class _EvalEvery(BaseCallback):
+    """Evaluate at the start of training (after any imitating phase), every ``eval_freq`` steps and at the end."""
+
+    def __init__(self, curve: EvaluationCurve, eval_freq: int) -> None:
+        super().__init__()
+        self.curve = curve
+        self.eval_freq = eval_freq
+        self.next_eval = eval_freq
+
+    def _on_training_start(self) -> None:
+        self.curve.evaluate(self.model, self.num_timesteps)
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.next_eval:
+            self.curve.evaluate(self.model, self.num_timesteps)
+            self.next_eval += self.eval_freq
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.curve.points[-1]["timesteps"] < self.num_timesteps:
+            self.curve.evaluate(self.model, self.num_timesteps)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Training
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _trajectories(demos_path: str) -> List[Any]:
+    from sb3_forger.demonstrations import load_demonstrations
+    from sb3_forger.tiers import episodes_to_trajectories
+
+    return episodes_to_trajectories(load_demonstrations(demos_path))
+
+
+def _bc_policy(venv: Any, settings: Mapping[str, Any]) -> Any:
+    from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy
+
+    policy_class = ActorCriticCnnPolicy if settings.get("policy") == "CnnPolicy" else ActorCriticPolicy
+    net_arch = dict(settings.get("policy_kwargs") or {}).get("net_arch", [256, 256])
+    return policy_class(venv.observation_space, venv.action_space, lambda _: 1e-3, net_arch=net_arch)
+
+
+def train_and_evaluate(
+    method: Method,
+    env: str,
+    demos: Optional[str],
+    seed: int,
+    budget: int,
+    eval_freq: int,
+    eval_episodes: int,
+    data_dir: Optional[str] = None,
+    overrides: Optional[Mapping[str, Any]] = None,
+) -> Dict[str, Any]:
+    """
+    Train one method on one environment for ``budget`` env steps and evaluate it along the way.
+
+    :param method: The method.
+    :param env: Environment name (also its key in the hyperparameter files).
+    :param demos: Dataset name (see :mod:`sb3_forger.datasets`), required when ``method.needs_demos``.
+    :param seed: Seed of the model, the training env and the evaluation episodes.
+    :param budget: Env steps of training (for BC: ignored, it never acts).
+    :param eval_freq: Env steps between evaluations.
+    :param eval_episodes: Episodes per evaluation.
+    :param data_dir: Folder of the demonstration datasets (default :func:`sb3_forger.datasets.data_dir`).
+    :param overrides: Hyperparameters replacing those of the ForgER family (other methods ignore them).
+    :return: ``config`` (the settings used), ``curve`` (evaluation points), ``demo_return`` and ``wall_seconds``.
+    """
+    import torch as th
+
+    th.set_num_threads(1)
+    if method.needs_demos and demos is None:
+        raise ValueError(f"method {method.name!r} learns from demonstrations: give a dataset name")
+    demos_path = ensure_dataset(demos, data_dir) if demos is not None else None
+    demo_return = None
+    if demos_path is not None:
+        metadata = read_metadata(demos_path)
+        demo_return = {k: metadata[f"return_{k}"] for k in ("mean", "std")} | {"n_episodes": metadata["n_episodes"]}
+
+    curve = EvaluationCurve(env, eval_episodes, seed)
+    venv = DummyVecEnv([make_env_fn(env, seed)])
+    start = time.time()
+    try:
+        config, trained = _train(method, env, venv, demos_path, seed, budget, curve, eval_freq, overrides or {})
+    finally:
+        venv.close()
+        curve.close()
+    del trained
+    return {"config": config, "curve": curve.points, "demo_return": demo_return, "wall_seconds": time.time() - start}
+
+
+def _train(
+    method: Method,
+    env: str,
+    venv: DummyVecEnv,
+    demos_path: Optional[str],
+    seed: int,
+    budget: int,
+    curve: EvaluationCurve,
+    eval_freq: int,
+    overrides: Mapping[str, Any],
+) -> Tuple[Dict[str, Any], Any]:
+    callback = _EvalEvery(curve, eval_freq)
+    if method.family == "forger":
+        from sb3_forger import ForgERDQN
+
+        # the run's dataset replaces the one the yaml names
+        settings = forger_hyperparams(env, {**method.overrides, **overrides, "demonstrations": _DROP})
+        model = ForgERDQN(env=venv, demonstrations=demos_path, seed=seed, verbose=0, **settings)
+        model.learn(budget, callback=callback)
+        return settings, model
+    if method.family == "dqn":
+        from stable_baselines3 import DQN
+
+        settings = zoo_dqn_hyperparams(env)
+        dqn = DQN(env=venv, seed=seed, verbose=0, **settings)
+        dqn.learn(budget, callback=callback)
+        return settings, dqn
+
+    from imitation.util import logger as imitation_logger
+
+    quiet = imitation_logger.configure(format_strs=[])
+    assert demos_path is not None
+    trajectories = _trajectories(demos_path)
+    if method.family == "sqil":
+        from imitation.algorithms.sqil import SQIL
+
+        settings = zoo_dqn_hyperparams(env)
+        rl_kwargs = {k: v for k, v in settings.items() if k != "policy"} | {"seed": seed}
+        sqil = SQIL(
+            venv=venv, demonstrations=trajectories, policy=settings["policy"], rl_kwargs=rl_kwargs, custom_logger=quiet
+        )
+        sqil.train(total_timesteps=budget, callback=callback)
+        return settings, sqil
+    if method.family == "bc":
+        from imitation.algorithms.bc import BC
+        from imitation.data import rollout
+
+        base = forger_hyperparams(env)
+        settings = {"batch_size": 64, "n_batches": 5_000, "policy": base["policy"], "net_arch": [256, 256]}
+        bc = BC(
+            observation_space=venv.observation_space,
+            action_space=venv.action_space,
+            rng=np.random.default_rng(seed),
+            policy=_bc_policy(venv, base),
+            demonstrations=rollout.flatten_trajectories(trajectories),
+            batch_size=settings["batch_size"],
+            custom_logger=quiet,
+        )
+        bc.train(n_batches=settings["n_batches"], progress_bar=False, log_interval=10**9)
+        curve.evaluate(bc.policy, 0)
+        return settings, bc
+    if method.family == "gail":
+        from imitation.algorithms.adversarial.gail import GAIL
+        from imitation.rewards.reward_nets import BasicRewardNet
+        from imitation.util.networks import RunningNorm
+        from stable_baselines3 import PPO
+
+        settings = {
+            "n_envs": 4,
+            "n_steps": 256,
+            "batch_size": 64,
+            "n_epochs": 5,
+            "learning_rate": 3e-4,
+            "demo_batch_size": 512,
+        }
+        gail_venv = DummyVecEnv([make_env_fn(env, seed + i) for i in range(settings["n_envs"])])
+        policy = forger_hyperparams(env)["policy"]
+        learner = PPO(
+            policy,
+            gail_venv,
+            n_steps=settings["n_steps"],
+            batch_size=settings["batch_size"],
+            n_epochs=settings["n_epochs"],
+            learning_rate=settings["learning_rate"],
+            seed=seed,
+            verbose=0,
+        )
+        reward_net = BasicRewardNet(gail_venv.observation_space, gail_venv.action_space, normalize_input_layer=RunningNorm)
+        trainer = GAIL(
+            demonstrations=trajectories,
+            demo_batch_size=settings["demo_batch_size"],
+            venv=gail_venv,
+            gen_algo=learner,
+            reward_net=reward_net,
+            allow_variable_horizon=True,
+            custom_logger=quiet,
+        )
+        next_eval = [eval_freq]
+        curve.evaluate(learner, 0)
+
+        def after_round(_: int) -> None:
+            if learner.num_timesteps >= next_eval[0]:
+                curve.evaluate(learner, learner.num_timesteps)
+                next_eval[0] += eval_freq
+
+        trainer.train(budget, callback=after_round)
+        if curve.points[-1]["timesteps"] < learner.num_timesteps:
+            curve.evaluate(learner, learner.num_timesteps)
+        gail_venv.close()
+        return settings, trainer
+    raise ValueError(f"unknown method family {method.family!r}")

@@ -1,0 +1,296 @@
+"""
+Run a benchmark grid: one JSON file per finished run, over a local process pool or a Ray cluster.
+
+A run's file is written only when the run has finished, atomically (a temporary file renamed into place), by the
+process that drives the grid; an interrupted grid loses only the runs in flight, and running the same command again
+skips every run whose file exists with the same spec. A file whose stored spec differs (the grid was changed since)
+stops the grid before any work, with the list of stale files, unless ``rerun_stale`` is set.
+"""
+
+import dataclasses
+import datetime
+import json
+import os
+import sys
+import time
+import traceback
+import warnings
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+
+from sb3_forger.benchmark.grids import RunSpec
+from sb3_forger.benchmark.methods import METHODS, train_and_evaluate
+
+__all__ = ["RUN_FORMAT", "GridStatus", "execute_run", "grid_status", "run_grid", "run_path"]
+
+RUN_FORMAT = "sb3_forger.benchmark.run/1"
+
+
+def run_path(results_dir: str, spec: RunSpec) -> str:
+    """Where the file of a run goes: ``<results_dir>/runs/<run_id>.json``."""
+    return os.path.join(results_dir, "runs", spec.run_id + ".json")
+
+
+def _versions() -> Dict[str, str]:
+    import gymnasium
+    import numpy
+    import stable_baselines3
+    import torch
+
+    import sb3_forger
+
+    versions = {
+        "sb3_forger": sb3_forger.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "gymnasium": gymnasium.__version__,
+        "torch": torch.__version__,
+        "numpy": numpy.__version__,
+        "python": sys.version.split()[0],
+    }
+    try:
+        import imitation
+
+        versions["imitation"] = imitation.__version__
+    except ImportError:
+        pass
+    return versions
+
+
+def execute_run(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]:
+    """
+    Train and evaluate one run and return its record (what its JSON file holds). Runs in a worker process.
+
+    :param spec: The run.
+    :param data_dir: Folder of the demonstration datasets.
+    :return: The record.
+    """
+    warnings.filterwarnings("ignore")
+    cell = spec.cell
+    method = METHODS[cell.method]
+    result = train_and_evaluate(
+        method,
+        cell.env,
+        cell.demos,
+        spec.seed,
+        cell.budget,
+        cell.eval_freq,
+        cell.eval_episodes,
+        data_dir=data_dir,
+        overrides=dict(cell.overrides),
+    )
+    curve = result["curve"]
+    return {
+        "format": RUN_FORMAT,
+        "run_id": spec.run_id,
+        "spec": spec.to_dict(),
+        "grid": spec.grid,
+        "experiment": cell.experiment,
+        "env": cell.env,
+        "demos": cell.demos,
+        "method": cell.method,
+        "method_label": method.label,
+        "seed": spec.seed,
+        "budget": cell.budget,
+        "offline": method.offline,
+        "config": _jsonable(result["config"]),
+        "demo_return": result["demo_return"],
+        "curve": curve,
+        "final_return": curve[-1]["mean"],
+        "mean_curve_return": float(sum(point["mean"] for point in curve) / len(curve)),
+        "wall_seconds": result["wall_seconds"],
+        "versions": _versions(),
+        "finished_at": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+    }
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (str, int, float, bool)) or value is None:
+        return value
+    return repr(value)
+
+
+def _write_record(path: str, record: Dict[str, Any]) -> None:
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    partial = f"{path}.partial"
+    with open(partial, "w") as file:
+        json.dump(record, file, indent=1)
+        file.flush()
+        os.fsync(file.fileno())
+    os.replace(partial, path)
+
+
+@dataclasses.dataclass
+class GridStatus:
+    """
+    Which runs of a grid are done, to do, or stale (a file exists with another spec).
+
+    :param done: Runs with an up-to-date file.
+    :param todo: Runs without a file.
+    :param stale: Runs whose file holds another spec.
+    """
+
+    done: List[RunSpec]
+    todo: List[RunSpec]
+    stale: List[RunSpec]
+
+
+def grid_status(specs: Sequence[RunSpec], results_dir: str) -> GridStatus:
+    """
+    Sort runs into done / to do / stale by their files in ``results_dir``.
+
+    :param specs: The grid's runs.
+    :param results_dir: Results folder.
+    :return: The status. An unreadable file counts as not done (it is rewritten).
+    """
+    status = GridStatus([], [], [])
+    for spec in specs:
+        path = run_path(results_dir, spec)
+        try:
+            with open(path) as file:
+                stored = json.load(file)
+        except (OSError, ValueError):
+            status.todo.append(spec)
+            continue
+        if stored.get("format") == RUN_FORMAT and stored.get("spec") == json.loads(json.dumps(spec.to_dict())):
+            status.done.append(spec)
+        else:
+            status.stale.append(spec)
+    return status
+
+
+class _LocalPool:
+    """A process pool with one fresh process per run (no state leaks between runs)."""
+
+    def __init__(self, workers: int) -> None:
+        import multiprocessing
+
+        self.executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), max_tasks_per_child=1)
+
+    def submit(self, execute: Callable[..., Dict[str, Any]], spec: RunSpec, data_dir: Optional[str]) -> Future:
+        return self.executor.submit(execute, spec, data_dir)
+
+    def shutdown(self) -> None:
+        self.executor.shutdown(wait=False, cancel_futures=True)
+
+
+class _RayPool:
+    """Runs as Ray tasks of one CPU each; records come back to the driver, which writes the files."""
+
+    def __init__(self, address: str, num_cpus: Optional[int]) -> None:
+        try:
+            import ray
+        except ImportError as err:
+            raise ImportError("--ray-address needs Ray: pip install sb3-forger[ray]") from err
+        self.ray = ray
+        if address == "local":
+            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+        self.tasks: Dict[Any, Any] = {}
+
+    def submit(self, execute: Callable[..., Dict[str, Any]], spec: RunSpec, data_dir: Optional[str]) -> Future:
+        if execute not in self.tasks:
+            self.tasks[execute] = self.ray.remote(num_cpus=1, max_calls=1)(execute)
+        return self.tasks[execute].remote(spec, data_dir).future()
+
+    def shutdown(self) -> None:
+        self.ray.shutdown()
+
+
+def run_grid(
+    specs: Sequence[RunSpec],
+    results_dir: str,
+    workers: int = 2,
+    data_dir: Optional[str] = None,
+    ray_address: Optional[str] = None,
+    ray_num_cpus: Optional[int] = None,
+    rerun_stale: bool = False,
+    progress_bar: bool = True,
+    log: Callable[[str], None] = print,
+    execute: Callable[..., Dict[str, Any]] = execute_run,
+) -> Tuple[List[str], List[Tuple[str, str]]]:
+    """
+    Run every run of ``specs`` that has no up-to-date file in ``results_dir``.
+
+    :param specs: The runs (see :func:`sb3_forger.benchmark.grids.grid_runs`).
+    :param results_dir: Results folder (``runs/`` inside it holds one file per run).
+    :param workers: Parallel runs of the local process pool.
+    :param data_dir: Folder of the demonstration datasets (default :func:`sb3_forger.datasets.data_dir`).
+    :param ray_address: Run on Ray instead: ``"local"`` starts a local instance (``ray_num_cpus`` CPUs), ``"auto"``
+        or ``"host:port"`` joins a cluster.
+    :param ray_num_cpus: CPUs of a local Ray instance.
+    :param rerun_stale: Rerun runs whose file holds another spec instead of stopping.
+    :param progress_bar: Whether to show a progress bar.
+    :param log: Where progress lines go.
+    :param execute: What runs one run (a module-level function, so worker processes can import it).
+    :return: Paths of the files written, and ``(run_id, error)`` of the runs that failed.
+    :raises ValueError: If a file is stale and ``rerun_stale`` is not set, or ``workers < 1``.
+    """
+    if workers < 1:
+        raise ValueError(f"workers={workers}: give at least 1")
+    status = grid_status(specs, results_dir)
+    if status.stale and not rerun_stale:
+        listed = "\n  ".join(run_path(results_dir, spec) for spec in status.stale[:10])
+        raise ValueError(
+            f"{len(status.stale)} run files in {results_dir} hold another spec than this grid (it changed since they "
+            f"ran), e.g.\n  {listed}\nuse another --results folder, or pass --rerun-stale to replace them"
+        )
+    todo = status.todo + status.stale
+    log(
+        f"{len(specs)} runs: {len(status.done)} done, {len(todo)} to run"
+        + (f" ({len(status.stale)} stale)" if status.stale else "")
+    )
+    if not todo:
+        return [], []
+    # each run records its demonstrations on first use (atomically: when two runs record the same dataset at once,
+    # the first to finish wins), so the grid starts at once and works the same on every Ray node
+    if ray_address is None:
+        pool: Any = _LocalPool(workers)
+        in_flight_limit = workers
+    else:
+        pool = _RayPool(ray_address, ray_num_cpus)
+        in_flight_limit = max(workers, int(pool.ray.cluster_resources().get("CPU", workers)))
+
+    bar = None
+    if progress_bar:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(specs), initial=len(status.done), unit="run", desc="grid")
+    written: List[str] = []
+    failed: List[Tuple[str, str]] = []
+    queue = list(todo)
+    running: Dict[Future, Tuple[RunSpec, float]] = {}
+    try:
+        while queue or running:
+            while queue and len(running) < in_flight_limit:
+                spec = queue.pop(0)
+                running[pool.submit(execute, spec, data_dir)] = (spec, time.time())
+            finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
+            for future in finished:
+                spec, started = running.pop(future)
+                try:
+                    record = future.result()
+                except Exception as err:  # one failed run must not stop the grid
+                    message = "".join(traceback.format_exception_only(type(err), err)).strip()
+                    failed.append((spec.run_id, message))
+                    log(f"FAILED {spec.run_id}: {message}")
+                else:
+                    path = run_path(results_dir, spec)
+                    _write_record(path, record)
+                    written.append(path)
+                    done = len(status.done) + len(written)
+                    log(
+                        f"[{done}/{len(specs)}] {spec.run_id}: final return {record['final_return']:.1f} "
+                        f"({time.time() - started:.0f} s)"
+                    )
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+        pool.shutdown()
+    return written, failed

@@ -1,0 +1,152 @@
+import json
+import os
+
+import numpy as np
+import pytest
+from benchmark_fakes import fake_execute
+
+from sb3_forger.benchmark.grids import GRIDS, Cell, RunSpec, grid_runs
+from sb3_forger.benchmark.methods import METHODS, EvaluationCurve, forger_hyperparams, make_env_fn
+from sb3_forger.benchmark.runner import RUN_FORMAT, execute_run, grid_status, run_grid, run_path
+
+yaml = pytest.importorskip("yaml")
+ZOO_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "zoo_hyperparams")
+
+
+def quiet(_line: str) -> None:
+    pass
+
+
+def test_runs_are_ordered_seed_by_seed_and_filtered():
+    runs = grid_runs("paper", [0, 1], experiments=["classic"], methods=["forger", "dqn"])
+    cells_per_seed = len(runs) // 2
+    assert [run.seed for run in runs] == [0] * cells_per_seed + [1] * cells_per_seed
+    # per env: dqn once, forger once per demonstration tier (high and low)
+    assert cells_per_seed == 3 * (1 + 2)
+    assert runs[0].run_id == "classic/CartPole-v1/no-demos/dqn/seed0"
+    assert {run.cell.method for run in runs} == {"forger", "dqn"}
+
+
+def test_paper_grid_has_the_papers_comparisons():
+    cells = GRIDS["paper"]
+    tiers = {(cell.demos, cell.method) for cell in cells if cell.experiment == "tiers"}
+    for demos in ("lunarlander-high", "lunarlander-medium", "lunarlander-low"):
+        for method in ("forger", "forger-d500", "forger-d2500", "forget-at-once", "constant-0.5", "dqfd", "sqil", "bc"):
+            assert (demos, method) in tiers
+    assert (None, "dqn") in tiers
+    discretization = {(cell.env, cell.method) for cell in cells if cell.experiment == "discretization"}
+    assert ("sb3_forger/CarRacingDiscretized-v0", "gail") in discretization
+    # one budget and one evaluation protocol per environment, for every method
+    for env in {cell.env for cell in cells}:
+        assert len({(cell.budget, cell.eval_freq, cell.eval_episodes) for cell in cells if cell.env == env}) == 1
+    assert all(cell.eval_episodes >= 10 for cell in cells)
+
+
+def test_unknown_filters_are_rejected():
+    with pytest.raises(ValueError, match="no method \\['forgr'\\]"):
+        grid_runs("paper", [0], methods=["forgr"])
+    with pytest.raises(ValueError, match="Unknown grid 'papr'"):
+        grid_runs("papr", [0])
+
+
+def test_methods_read_the_zoo_entry_and_apply_their_overrides():
+    with open(os.path.join(ZOO_DIR, "forger_dqn.yml")) as file:
+        entry = yaml.safe_load(file)["LunarLander-v2"]
+    forger = forger_hyperparams("LunarLander-v2")
+    assert forger["demo_ratio"] == entry["demo_ratio"] and forger["learning_rate"] == entry["learning_rate"]
+    assert forger["policy_kwargs"] == {"net_arch": [256, 256]}  # the yaml's string, read as a dict
+    assert "n_timesteps" not in forger
+    dqfd = forger_hyperparams("LunarLander-v2", METHODS["dqfd"].overrides)
+    assert dqfd["buffer_mode"] == "dqfd" and "demo_ratio" not in dqfd
+    assert forger_hyperparams("LunarLander-v2", METHODS["forger-d2500"].overrides)["demo_ratio"] == "linear(2500)"
+    with pytest.raises(ValueError, match="no entry for 'Pong-v5'"):
+        forger_hyperparams("Pong-v5")
+
+
+def test_evaluation_replays_the_same_seeded_episodes():
+    class AlwaysLeft:
+        def predict(self, obs, state=None, episode_start=None, deterministic=False):
+            return np.zeros(len(obs), dtype=np.int64), None
+
+    curve = EvaluationCurve("CartPole-v1", n_episodes=3, seed=2)
+    curve.evaluate(AlwaysLeft(), 0)
+    curve.evaluate(AlwaysLeft(), 10)
+    # the same episodes, played by hand
+    expected = []
+    for i in range(3):
+        env = make_env_fn("CartPole-v1")()
+        env.reset(seed=curve.first_seed + i)
+        total, done = 0.0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(0)
+            total += reward
+            done = terminated or truncated
+        expected.append(total)
+    # returns are listed in the order the episodes ended
+    assert sorted(curve.points[0]["returns"]) == sorted(expected) == sorted(curve.points[1]["returns"])
+    assert curve.points[1]["timesteps"] == 10 and curve.points[1]["mean"] == pytest.approx(np.mean(expected))
+
+
+def spec(method: str, seed: int, budget: int = 600) -> RunSpec:
+    return RunSpec("test", Cell("smoke", "CartPole-v1", "cartpole-low", method, budget, 300), seed)
+
+
+def test_resume_skips_finished_runs_and_reruns_nothing_twice(tmp_path):
+    specs = [spec("forger", 0), spec("dqfd", 0), spec("forger", 1), spec("dqfd", 1)]
+    written, failed = run_grid(specs, str(tmp_path), workers=2, progress_bar=False, log=quiet, execute=fake_execute)
+    # dqfd seed 1 fails on purpose: reported, no file, the others written
+    assert [run_id for run_id, _ in failed] == [specs[3].run_id] and "on purpose" in failed[0][1]
+    assert sorted(written) == sorted(run_path(str(tmp_path), s) for s in specs[:3])
+    with open(run_path(str(tmp_path), specs[2])) as file:
+        assert json.load(file)["final_return"] == 100.0 + 6.0
+    status = grid_status(specs, str(tmp_path))
+    assert status.done == specs[:3] and status.todo == [specs[3]] and status.stale == []
+    # a second pass only retries the failed run
+    written, failed = run_grid(specs, str(tmp_path), workers=1, progress_bar=False, log=quiet, execute=fake_execute)
+    assert written == [] and len(failed) == 1
+    assert not [name for _, _, names in os.walk(tmp_path) for name in names if name.endswith(".partial")]
+
+
+def test_a_changed_grid_stops_before_running(tmp_path):
+    run_grid([spec("forger", 0)], str(tmp_path), workers=1, progress_bar=False, log=quiet, execute=fake_execute)
+    changed = spec("forger", 0, budget=900)  # same run id, another budget
+    with pytest.raises(ValueError, match="(?s)hold another spec.*--rerun-stale"):
+        run_grid([changed], str(tmp_path), workers=1, progress_bar=False, log=quiet, execute=fake_execute)
+    written, _ = run_grid([changed], str(tmp_path), rerun_stale=True, progress_bar=False, log=quiet, execute=fake_execute)
+    with open(written[0]) as file:
+        assert json.load(file)["final_return"] == 9.0
+
+
+def test_a_corrupted_run_file_is_run_again(tmp_path):
+    path = run_path(str(tmp_path), spec("forger", 0))
+    os.makedirs(os.path.dirname(path))
+    with open(path, "w") as file:
+        file.write('{"format": "sb3_forger.benchmark.run/1", "run')
+    assert grid_status([spec("forger", 0)], str(tmp_path)).todo == [spec("forger", 0)]
+
+
+def test_a_real_run_records_its_curve(tmp_path, monkeypatch):
+    monkeypatch.setenv("SB3_FORGER_DATA", str(tmp_path / "data"))
+    run = RunSpec("test", Cell("smoke", "CartPole-v1", "cartpole-low", "forger", 400, 200, 2, (("pretrain_steps", 50),)), 0)
+    record = execute_run(run)
+    assert record["format"] == RUN_FORMAT and record["spec"] == json.loads(json.dumps(run.to_dict()))
+    assert [point["timesteps"] for point in record["curve"]] == [0, 200, 400]
+    assert all(len(point["returns"]) == 2 for point in record["curve"])
+    assert record["final_return"] == record["curve"][-1]["mean"]
+    assert record["mean_curve_return"] == pytest.approx(np.mean([point["mean"] for point in record["curve"]]))
+    assert record["config"]["pretrain_steps"] == 50 and record["config"]["demo_ratio"] == "linear(30)"
+    assert record["demo_return"]["n_episodes"] == 20
+
+
+@pytest.mark.slow
+def test_ray_runs_a_tiny_grid(tmp_path, monkeypatch):
+    pytest.importorskip("ray")
+    # Ray's workers inherit the environment of the local instance: let them import the fakes module
+    tests_dir = os.path.dirname(os.path.abspath(__file__))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [tests_dir, os.environ.get("PYTHONPATH")])))
+    specs = [spec("forger", 0), spec("forger", 1)]
+    written, failed = run_grid(
+        specs, str(tmp_path), ray_address="local", ray_num_cpus=2, progress_bar=False, log=quiet, execute=fake_execute
+    )
+    assert failed == [] and len(written) == 2
+    assert grid_status(specs, str(tmp_path)).done == specs
