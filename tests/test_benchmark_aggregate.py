@@ -288,6 +288,7 @@ def _report_module() -> Any:
 
 
 def test_report_end_to_end(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
     results, out = tmp_path / "results" / "paper", tmp_path / "out"
     write_runs(results, _fake_grid())
     out.mkdir()
