@@ -35,6 +35,7 @@ from sb3_forger.benchmark.aggregate import (
     DEFAULT_SEED,
     EXPERIMENT_ORDER,
     METRICS,
+    MIN_SEEDS_TO_DECIDE,
     aggregate_curve,
     bootstrap_backend,
     cell_table,
@@ -181,8 +182,9 @@ def _intro(results: str, runs: Sequence[Mapping[str, Any]], protocol: Mapping[st
         f'({reps:,} resamples, {backend} implementation). A claim "A beats B" *held* if A\'s whole interval lies above '
         "B's, is *reversed* if it lies wholly below, and is *not resolved* if the intervals overlap; against the "
         "demonstrations' mean return, A's interval is compared with that number. Non-overlapping 95% intervals are a "
-        'stricter test than a 5% significance test, so "not resolved" is not evidence of no difference. With one '
-        "seed the interval is the point itself. DQN learns without demonstrations and appears in every tier of its env.",
+        'stricter test than a 5% significance test, so "not resolved" is not evidence of no difference. A claim is '
+        f"decided only when both sides have at least {MIN_SEEDS_TO_DECIDE} seeds; with fewer it is *not decided* and "
+        "its sentence gives the point estimates. DQN learns without demonstrations and appears in every tier of its env.",
         "",
     ]
     return "\n".join(lines)
@@ -278,7 +280,13 @@ def build_report(
     counts = Counter(c.status for c in claim_results)
     verdicts = ", ".join(
         f"{counts[s]} {name}"
-        for s, name in [("held", "held"), ("reversed", "reversed"), ("overlap", "not resolved"), ("not_run", "not run yet")]
+        for s, name in [
+            ("held", "held"),
+            ("reversed", "reversed"),
+            ("overlap", "not resolved"),
+            ("too_few_seeds", "not decided (too few seeds)"),
+            ("not_run", "not run yet"),
+        ]
     )
     report = "\n".join(
         [

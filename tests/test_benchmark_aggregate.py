@@ -224,17 +224,25 @@ def test_claim_against_demonstrator_and_dqn_curve() -> None:
     below = [make_run("forger", s, v, demo_mean=250.0) for s, v in enumerate([180.0, 190.0, 200.0])]
     assert _claim(below, DEMONSTRATOR).status == "reversed"
     # DQN has no demos: it is found in every tier; the comparison uses the mean over the curve
-    dqn = [make_run("dqn", s, 200.0, curve_means=[0.0, 0.0, 0.0, 200.0]) for s in range(2)]
-    fast = [make_run("forger", s, 200.0, curve_means=[150.0, 180.0, 190.0, 200.0]) for s in range(2)]
+    dqn = [make_run("dqn", s, 200.0, curve_means=[0.0, 0.0, 0.0, 200.0]) for s in range(3)]
+    fast = [make_run("forger", s, 200.0, curve_means=[150.0, 180.0, 190.0, 200.0]) for s in range(3)]
     curve = _claim(fast + dqn, "dqn", "mean_curve_return")
     assert curve.status == "held" and "(mean return over the learning curve; test)" in curve.sentence
     assert _claim(fast + dqn, "dqn", "final_return").status == "overlap"  # same final return: identical points
 
 
-def test_single_seed_claim_says_so() -> None:
+def test_claims_with_too_few_seeds_are_not_decided() -> None:
     result = _claim([make_run("forger", 0, 200.0), make_run("dqfd", 0, 100.0)], "dqfd")
-    assert result.status == "held"
-    assert "(IQM 200.0, 1 seed)" in result.sentence and "a single seed" in result.sentence
+    assert result.status == "too_few_seeds"
+    assert result.sentence.endswith(
+        "ForgER (IQM 200.0, 1 seed) beats DQfD (100.0, 1 seed): not decided (fewer than 3 seeds); "
+        "the point estimate of ForgER is higher."
+    )
+    # two seeds on one side are still too few, even with intervals far apart
+    two = [make_run("forger", s, v) for s, v in enumerate([300.0, 310.0])] + [
+        make_run("dqfd", s, v) for s, v in enumerate([100.0, 110.0, 120.0])
+    ]
+    assert _claim(two, "dqfd").status == "too_few_seeds"
 
 
 def test_paper_claims_cover_the_grid() -> None:

@@ -16,7 +16,8 @@ Claims (:data:`CLAIM_RULES`) are decided by a deliberately conservative rule: "A
 interval lies above B's, is *reversed* if A's whole interval lies below B's, and is otherwise *not resolved*
 (the intervals overlap). Against a constant (the demonstrator's mean return) A's interval is compared with the
 constant. Non-overlap of two 95% intervals is stricter than a 5% test, so "not resolved" does not mean "no
-difference"; with a single seed the interval is the point itself and the sentence says so.
+difference". A claim is only decided when both sides have at least :data:`MIN_SEEDS_TO_DECIDE` seeds; with
+fewer, it is *too few seeds* and the sentence gives the point estimates only.
 """
 
 import dataclasses
@@ -713,7 +714,7 @@ class ClaimResult:
     The verdict on one claim.
 
     :param claim: The claim.
-    :param status: ``"held"``, ``"reversed"``, ``"overlap"`` (not resolved) or ``"not_run"``.
+    :param status: ``"held"``, ``"reversed"``, ``"overlap"`` (not resolved), ``"too_few_seeds"`` or ``"not_run"``.
     :param sentence: One sentence with the numbers and seed counts.
     :param a: ``a``'s :func:`cell_table` row, if it has runs.
     :param b: ``b``'s row, if it has runs (``None`` for the demonstrator).
@@ -812,6 +813,10 @@ def _describe(row: Mapping[str, Any], first: bool) -> str:
     return f"{'IQM ' if first else ''}{_fmt(row['iqm'])} [{_fmt(row['ci_low'])}, {_fmt(row['ci_high'])}], {seeds}"
 
 
+MIN_SEEDS_TO_DECIDE = 3
+"""Fewest seeds per side for a claim to be decided: with one or two seeds a bootstrap interval says little."""
+
+
 def _verdict(a_low: float, a_high: float, b_low: float, b_high: float) -> str:
     if a_low > b_high:
         return "held"
@@ -824,6 +829,7 @@ _STATUS_TEXT = {
     "held": "held",
     "reversed": "reversed",
     "overlap": "not resolved (intervals overlap)",
+    "too_few_seeds": f"not decided (fewer than {MIN_SEEDS_TO_DECIDE} seeds)",
     "not_run": "not run yet",
 }
 
@@ -856,13 +862,18 @@ def evaluate_claim(claim: Claim, tables: Mapping[str, Sequence[Mapping[str, Any]
     if row_b is not None:
         status = _verdict(row_a["ci_low"], row_a["ci_high"], row_b["ci_low"], row_b["ci_high"])
         other = f"{short_name(rule.b)} ({_describe(row_b, False)})"
-        single = row_a["n_seeds"] < 2 or row_b["n_seeds"] < 2
+        fewest_seeds = min(row_a["n_seeds"], row_b["n_seeds"])
+        higher = row_a["iqm"] > row_b["iqm"]
     else:
         assert constant is not None
         status = _verdict(row_a["ci_low"], row_a["ci_high"], constant, constant)
         other = f"{short_name(rule.b)} (mean demonstration return {_fmt(constant)})"
-        single = row_a["n_seeds"] < 2
-    caveat = " (a single seed: its interval is the point, no uncertainty estimate)" if single else ""
+        fewest_seeds = row_a["n_seeds"]
+        higher = row_a["iqm"] > constant
+    caveat = ""
+    if fewest_seeds < MIN_SEEDS_TO_DECIDE:
+        status = "too_few_seeds"
+        caveat = f"; the point estimate of {short_name(rule.a)} is {'higher' if higher else 'not higher'}"
     sentence = f"{prefix} ({_describe(row_a, True)}) beats {other}: {_STATUS_TEXT[status]}{caveat}."
     return ClaimResult(claim, status, sentence, row_a, row_b, constant)
 

@@ -33,4 +33,8 @@ def register_envs() -> None:
     """Register :data:`DISCRETIZED_ENVS` with gymnasium (idempotent)."""
     for env_id, (preset, discretizer) in DISCRETIZED_ENVS.items():
         if env_id not in gym.registry:
-            gym.register(env_id, entry_point="sb3_forger.envs.discretized:make_discretized", kwargs={"preset": preset, "discretizer": discretizer})
+            gym.register(
+                env_id,
+                entry_point="sb3_forger.envs.discretized:make_discretized",
+                kwargs={"preset": preset, "discretizer": discretizer},
+            )
