@@ -4,7 +4,7 @@ VENV ?= .venv
 VENV_LATEST ?= .venv-latest
 PYTEST_WORKERS ?= 2
 
-.PHONY: install quickstart test test-latest lint format bench-speed clean
+.PHONY: install quickstart test test-latest lint format bench-speed bench-smoke bench report clean
 
 # What the quickstart needs (the package, Box2D, matplotlib), then everything else for the tests and tools.
 $(VENV)/.installed-core: setup.cfg setup.py constraints.txt
@@ -15,7 +15,7 @@ $(VENV)/.installed-core: setup.cfg setup.py constraints.txt
 	touch $@
 
 $(VENV)/.installed: $(VENV)/.installed-core
-	$(VENV)/bin/pip install -q -c constraints.txt -e ".[demos,box2d,zoo,plots,bench,ray,tests,dev]"
+	$(VENV)/bin/pip install -q -c constraints.txt -e ".[demos,box2d,zoo,plots,bench,ray,crafter,tests,dev]"
 	touch $@
 
 # The core (everything but what needs imitation) on the newest stable-baselines3 and gymnasium 1.x, without imitation.
@@ -50,6 +50,18 @@ format: $(VENV)/.installed
 
 bench-speed: $(VENV)/.installed
 	$(VENV)/bin/python benchmarks/speed.py
+
+# the benchmark grid resumes where it stopped: run it again to continue; SEEDS=N runs seeds 0..N-1
+SEEDS ?= 5
+WORKERS ?= 2
+bench-smoke: $(VENV)/.installed
+	$(VENV)/bin/python benchmarks/run.py --smoke --workers $(WORKERS) --results benchmarks/results/smoke
+
+bench: $(VENV)/.installed
+	$(VENV)/bin/python benchmarks/run.py --grid paper --n-seeds $(SEEDS) --workers $(WORKERS)
+
+report: $(VENV)/.installed
+	$(VENV)/bin/python benchmarks/report.py --results benchmarks/results/paper --out benchmarks
 
 clean:
 	rm -rf $(VENV) $(VENV_LATEST) build *.egg-info .pytest_cache quickstart_out

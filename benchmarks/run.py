@@ -1,7 +1,7 @@
 """
 Run a benchmark grid (see ``sb3_forger/benchmark/grids.py``), resuming where it stopped.
 
-    python benchmarks/run.py --grid paper --seeds 5 --workers 2          # the paper's comparisons
+    python benchmarks/run.py --grid paper --n-seeds 5 --workers 2        # the paper's comparisons, seeds 0..4
     python benchmarks/run.py --smoke                                      # a few tiny runs, minutes
     python benchmarks/run.py --grid paper --experiments tiers --methods forger dqfd --seeds 0 1
     python benchmarks/run.py --grid paper --ray-address auto              # on a running Ray cluster
@@ -16,7 +16,7 @@ Demonstrations are recorded on first use into ``--data-dir`` (default ``$SB3_FOR
 import argparse
 import os
 import sys
-from typing import List, Optional, Sequence
+from typing import Optional, Sequence
 
 from sb3_forger.benchmark.grids import GRIDS, grid_runs
 from sb3_forger.benchmark.runner import grid_status, run_grid
@@ -24,17 +24,12 @@ from sb3_forger.benchmark.runner import grid_status, run_grid
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 
 
-def _seeds(values: List[str]) -> List[int]:
-    # "--seeds 5" means seeds 0..4; "--seeds 0 3" means exactly those
-    numbers = [int(v) for v in values]
-    return list(range(numbers[0])) if len(numbers) == 1 else numbers
-
-
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--grid", choices=sorted(GRIDS), default="paper")
-    parser.add_argument("--smoke", action="store_true", help="the smoke grid (same as --grid smoke --seeds 2)")
-    parser.add_argument("--seeds", nargs="+", default=["5"], help="a count N (seeds 0..N-1) or a list of seeds")
+    parser.add_argument("--smoke", action="store_true", help="the smoke grid, seeds 0 and 1 unless --seeds is given")
+    parser.add_argument("--n-seeds", type=int, help="run seeds 0..N-1 (default 5, smoke grid 2)")
+    parser.add_argument("--seeds", type=int, nargs="+", help="run exactly these seeds instead")
     parser.add_argument("--experiments", nargs="+", help="only these experiments")
     parser.add_argument("--methods", nargs="+", help="only these methods")
     parser.add_argument("--envs", nargs="+", help="only these environments")
@@ -49,7 +44,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parser.parse_args(argv)
 
     grid = "smoke" if args.smoke else args.grid
-    seeds = [0, 1] if args.smoke and args.seeds == ["5"] else _seeds(args.seeds)
+    if args.seeds is not None:
+        seeds = args.seeds
+    else:
+        n_seeds = args.n_seeds if args.n_seeds is not None else (2 if args.smoke else 5)
+        if n_seeds < 1:
+            parser.error(f"--n-seeds {n_seeds}: give at least 1")
+        seeds = list(range(n_seeds))
     specs = grid_runs(grid, seeds, experiments=args.experiments, methods=args.methods, envs=args.envs)
     results = args.results or os.path.join(BENCHMARKS_DIR, "results", grid)
     data_dir = args.data_dir or os.environ.get("SB3_FORGER_DATA") or os.path.join(BENCHMARKS_DIR, "demos")

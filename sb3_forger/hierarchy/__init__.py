@@ -1,0 +1,41 @@
+"""Hierarchical ForgER: subgoal chains extracted from demonstrations, and the demonstrations of each subgoal."""
+
+from sb3_forger.hierarchy.subgoals import (
+    CHAIN_FORMAT,
+    CRAFTER_ACTIONS,
+    CRAFTER_CRAFT_ACTIONS,
+    CRAFTER_ITEMS,
+    CRAFTER_VITALS,
+    GainEvent,
+    Subgoal,
+    SubgoalChain,
+    SubgoalGraph,
+    SubgoalRun,
+    build_subgoal_graph,
+    collected_counts,
+    extract_chain,
+    gain_events,
+    inventories,
+    slice_demonstrations,
+    trajectory_subgoals,
+)
+
+__all__ = [
+    "CHAIN_FORMAT",
+    "CRAFTER_ACTIONS",
+    "CRAFTER_CRAFT_ACTIONS",
+    "CRAFTER_ITEMS",
+    "CRAFTER_VITALS",
+    "GainEvent",
+    "Subgoal",
+    "SubgoalChain",
+    "SubgoalGraph",
+    "SubgoalRun",
+    "build_subgoal_graph",
+    "collected_counts",
+    "extract_chain",
+    "gain_events",
+    "inventories",
+    "slice_demonstrations",
+    "trajectory_subgoals",
+]
