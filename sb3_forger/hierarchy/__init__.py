@@ -1,5 +1,7 @@
-"""Hierarchical ForgER: subgoal chains extracted from demonstrations, and the demonstrations of each subgoal."""
+"""Hierarchical ForgER: subgoal chains extracted from demonstrations, each subgoal's demonstrations, and
+:class:`HierarchicalForgER`, one Stable-Baselines3 model per subgoal routed by inventory."""
 
+from sb3_forger.hierarchy.hierarchical_forger import HierarchicalForgER
 from sb3_forger.hierarchy.subgoals import (
     CHAIN_FORMAT,
     CRAFTER_ACTIONS,
@@ -27,6 +29,7 @@ __all__ = [
     "CRAFTER_ITEMS",
     "CRAFTER_VITALS",
     "GainEvent",
+    "HierarchicalForgER",
     "Subgoal",
     "SubgoalChain",
     "SubgoalGraph",

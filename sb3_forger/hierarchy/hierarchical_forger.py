@@ -1,0 +1,1193 @@
+"""
+Hierarchical ForgER (Skrynnik et al. 2020, section 4.3): one Stable-Baselines3 model per subgoal of a chain.
+
+:class:`HierarchicalForgER` owns one environment and one off-policy model per subgoal (by default a
+:class:`~sb3_forger.ForgERDQN`). At every step the *active* subgoal is the first one of the chain whose target is not
+yet met by the items **collected** so far in the episode (so consuming wood to craft a pickaxe does not send the agent
+back to the wood subgoal). The active model picks the action; the transition goes to that model only, with a
+pseudo-reward of +1 per unit of its item gained, and its sub-episode ends (terminated) at the step that meets its
+target. The environment's own episode end closes the active sub-episode with the environment's flag (death:
+terminated, time limit: truncated).
+
+How each model's Stable-Baselines3 internals are driven (the models never run their own ``learn()``):
+
+- every model is built on a :class:`SubgoalVecEnv`, a one-env ``VecEnv`` with the spaces of the real (wrapped) env
+  whose ``reset()`` returns the hierarchy's current observation and whose ``step()`` refuses to run. So SB3's own
+  ``_setup_learn`` (buffers, counters, ForgER's imitating phase) runs unchanged on each model at every ``learn()``;
+- :meth:`HierarchicalForgER.learn` replays SB3's ``collect_rollouts`` step by step for the active model:
+  ``_sample_action`` (its ``learning_starts`` warm-up and its epsilon), the real ``env.step``, ``num_timesteps += 1``,
+  ``_update_info_buffer`` and ``_store_transition`` with the pseudo-reward and the sub-episode flags, ``_on_step``
+  (target-network updates every ``target_update_interval`` of its own steps, exploration), ``_episode_num += 1`` at a
+  sub-episode end, and ``train()`` once its own ``train_freq`` is complete (``gradient_steps`` as in SB3);
+- learning-rate, exploration-fraction and PER-beta schedules follow the progress of the *hierarchy's* ``learn()``
+  budget, since a subgoal model does not know how many of the steps it will get.
+"""
+
+import copy
+import importlib
+import json
+import os
+import pathlib
+import shutil
+import tempfile
+import time
+import uuid
+from collections import deque
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Type, TypeVar, Union, cast
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
+from stable_baselines3.common.logger import INFO, Logger
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TrainFreq
+from stable_baselines3.common.utils import configure_logger, safe_mean, set_random_seed, should_collect_more_steps
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
+
+from sb3_forger.buffers.forger_buffer import ForgERReplayBuffer
+from sb3_forger.demonstrations import (
+    Episode,
+    load_demonstrations,
+    match_image_layout,
+    save_demonstrations_npz,
+    validate_demonstrations,
+)
+from sb3_forger.forger.forger_dqn import ForgERDQN
+from sb3_forger.hierarchy.subgoals import CRAFTER_ITEMS, CRAFTER_VITALS, SubgoalChain, extract_chain, slice_demonstrations
+
+__all__ = ["HIERARCHY_FORMAT", "HierarchicalForgER", "SubgoalVecEnv"]
+
+SelfHierarchicalForgER = TypeVar("SelfHierarchicalForgER", bound="HierarchicalForgER")
+PathType = Union[str, "os.PathLike[str]"]
+ObsDict = Dict[str, np.ndarray]
+
+HIERARCHY_FORMAT = "sb3_forger.hierarchical_forger/1"
+"""Value of the ``format`` entry of the ``hierarchy.json`` written by :meth:`HierarchicalForgER.save`."""
+
+_META_FILE = "hierarchy.json"
+_CHAIN_FILE = "chain.json"
+_DEMOS_FILE = "demonstrations.npz"
+# constructor arguments the hierarchy sets itself for every subgoal model
+_RESERVED_KWARGS = ("env", "demonstrations", "_init_setup_model", "tensorboard_log")
+# subgoal_kwargs entries that are not constructor arguments
+_SUBGOAL_ONLY_KWARGS = ("model", "model_class")
+
+
+class SubgoalVecEnv(VecEnv):
+    """
+    The environment a subgoal model is built on: one env with the spaces of the hierarchy's (wrapped) environment.
+
+    The model never steps it: :meth:`HierarchicalForgER.learn` steps the real environment and hands each transition to
+    the active model. ``reset()`` returns the hierarchy's current observation without touching the real environment,
+    so Stable-Baselines3's ``_setup_learn`` runs unchanged on the model; attribute queries go to the real environment.
+
+    :param owner: The hierarchy.
+    :param index: The subgoal's index in the chain.
+    :param observation_space: Observation space (of the wrapped real environment: images channel-first).
+    :param action_space: Action space.
+    """
+
+    def __init__(self, owner: "HierarchicalForgER", index: int, observation_space: spaces.Space, action_space: spaces.Space):
+        self._owner = owner
+        self.index = index
+        super().__init__(1, observation_space, action_space)
+
+    def _real_env(self) -> Optional[VecEnv]:
+        return getattr(self._owner, "env", None)
+
+    def reset(self) -> ObsDict:
+        obs = getattr(self._owner, "_last_obs", None)
+        if obs is None:
+            raise RuntimeError(
+                f"subgoal {self.index}'s environment has no current observation: subgoal models are stepped by "
+                "HierarchicalForgER.learn(), not by their own learn()"
+            )
+        return copy.deepcopy(obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        raise RuntimeError(
+            f"subgoal {self.index}'s model cannot step its environment itself: train the hierarchy with "
+            "HierarchicalForgER.learn(), evaluate it with HierarchicalForgER.predict() on the real environment"
+        )
+
+    def step_wait(self) -> Any:
+        raise RuntimeError("SubgoalVecEnv cannot be stepped: use HierarchicalForgER.learn()")
+
+    def close(self) -> None:
+        pass  # the hierarchy owns (and closes) the real environment
+
+    def seed(self, seed: Optional[int] = None) -> List[Optional[int]]:
+        return [None]  # the hierarchy seeds the real environment once, not once per subgoal model
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> List[Any]:
+        real = self._real_env()
+        if real is None:
+            if attr_name == "render_mode":
+                return [None]
+            raise AttributeError(f"subgoal {self.index}'s environment has no real environment (load with env=...)")
+        return real.get_attr(attr_name, indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        real = self._real_env()
+        if real is not None:
+            real.set_attr(attr_name, value, indices)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> List[Any]:
+        real = self._real_env()
+        if real is None:
+            raise AttributeError(f"subgoal {self.index}'s environment has no real environment (load with env=...)")
+        return real.env_method(method_name, *method_args, indices=indices, **method_kwargs)
+
+    def env_is_wrapped(self, wrapper_class: Type[gym.Wrapper], indices: Any = None) -> List[bool]:
+        real = self._real_env()
+        return real.env_is_wrapped(wrapper_class, indices) if real is not None else [False]
+
+
+class _SubgoalLogger(Logger):
+    """
+    The logger a subgoal model writes to: every key goes to the hierarchy's logger as ``subgoal_<i>/<key>``.
+
+    :param parent: The hierarchy's logger.
+    :param prefix: The key prefix, e.g. ``"subgoal_0/"``.
+    """
+
+    def __init__(self, parent: Logger, prefix: str) -> None:
+        super().__init__(folder=parent.get_dir(), output_formats=[])
+        self.parent = parent
+        self.prefix = prefix
+        self.level = parent.level
+
+    def record(self, key: str, value: Any, exclude: Optional[Union[str, Tuple[str, ...]]] = None) -> None:
+        self.parent.record(self.prefix + key, value, exclude)
+
+    def record_mean(self, key: str, value: Optional[float], exclude: Optional[Union[str, Tuple[str, ...]]] = None) -> None:
+        self.parent.record_mean(self.prefix + key, value, exclude)
+
+    def dump(self, step: int = 0) -> None:
+        # only ForgER's imitating phase dumps from inside a model (forging never calls the model's _dump_logs)
+        self.parent.dump(step)
+
+    def log(self, *args: Any, level: int = INFO) -> None:
+        self.parent.log(*args, level=level)
+
+    def close(self) -> None:
+        pass  # the hierarchy's logger is closed by its owner
+
+
+def _class_path(cls: type) -> str:
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def _import_class(path: str) -> type:
+    module_name, _, qualname = path.partition(":")
+    obj: Any = importlib.import_module(module_name)
+    for part in qualname.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _unbatch(obs: ObsDict) -> ObsDict:
+    return {key: value[0] for key, value in obs.items()}
+
+
+def _check_off_policy_class(model_class: Any, where: str) -> None:
+    if not (isinstance(model_class, type) and issubclass(model_class, OffPolicyAlgorithm)):
+        raise ValueError(
+            f"{where}={model_class!r} is not a Stable-Baselines3 off-policy algorithm class: use ForgERDQN (the default), "
+            "DQN or another OffPolicyAlgorithm subclass"
+        )
+
+
+class HierarchicalForgER:
+    """
+    Hierarchical ForgER: one Stable-Baselines3 model per subgoal of a :class:`~sb3_forger.hierarchy.SubgoalChain`,
+    routed by the items collected in the episode (Skrynnik et al. 2020, section 4.3 and Algorithms 1-3).
+
+    - **Routing**: the active subgoal is ``chain.active_index(collected counts)``, where the collected counts are the
+      episode's first inventory plus every gain since (consumption not subtracted). After the whole chain is met, the
+      last subgoal's model keeps acting until the episode ends; those steps are stored in no buffer.
+    - **Pseudo-rewards and sub-episodes**: a subgoal's model is trained on its own steps only, with a reward of +1 per
+      unit of its item gained in the step (the environment's reward is not used). Its sub-episode ends as
+      *terminated* at the step that meets its target; when the environment's episode ends first, as the environment
+      says (terminated on death, truncated on a time limit, so the n-step targets bootstrap). Each sub-episode counts
+      as one episode of that model: for ForgER's forgetting schedule ``demo_ratio``, the per-episode exploration
+      decay and ``train_freq=(n, "episode")``.
+    - **Demonstrations**: cut into one set per subgoal by :func:`~sb3_forger.hierarchy.slice_demonstrations` (the same
+      pseudo-rewards, segments terminated where the target is met). A :class:`~sb3_forger.ForgERDQN` subgoal model
+      runs its ``pretrain_steps`` (imitating phase) on its set at the first :meth:`learn` and forges with it.
+    - **Task-specific augmentation** (``augmentation=True``): during the imitating phase a subgoal also samples the
+      other subgoals' segments with reward 0 and margin loss off (margin weight 0), ending as cuts (not terminal).
+      After its imitating phase only its own segments stay in its demonstration buffer, with their priorities.
+
+    Only one environment is supported (``n_envs = 1``): the subgoal models take turns on one stream of experience.
+
+    :param env: The environment: a gymnasium env, its id, or a ``VecEnv`` with one env. Observations must be a
+        ``Dict`` holding the inventory count vector under ``inventory_obs_key`` (Crafter's ``pov`` + ``inventory``).
+    :param chain: The subgoals: a :class:`~sb3_forger.hierarchy.SubgoalChain`, the path of a chain saved with
+        :meth:`SubgoalChain.save`, or ``"extract"`` to extract it from the demonstrations with
+        :func:`~sb3_forger.hierarchy.extract_chain`.
+    :param demonstrations: Demonstrations of the whole task (episodes, a ``.npz`` file or an imitation dataset
+        folder), with the inventory in the observations; or None.
+    :param model_class: The default model class of the subgoals (an SB3 off-policy algorithm).
+    :param model_kwargs: Keyword arguments of every subgoal model's constructor (e.g. ``pretrain_steps``,
+        ``demo_ratio``, ``buffer_size``, ``policy_kwargs``). ``env``, ``demonstrations`` and ``tensorboard_log`` are set
+        by the hierarchy.
+    :param subgoal_kwargs: Per-subgoal overrides: ``{subgoal index or item name: kwargs}`` (an index wins over an item
+        name, an item name applies to every subgoal of that item). Besides constructor arguments an entry may hold
+        ``"model_class"`` and ``"model"``: a model instance or the path of a saved model, used as it is (see
+        :meth:`set_subgoal_model`).
+    :param augmentation: Add the other subgoals' demonstrations, with reward 0 and margin loss off, to each subgoal's
+        imitating phase.
+    :param inventory_keys: The item of each entry of the inventory vector (default: Crafter's items).
+    :param inventory_obs_key: The key of the inventory vector in the observations.
+    :param ignore: Items that are not subgoals (default: Crafter's vitals): for ``chain="extract"`` and the checks.
+    :param extract_kwargs: Extra arguments of :func:`~sb3_forger.hierarchy.extract_chain` for ``chain="extract"``
+        (``craft_actions``, ``min_trajectories``, ``count_reduce``).
+    :param policy: Policy of the subgoal models (overridable per subgoal with a ``"policy"`` entry).
+    :param stats_window_size: Number of episodes the rollout statistics are averaged over.
+    :param seed: Seed of the environment and the random generators; subgoal ``i``'s model gets ``seed + i``.
+    :param verbose: Verbosity level (0: nothing, 1: training logs on stdout).
+    :param tensorboard_log: Folder for tensorboard logs (one run for the whole hierarchy), or None.
+    :param device: Device of the subgoal models (unless their kwargs say otherwise).
+    """
+
+    def __init__(
+        self,
+        env: Union[GymEnv, str],
+        chain: Union[SubgoalChain, PathType],
+        demonstrations: Union[PathType, Sequence[Any], None] = None,
+        model_class: Type[OffPolicyAlgorithm] = ForgERDQN,
+        model_kwargs: Optional[Dict[str, Any]] = None,
+        subgoal_kwargs: Optional[Mapping[Union[int, str], Dict[str, Any]]] = None,
+        augmentation: bool = True,
+        inventory_keys: Sequence[str] = CRAFTER_ITEMS,
+        inventory_obs_key: str = "inventory",
+        ignore: Iterable[str] = CRAFTER_VITALS,
+        extract_kwargs: Optional[Dict[str, Any]] = None,
+        policy: Union[str, type] = "MultiInputPolicy",
+        stats_window_size: int = 100,
+        seed: Optional[int] = None,
+        verbose: int = 0,
+        tensorboard_log: Optional[str] = None,
+        device: Union[th.device, str] = "auto",
+    ) -> None:
+        self._init_settings(
+            inventory_keys, inventory_obs_key, ignore, augmentation, policy, stats_window_size, seed, verbose, tensorboard_log
+        )
+        self.model_class = model_class
+        # ---- every check runs before any model is built
+        _check_off_policy_class(model_class, "model_class")
+        if not isinstance(augmentation, (bool, np.bool_)):
+            raise ValueError(f"augmentation={augmentation!r} must be True or False")
+        venv = self._wrap_and_check_env(env)
+        episodes = None
+        if demonstrations is not None:
+            episodes = self._prepare_demonstrations(demonstrations, venv.observation_space, venv.action_space)
+        self.chain = self._resolve_chain(chain, episodes, extract_kwargs)
+        self.demonstrations = self._demonstration_source(demonstrations, episodes)
+        self.subgoal_demonstrations: List[List[Episode]] = (
+            slice_demonstrations(episodes, self.chain, keys=self.inventory_keys, obs_key=self.inventory_obs_key)
+            if episodes is not None
+            else [[] for _ in self.chain]
+        )
+        specs = self._subgoal_specs(model_kwargs, subgoal_kwargs, device)
+        # ---- build
+        self._set_real_env(venv)
+        self.models: List[OffPolicyAlgorithm] = []
+        self._given: List[bool] = []
+        self._demo_has_extra: List[bool] = [False] * len(self.chain)
+        for i, (cls, kwargs, given) in enumerate(specs):
+            sub_env = SubgoalVecEnv(self, i, venv.observation_space, venv.action_space)
+            self._subgoal_envs.append(sub_env)
+            if given is not None:
+                self.models.append(self._adopt_model(i, given, cls))
+                self._given.append(True)
+            else:
+                policy_arg = kwargs.pop("policy", self.policy)
+                self.models.append(cls(policy_arg, sub_env, **kwargs))
+                self._given.append(False)
+                self._fill_demo_store(i)
+        if seed is not None:
+            # each model seeded the global generators with its own seed; leave them at the hierarchy's seed
+            set_random_seed(seed)
+            venv.seed(seed)
+
+    # ------------------------------------------------------------------------------------------------------------
+    # Set-up and checks
+    # ------------------------------------------------------------------------------------------------------------
+    def _init_settings(
+        self,
+        inventory_keys: Sequence[str],
+        inventory_obs_key: str,
+        ignore: Iterable[str],
+        augmentation: bool,
+        policy: Union[str, type],
+        stats_window_size: int,
+        seed: Optional[int],
+        verbose: int,
+        tensorboard_log: Optional[str],
+    ) -> None:
+        self.inventory_keys: List[str] = [str(key) for key in inventory_keys]
+        if not self.inventory_keys or len(set(self.inventory_keys)) != len(self.inventory_keys):
+            raise ValueError(f"inventory_keys={list(inventory_keys)!r} must name each inventory entry once")
+        self.inventory_obs_key = str(inventory_obs_key)
+        self.ignore: List[str] = sorted({str(item) for item in ignore})
+        self.augmentation = bool(augmentation)
+        self.policy = policy
+        self.seed = seed
+        self.verbose = verbose
+        self.tensorboard_log = tensorboard_log
+        self._stats_window_size = int(stats_window_size)
+        self.env: Optional[VecEnv] = None
+        self._subgoal_envs: List[SubgoalVecEnv] = []
+        self.num_timesteps = 0
+        self._episode_num = 0
+        self._total_timesteps = 0
+        self._num_timesteps_at_start = 0
+        self._current_progress_remaining = 1.0
+        self.start_time = time.time_ns()
+        self.ep_info_buffer: deque = deque(maxlen=self._stats_window_size)
+        self.ep_success_buffer: deque = deque(maxlen=self._stats_window_size)
+        self.subgoals_reached_buffer: deque = deque(maxlen=self._stats_window_size)
+        """Per finished episode (last ``stats_window_size``): how many subgoals of the chain it reached, in order."""
+        self._logger: Optional[Logger] = None
+        self._custom_logger = False
+        # state of the running episode
+        self._last_obs: Optional[ObsDict] = None
+        self._inventory: Optional[np.ndarray] = None
+        self._collected: Optional[np.ndarray] = None
+        self._active = 0
+        self._sub_return = 0.0
+        self._sub_length = 0
+        self._rollout_steps: List[int] = []
+        self._rollout_episodes: List[int] = []
+
+    def _wrap_and_check_env(self, env: Union[GymEnv, str]) -> VecEnv:
+        venv = BaseAlgorithm._wrap_env(maybe_make_env(env, self.verbose), self.verbose, monitor_wrapper=True)
+        if venv.num_envs != 1:
+            raise ValueError(
+                f"HierarchicalForgER runs one environment, got a VecEnv with {venv.num_envs}: the subgoal models take "
+                "turns on a single stream of experience (pass a gymnasium env or a VecEnv with one env)"
+            )
+        if unwrap_vec_normalize(venv) is not None:
+            raise ValueError(
+                "VecNormalize is not supported: routing reads raw inventory counts from the observations (normalise "
+                "the other observation keys with a gymnasium wrapper instead)"
+            )
+        self._check_obs_space(venv.observation_space)
+        return venv
+
+    def _check_obs_space(self, space: spaces.Space) -> None:
+        key = self.inventory_obs_key
+        if not isinstance(space, spaces.Dict) or key not in space.spaces:
+            raise ValueError(
+                f"the observation space must be a Dict with the inventory count vector under {key!r} (as Crafter's "
+                f"'pov' + 'inventory'), got {space}: routing reads the inventory from the observations"
+            )
+        inventory_space = space.spaces[key]
+        if not isinstance(inventory_space, spaces.Box) or inventory_space.shape != (len(self.inventory_keys),):
+            raise ValueError(
+                f"observation {key!r} is {inventory_space}, but inventory_keys names {len(self.inventory_keys)} items "
+                f"{self.inventory_keys}: pass inventory_keys=[item of entry 0, ...] matching the env's inventory vector"
+            )
+
+    def _prepare_demonstrations(
+        self, source: Any, observation_space: spaces.Space, action_space: spaces.Space
+    ) -> List[Episode]:
+        """Load the demonstrations, check they carry inventories, and validate them against the (wrapped) spaces."""
+        episodes = load_demonstrations(source)
+        key = self.inventory_obs_key
+        for i, episode in enumerate(episodes):
+            if not isinstance(episode.obs, dict) or key not in episode.obs:
+                raise ValueError(
+                    f"demonstrations[{i}] has no inventories: its observations need the {key!r} count vector (record "
+                    "them from the same environment, e.g. with sb3_forger.demonstrations.collect_episodes)"
+                )
+            width = np.shape(episode.obs[key])[1:] if np.ndim(episode.obs[key]) == 2 else None
+            if width != (len(self.inventory_keys),):
+                raise ValueError(
+                    f"demonstrations[{i}].obs[{key!r}] has shape {np.shape(episode.obs[key])}: expected "
+                    f"(T+1, {len(self.inventory_keys)}), one count per item of inventory_keys"
+                )
+        episodes = match_image_layout(episodes, observation_space)
+        validate_demonstrations(episodes, observation_space, action_space)
+        return episodes
+
+    def _resolve_chain(
+        self, chain: Union[SubgoalChain, PathType], episodes: Optional[List[Episode]], extract_kwargs: Optional[Dict[str, Any]]
+    ) -> SubgoalChain:
+        is_extract = isinstance(chain, str) and chain == "extract"
+        if extract_kwargs and not is_extract:
+            raise ValueError('extract_kwargs only apply to chain="extract"')
+        if is_extract:
+            if episodes is None:
+                raise ValueError('chain="extract" needs demonstrations to extract the subgoals from')
+            kwargs = dict(extract_kwargs or {})
+            clash = {"keys", "obs_key"} & set(kwargs)
+            if clash:
+                raise ValueError(f"extract_kwargs may not set {sorted(clash)}: use inventory_keys / inventory_obs_key")
+            kwargs.setdefault("ignore", self.ignore)
+            chain = extract_chain(episodes, keys=self.inventory_keys, obs_key=self.inventory_obs_key, **kwargs)
+        elif isinstance(chain, (str, os.PathLike)):
+            if not os.path.isfile(chain):
+                raise ValueError(f'chain={os.fspath(chain)!r} is not a file: pass a SubgoalChain, a saved chain or "extract"')
+            chain = SubgoalChain.load(chain)
+        elif not isinstance(chain, SubgoalChain):
+            raise ValueError(
+                f'chain must be a SubgoalChain, the path of a saved chain or "extract", got {type(chain).__name__}'
+            )
+        if len(chain) == 0:
+            raise ValueError("the subgoal chain is empty: it needs at least one subgoal (item x count)")
+        missing = [item for item in chain.items if item not in self.inventory_keys]
+        if missing:
+            raise ValueError(
+                f"the chain names items the environment's inventory lacks: {sorted(set(missing))}; the inventory has "
+                f"{self.inventory_keys} (check the spelling, or pass inventory_keys)"
+            )
+        ignored = [item for item in chain.items if item in self.ignore]
+        if ignored:
+            raise ValueError(f"the chain names ignored items {sorted(set(ignored))}: remove them from ignore or the chain")
+        chain.validate(self.inventory_keys)
+        return chain
+
+    @staticmethod
+    def _demonstration_source(source: Any, episodes: Optional[List[Episode]]) -> Any:
+        # a path stays a path (absolute, so a saved hierarchy finds it from anywhere); in-memory data: the episodes
+        if source is None:
+            return None
+        if isinstance(source, (str, bytes, os.PathLike)):
+            return os.path.abspath(os.fsdecode(source))
+        return episodes
+
+    def _subgoal_specs(
+        self,
+        model_kwargs: Optional[Dict[str, Any]],
+        subgoal_kwargs: Optional[Mapping[Union[int, str], Dict[str, Any]]],
+        device: Union[th.device, str],
+    ) -> List[Tuple[Type[OffPolicyAlgorithm], Dict[str, Any], Any]]:
+        """Per subgoal: (model class, constructor kwargs, given model or None); every entry checked."""
+        base = dict(model_kwargs or {})
+        for name in (*_RESERVED_KWARGS, *_SUBGOAL_ONLY_KWARGS):
+            if name in base:
+                raise ValueError(
+                    f"model_kwargs may not set {name!r}: the hierarchy sets env, demonstrations and logging for every "
+                    "subgoal model; give a model or model class for one subgoal with subgoal_kwargs={i: {...}}"
+                )
+        by_index: Dict[int, Dict[str, Any]] = {}
+        by_item: Dict[str, Dict[str, Any]] = {}
+        for key, kwargs in dict(subgoal_kwargs or {}).items():
+            if not isinstance(kwargs, Mapping):
+                raise ValueError(f"subgoal_kwargs[{key!r}] must be a dict of keyword arguments, got {type(kwargs).__name__}")
+            if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+                if not 0 <= int(key) < len(self.chain):
+                    raise ValueError(f"subgoal_kwargs key {key} is not a subgoal index: the chain has {len(self.chain)}")
+                by_index[int(key)] = dict(kwargs)
+            elif isinstance(key, str):
+                if key not in self.chain.items:
+                    raise ValueError(f"subgoal_kwargs key {key!r} is not an item of the chain {self.chain.items}")
+                by_item[key] = dict(kwargs)
+            else:
+                raise ValueError(f"subgoal_kwargs keys must be subgoal indices or item names, got {key!r}")
+        specs = []
+        for i, subgoal in enumerate(self.chain):
+            kwargs = {"verbose": self.verbose, "device": device, **base}
+            kwargs.update({**by_item.get(subgoal.item, {}), **by_index.get(i, {})})
+            for name in _RESERVED_KWARGS:
+                if name in kwargs:
+                    raise ValueError(f"subgoal_kwargs for subgoal {i} ({subgoal}) may not set {name!r}")
+            cls = kwargs.pop("model_class", self.model_class)
+            _check_off_policy_class(cls, f"subgoal_kwargs[{i}]['model_class']")
+            given = kwargs.pop("model", None)
+            if given is not None:
+                if isinstance(given, (str, os.PathLike)):
+                    path = os.fspath(given)
+                    if not (os.path.isfile(path) or os.path.isfile(path + ".zip")):
+                        raise ValueError(f"subgoal_kwargs[{i}]['model']={path!r}: no saved model there")
+                elif not isinstance(given, OffPolicyAlgorithm):
+                    raise ValueError(
+                        f"subgoal_kwargs[{i}]['model'] must be an SB3 off-policy model or the path of one, got "
+                        f"{type(given).__name__}"
+                    )
+            else:
+                if self.seed is not None:
+                    kwargs.setdefault("seed", self.seed + i)
+                pretrain_steps = kwargs.get("pretrain_steps", 0)
+                if issubclass(cls, ForgERDQN) and pretrain_steps and not self.subgoal_demonstrations[i]:
+                    raise ValueError(
+                        f"subgoal {i} ({subgoal}) has pretrain_steps={pretrain_steps} but no demonstration segment "
+                        f"(none of the {sum(len(s) for s in self.subgoal_demonstrations)} segments reaches it in chain "
+                        f"order, or no demonstrations were given): set subgoal_kwargs={{{i}: {{'pretrain_steps': 0}}}}, "
+                        "lower its count, or give more demonstrations"
+                    )
+            specs.append((cls, kwargs, given))
+        return specs
+
+    def _set_real_env(self, venv: VecEnv) -> None:
+        self.env = venv
+
+    def _adopt_model(self, index: int, model: Union[OffPolicyAlgorithm, PathType], cls: Type[OffPolicyAlgorithm]) -> Any:
+        sub_env = self._subgoal_envs[index]
+        if isinstance(model, (str, os.PathLike)):
+            return cls.load(os.fspath(model), env=sub_env)
+        if not isinstance(model, OffPolicyAlgorithm):
+            raise ValueError(
+                f"subgoal {index}: expected an SB3 off-policy model or the path of one, got {type(model).__name__}"
+            )
+        if model.n_envs != 1:
+            raise ValueError(f"subgoal {index}: the model was built for {model.n_envs} envs; the hierarchy runs one")
+        model.set_env(sub_env)  # checks the spaces (ValueError on a mismatch)
+        return model
+
+    # ------------------------------------------------------------------------------------------------------------
+    # Demonstration stores
+    # ------------------------------------------------------------------------------------------------------------
+    def _extra_demonstrations(self, index: int) -> List[Episode]:
+        """The other subgoals' segments with reward 0, ending as cuts: their end is no terminal of this subgoal."""
+        return [
+            Episode(obs=segment.obs, acts=segment.acts, rews=np.zeros(len(segment), dtype=np.float32), terminated=False)
+            for j, segments in enumerate(self.subgoal_demonstrations)
+            if j != index
+            for segment in segments
+        ]
+
+    def _uses_demo_store(self, index: int) -> bool:
+        model = self.models[index]
+        return not self._given[index] and isinstance(getattr(model, "replay_buffer", None), ForgERReplayBuffer)
+
+    def _forger_buffer(self, index: int) -> ForgERReplayBuffer:
+        buffer = self.models[index].replay_buffer
+        assert isinstance(buffer, ForgERReplayBuffer)
+        return buffer
+
+    def _pretrain_pending(self, index: int) -> bool:
+        model = self.models[index]
+        return getattr(model, "pretrain_steps_done", 0) < getattr(model, "pretrain_steps", 0)
+
+    def _fill_demo_store(self, index: int) -> None:
+        """Put subgoal ``index``'s segments (plus the augmentation data while its imitating phase is pending) in its buffer."""
+        if not self._uses_demo_store(index):
+            return
+        with_extra = self.augmentation and self._pretrain_pending(index)
+        extra = self._extra_demonstrations(index) if with_extra else []
+        # margin weight 1 for the subgoal's own segments, 0 for the extra data (ForgERReplayBuffer.set_demonstrations)
+        self._forger_buffer(index).set_demonstrations(self.subgoal_demonstrations[index], extra_episodes=extra)
+        self._demo_has_extra[index] = bool(extra)
+
+    def _drop_extra_demonstrations(self, index: int) -> None:
+        """After the imitating phase: keep the subgoal's own segments only, with the priorities they earned."""
+        if not self._demo_has_extra[index]:
+            return
+        buffer = self._forger_buffer(index)
+        old = buffer.demo
+        own = self.subgoal_demonstrations[index]
+        n_own = sum(len(segment) for segment in own)
+        buffer.set_demonstrations(own)
+        if buffer.demo is not None and old is not None and n_own:
+            # the own segments were written first, at flat indices 0 .. n_own-1 of both stores
+            rows = np.arange(n_own)
+            buffer.demo.tree.update(rows, old.priorities(rows))
+            buffer.demo.max_priority = old.max_priority
+        self._demo_has_extra[index] = False
+
+    # ------------------------------------------------------------------------------------------------------------
+    # Models
+    # ------------------------------------------------------------------------------------------------------------
+    def set_subgoal_model(
+        self, index: int, model: Union[OffPolicyAlgorithm, PathType], model_class: Optional[Type[OffPolicyAlgorithm]] = None
+    ) -> None:
+        """
+        Replace subgoal ``index``'s model by a given one, e.g. a ``log`` policy pretrained on Treechop as in the paper.
+
+        The model is used as it is: its settings, counters, demonstrations and imitating phase are its own (the
+        hierarchy's segments of this subgoal still serve as augmentation data of the other subgoals). It is stepped
+        and trained by :meth:`learn` like the others. Its spaces must match the hierarchy's environment.
+
+        :param index: The subgoal's index in the chain.
+        :param model: An SB3 off-policy model, or the path of one saved with ``model.save``.
+        :param model_class: The class to load a path with (default: the hierarchy's ``model_class``).
+        """
+        if not 0 <= index < len(self.chain):
+            raise ValueError(f"subgoal index {index} is out of range: the chain has {len(self.chain)} subgoals")
+        cls = model_class or self.model_class
+        _check_off_policy_class(cls, "model_class")
+        self.models[index] = self._adopt_model(index, model, cls)
+        self._given[index] = True
+        self._demo_has_extra[index] = False
+        if index < len(self._rollout_steps):
+            self._rollout_steps[index] = self._rollout_episodes[index] = 0
+        if self._active == index and self._last_obs is not None:
+            self._hand_over(index, self._last_obs)
+
+    @property
+    def n_subgoals(self) -> int:
+        """Number of subgoals (and models)."""
+        return len(self.chain)
+
+    @property
+    def active_subgoal(self) -> int:
+        """The subgoal active in the training episode (``len(chain)`` once the whole chain is met)."""
+        return self._active
+
+    @property
+    def logger(self) -> Logger:
+        """The hierarchy's logger (the subgoal models write to it under ``subgoal_<i>/``)."""
+        if self._logger is None:
+            self._logger = configure_logger(self.verbose, self.tensorboard_log, "HierarchicalForgER", True)
+        return self._logger
+
+    def set_logger(self, logger: Logger) -> None:
+        """
+        Use ``logger`` instead of the one :meth:`learn` would configure.
+
+        :param logger: An SB3 logger.
+        """
+        self._logger = logger
+        self._custom_logger = True
+
+    def get_env(self) -> Optional[VecEnv]:
+        """The (wrapped) training environment."""
+        return self.env
+
+    def get_vec_normalize_env(self) -> None:
+        """Always None: VecNormalize is not supported (SB3 callbacks ask)."""
+        return None
+
+    def set_env(self, env: Union[GymEnv, str]) -> None:
+        """
+        Train on another environment with the same spaces (e.g. after :meth:`load` without one). The next
+        :meth:`learn` starts a new episode.
+
+        :param env: A gymnasium env, its id, or a VecEnv with one env.
+        """
+        venv = self._wrap_and_check_env(env)
+        for i, model in enumerate(self.models):
+            if venv.observation_space != model.observation_space or venv.action_space != model.action_space:
+                raise ValueError(
+                    f"the environment's spaces {venv.observation_space}, {venv.action_space} differ from subgoal {i}'s "
+                    f"model's {model.observation_space}, {model.action_space}"
+                )
+        self._set_real_env(venv)
+        for model, sub_env in zip(self.models, self._subgoal_envs):
+            model.set_env(sub_env)
+        self._last_obs = None
+
+    # ------------------------------------------------------------------------------------------------------------
+    # Routing
+    # ------------------------------------------------------------------------------------------------------------
+    def _counts(self, inventory: Any) -> np.ndarray:
+        return np.rint(np.asarray(inventory, dtype=np.float64)).astype(np.int64)
+
+    def _route(self, collected: np.ndarray) -> int:
+        return int(self.chain.active_indices(collected[None, :], self.inventory_keys)[0])
+
+    def route(
+        self,
+        observation: Dict[str, np.ndarray],
+        state: Optional[Tuple[np.ndarray, np.ndarray]] = None,
+        episode_start: Optional[np.ndarray] = None,
+    ) -> Tuple[np.ndarray, Tuple[np.ndarray, np.ndarray]]:
+        """
+        The active subgoal of each env, from the inventories in ``observation`` and the collected counts in ``state``.
+
+        The state is ``(collected counts, last inventory)``, one row per env. Without a state the inventory is taken
+        as the collected counts: exact at the start of an episode, or when no chain item was consumed yet. Rows whose
+        ``episode_start`` is true restart from their inventory. Pass the returned state back at the next call (as
+        :func:`stable_baselines3.common.evaluation.evaluate_policy` does) so that consumed items still count.
+
+        :param observation: A Dict observation, batched (``(n_envs, ...)`` per key) or not.
+        :param state: The state returned by the previous call, or None.
+        :param episode_start: Per env, whether ``observation`` is the first of an episode.
+        :return: The active subgoal index of each env (``len(chain)`` where the whole chain is met) and the new state.
+        """
+        if not isinstance(observation, Mapping) or self.inventory_obs_key not in observation:
+            raise ValueError(f"predict/route need a Dict observation with the {self.inventory_obs_key!r} inventory vector")
+        inventory = self._counts(observation[self.inventory_obs_key]).reshape(-1, len(self.inventory_keys))
+        if state is None:
+            collected = inventory.copy()
+        else:
+            previous_collected, previous_inventory = (np.asarray(part, dtype=np.int64) for part in state)
+            if previous_collected.shape != inventory.shape or previous_inventory.shape != inventory.shape:
+                raise ValueError(
+                    f"state holds counts of shape {previous_collected.shape} for {inventory.shape[0]} envs: pass the state "
+                    "returned by the previous predict() on the same envs, or None"
+                )
+            collected = previous_collected + np.maximum(inventory - previous_inventory, 0)
+        if episode_start is not None:
+            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+            collected[starts] = inventory[starts]
+        return self.chain.active_indices(collected, self.inventory_keys), (collected, inventory)
+
+    def predict(
+        self,
+        observation: Dict[str, np.ndarray],
+        state: Optional[Tuple[np.ndarray, np.ndarray]] = None,
+        episode_start: Optional[np.ndarray] = None,
+        deterministic: bool = False,
+    ) -> Tuple[np.ndarray, Tuple[np.ndarray, np.ndarray]]:
+        """
+        The action of the active subgoal's model in each env, routed as :meth:`route` says; the last subgoal's model
+        acts once the whole chain is met.
+
+        :param observation: A Dict observation, batched or not (any number of envs).
+        :param state: The routing state returned by the previous call (collected counts per env), or None.
+        :param episode_start: Per env, whether ``observation`` is the first of an episode.
+        :param deterministic: Greedy actions (else the models' epsilon-greedy exploration).
+        :return: The actions and the routing state to pass to the next call.
+        """
+        indices, new_state = self.route(observation, state, episode_start)
+        vectorized = np.ndim(observation[self.inventory_obs_key]) == 2
+        batch = {key: np.asarray(value) if vectorized else np.asarray(value)[None] for key, value in observation.items()}
+        actions: Optional[np.ndarray] = None
+        for index in np.unique(indices).tolist():
+            rows = np.flatnonzero(indices == index)
+            model = self.models[min(index, len(self.models) - 1)]
+            chosen, _ = model.predict({key: value[rows] for key, value in batch.items()}, deterministic=deterministic)
+            chosen = np.asarray(chosen).reshape(len(rows), *np.shape(chosen)[1:])
+            if actions is None:
+                actions = np.zeros((len(indices), *chosen.shape[1:]), dtype=chosen.dtype)
+            actions[rows] = chosen
+        assert actions is not None
+        return (actions if vectorized else actions[0]), new_state
+
+    # ------------------------------------------------------------------------------------------------------------
+    # Learning
+    # ------------------------------------------------------------------------------------------------------------
+    def _read_inventory(self, obs: ObsDict) -> np.ndarray:
+        return self._counts(obs[self.inventory_obs_key]).reshape(-1)
+
+    def _start_episode(self, obs: ObsDict) -> None:
+        self._inventory = self._read_inventory(_unbatch(obs))
+        self._collected = self._inventory.copy()
+        self._activate(self._route(self._collected), obs)
+
+    def _activate(self, index: int, obs: ObsDict) -> None:
+        """Hand control to subgoal ``index`` at ``obs``: its sub-episode starts here."""
+        self._active = index
+        self._sub_return, self._sub_length = 0.0, 0
+        self._hand_over(index, obs)
+
+    def _hand_over(self, index: int, obs: ObsDict) -> None:
+        """Give subgoal ``index``'s model the current observation (what SB3's rollout loop keeps in ``_last_obs``)."""
+        if index < len(self.models):
+            model = self.models[index]
+            model._last_obs = obs  # type: ignore[assignment]
+            model._last_original_obs = obs  # type: ignore[assignment]
+            model._last_episode_starts = np.ones((1,), dtype=bool)
+
+    def _setup_learn(
+        self, total_timesteps: int, callback: MaybeCallback, reset_num_timesteps: bool, tb_log_name: str, progress_bar: bool
+    ) -> Tuple[int, BaseCallback]:
+        if self.env is None:
+            raise ValueError("HierarchicalForgER has no environment: pass env= to load(), or call set_env(env)")
+        self.start_time = time.time_ns()
+        if reset_num_timesteps:
+            self.num_timesteps = 0
+            self._episode_num = 0
+            self.ep_info_buffer = deque(maxlen=self._stats_window_size)
+            self.ep_success_buffer = deque(maxlen=self._stats_window_size)
+            self.subgoals_reached_buffer = deque(maxlen=self._stats_window_size)
+        else:
+            total_timesteps += self.num_timesteps
+        self._total_timesteps = total_timesteps
+        self._num_timesteps_at_start = self.num_timesteps
+        # the models' learning-rate, exploration-fraction and PER-beta schedules follow this (see the module docstring)
+        self._current_progress_remaining = 1.0 - float(self.num_timesteps) / float(max(total_timesteps, 1))
+        if not self._custom_logger:
+            self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        # Unlike SB3, a running episode is not cut at a new learn(): the active model's buffer would keep a sub-episode
+        # without its end. The environment is reset only when no episode runs (first learn, after load or set_env).
+        if self._last_obs is None:
+            self._last_obs = self.env.reset()  # type: ignore[assignment]
+            self._start_episode(self._last_obs)  # type: ignore[arg-type]
+        if len(self._rollout_steps) != len(self.models):
+            self._rollout_steps = [0] * len(self.models)
+            self._rollout_episodes = [0] * len(self.models)
+        for i, model in enumerate(self.models):
+            model.set_logger(_SubgoalLogger(self.logger, f"subgoal_{i}/"))
+            # SB3's own set-up: counters, info buffers, _last_obs (our env returns the current observation), and
+            # ForgER's imitating phase (the remaining pretrain_steps, with the augmentation data still in the store)
+            model._setup_learn(total_timesteps, None, reset_num_timesteps, tb_log_name, progress_bar)
+            self._drop_extra_demonstrations(i)
+            model._current_progress_remaining = self._current_progress_remaining
+            model.policy.set_training_mode(False)
+        self._hand_over(self._active, self._last_obs)  # type: ignore[arg-type]
+        return total_timesteps, self._init_callback(callback, progress_bar)
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool) -> BaseCallback:
+        if isinstance(callback, list):
+            callback = CallbackList(callback)
+        if not isinstance(callback, BaseCallback):
+            callback = ConvertCallback(callback)
+        if progress_bar:
+            callback = CallbackList([callback, ProgressBarCallback()])
+        callback.init_callback(self)  # type: ignore[arg-type]
+        return callback
+
+    def _select_action(self, index: int) -> Tuple[np.ndarray, np.ndarray]:
+        """The action of subgoal ``index``'s model (SB3's ``_sample_action``); after the chain, the last model's."""
+        if index < len(self.models):
+            model = self.models[index]
+            return model._sample_action(model.learning_starts, None, 1)
+        action, _ = self.models[-1].predict(self._last_obs, deterministic=False)  # type: ignore[arg-type]
+        return action, action
+
+    def learn(
+        self: SelfHierarchicalForgER,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: Optional[int] = 4,
+        tb_log_name: str = "HierarchicalForgER",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfHierarchicalForgER:
+        """
+        Train the hierarchy for ``total_timesteps`` environment steps (all subgoals together).
+
+        The first call runs each ForgER subgoal model's imitating phase (its ``pretrain_steps``) first. Then every step
+        goes to the active subgoal's model (see the module docstring). ``callback`` is an SB3 callback (or list of
+        them): ``on_step`` runs once per environment step, after the transition is stored, with ``self.locals``
+        holding ``new_obs``, ``rewards``, ``dones``, ``infos``, ``actions``, ``active_subgoal``, ``next_subgoal`` and
+        ``pseudo_reward``; ``self.model`` is the hierarchy and ``num_timesteps`` counts its steps. Returning False
+        stops training.
+
+        Logged: ``rollout/ep_rew_mean`` and ``rollout/ep_len_mean`` (the environment's reward), ``hier/active_subgoal``,
+        ``hier/subgoals_reached`` (mean number of subgoals reached per episode), ``hier/reached_<i>`` (share of
+        episodes that reached subgoal ``i``), and each model's keys under ``subgoal_<i>/`` (``train/loss``,
+        ``train/demo_ratio``, ``rollout/ep_rew_mean`` of its pseudo-rewards per sub-episode, ``rollout/success_rate``,
+        ...), every ``log_interval`` episodes.
+
+        :param total_timesteps: Number of environment steps.
+        :param callback: SB3 callback(s) called at every step.
+        :param log_interval: Dump the logs every ``log_interval`` episodes (None: never).
+        :param tb_log_name: Name of the tensorboard run.
+        :param reset_num_timesteps: Restart the step counters (as in SB3; ForgER's forgetting schedules keep their
+            position). Unlike SB3 the running episode goes on.
+        :param progress_bar: Show a progress bar.
+        :return: The hierarchy.
+        """
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        while self.num_timesteps < total_timesteps:
+            if not self._step(callback, log_interval):
+                break
+        callback.on_training_end()
+        return self
+
+    def _step(self, callback: BaseCallback, log_interval: Optional[int]) -> bool:
+        """One environment step; the names of its locals are what callbacks see in ``self.locals``."""
+        assert self.env is not None and self._collected is not None and self._inventory is not None
+        active_subgoal = self._active
+        n_subgoals = len(self.models)
+        actions, buffer_actions = self._select_action(active_subgoal)
+        step_obs, rewards, dones, infos = self.env.step(actions)
+        new_obs = cast(ObsDict, step_obs)  # a Dict observation space (checked at construction)
+        self.num_timesteps += 1
+        self._current_progress_remaining = 1.0 - float(self.num_timesteps) / float(max(self._total_timesteps, 1))
+        done = bool(dones[0])
+        truncated = done and bool(infos[0].get("TimeLimit.truncated", False))
+        final_obs = infos[0]["terminal_observation"] if done else _unbatch(new_obs)
+        # collected counts: gains only, so crafting (which consumes items) never undoes a subgoal
+        inventory = self._read_inventory(final_obs)
+        gains = np.maximum(inventory - self._inventory, 0)
+        self._collected += gains
+        self._inventory = inventory
+        next_subgoal = self._route(self._collected)
+
+        pseudo_reward = 0.0
+        if active_subgoal < n_subgoals:
+            column = self.inventory_keys.index(self.chain[active_subgoal].item)
+            pseudo_reward = float(gains[column])
+            reached = next_subgoal != active_subgoal  # the first unmet subgoal moved on: its target is met
+            self._store(active_subgoal, buffer_actions, new_obs, final_obs, pseudo_reward, reached, done, truncated)
+
+        self.logger.record("hier/active_subgoal", active_subgoal)
+        self._update_info_buffer(infos, dones)
+        if done:
+            self._episode_num += 1
+            self.subgoals_reached_buffer.append(next_subgoal)
+            self._start_episode(new_obs)
+            if log_interval is not None and self._episode_num % log_interval == 0:
+                self._dump_logs()
+        elif next_subgoal != active_subgoal:
+            self._activate(next_subgoal, new_obs)
+        self._last_obs = new_obs
+
+        callback.update_locals(locals())
+        if not callback.on_step():
+            return False
+        if active_subgoal < n_subgoals:
+            self._train_if_due(active_subgoal)
+        return True
+
+    def _store(
+        self,
+        index: int,
+        buffer_actions: np.ndarray,
+        new_obs: ObsDict,
+        final_obs: ObsDict,
+        pseudo_reward: float,
+        reached: bool,
+        done: bool,
+        truncated: bool,
+    ) -> None:
+        """Hand one transition to subgoal ``index``'s model, as SB3's ``collect_rollouts`` does after ``env.step``."""
+        model = self.models[index]
+        sub_done = reached or done
+        self._sub_return += pseudo_reward
+        self._sub_length += 1
+        info: Dict[str, Any] = {}
+        if sub_done:
+            # reaching the target is a true terminal of the subgoal, whatever the environment does at that step
+            info = {
+                "terminal_observation": final_obs,
+                "TimeLimit.truncated": bool(truncated and not reached),
+                "is_success": bool(reached),
+                "episode": {
+                    "r": self._sub_return,
+                    "l": self._sub_length,
+                    "t": round((time.time_ns() - self.start_time) / 1e9, 6),
+                },
+            }
+        dones = np.array([sub_done])
+        model.num_timesteps += 1
+        model._update_info_buffer([info], dones)
+        assert model.replay_buffer is not None
+        model._store_transition(
+            model.replay_buffer, buffer_actions, new_obs, np.array([pseudo_reward], dtype=np.float32), dones, [info]
+        )
+        model._current_progress_remaining = self._current_progress_remaining
+        model._on_step()
+        self._rollout_steps[index] += 1
+        if sub_done:
+            model._episode_num += 1  # ForgER's forgetting schedule and exploration decay count sub-episodes
+            self._rollout_episodes[index] += 1
+
+    def _train_if_due(self, index: int) -> None:
+        """SB3's ``learn`` loop for one model: train once its own ``train_freq`` worth of steps/episodes is collected."""
+        model = self.models[index]
+        assert isinstance(model.train_freq, TrainFreq)  # converted by the model's _setup_model
+        if should_collect_more_steps(model.train_freq, self._rollout_steps[index], self._rollout_episodes[index]):
+            return
+        collected_steps = self._rollout_steps[index]
+        self._rollout_steps[index] = self._rollout_episodes[index] = 0
+        if model.num_timesteps > 0 and model.num_timesteps > model.learning_starts:
+            gradient_steps = model.gradient_steps if model.gradient_steps >= 0 else collected_steps
+            if gradient_steps > 0:
+                model.train(batch_size=model.batch_size, gradient_steps=gradient_steps)
+                model.policy.set_training_mode(False)
+
+    def _update_info_buffer(self, infos: List[Dict[str, Any]], dones: np.ndarray) -> None:
+        for info, done in zip(infos, dones):
+            if info.get("episode") is not None:
+                self.ep_info_buffer.append(info["episode"])
+            if info.get("is_success") is not None and done:
+                self.ep_success_buffer.append(info["is_success"])
+
+    def _dump_logs(self) -> None:
+        time_elapsed = max((time.time_ns() - self.start_time) / 1e9, 1e-9)
+        fps = int((self.num_timesteps - self._num_timesteps_at_start) / time_elapsed)
+        logger = self.logger
+        logger.record("time/episodes", self._episode_num, exclude="tensorboard")
+        if self.ep_info_buffer:
+            logger.record("rollout/ep_rew_mean", safe_mean([info["r"] for info in self.ep_info_buffer]))
+            logger.record("rollout/ep_len_mean", safe_mean([info["l"] for info in self.ep_info_buffer]))
+        if self.ep_success_buffer:
+            logger.record("rollout/success_rate", safe_mean(list(self.ep_success_buffer)))
+        logger.record("time/fps", fps)
+        logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
+        logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        logger.record("hier/active_subgoal", self._active)
+        if self.subgoals_reached_buffer:
+            reached = np.asarray(self.subgoals_reached_buffer)
+            logger.record("hier/subgoals_reached", float(reached.mean()))
+            for i in range(len(self.models)):
+                logger.record(f"hier/reached_{i}", float((reached > i).mean()))
+        for i, model in enumerate(self.models):
+            prefix = f"subgoal_{i}/"
+            if model.ep_info_buffer:
+                logger.record(prefix + "rollout/ep_rew_mean", safe_mean([info["r"] for info in model.ep_info_buffer]))
+                logger.record(prefix + "rollout/ep_len_mean", safe_mean([info["l"] for info in model.ep_info_buffer]))
+            if model.ep_success_buffer:
+                logger.record(prefix + "rollout/success_rate", safe_mean(list(model.ep_success_buffer)))
+            logger.record(prefix + "rollout/episodes", getattr(model, "num_episodes", model._episode_num))
+            logger.record(prefix + "time/num_timesteps", model.num_timesteps)
+        logger.dump(step=self.num_timesteps)
+
+    # ------------------------------------------------------------------------------------------------------------
+    # Saving
+    # ------------------------------------------------------------------------------------------------------------
+    def save(self, path: PathType, include_replay_buffers: bool = False) -> None:
+        """
+        Save the hierarchy into the folder ``path``: ``subgoal_<i>.zip`` (each an SB3 zip), ``chain.json``,
+        ``hierarchy.json`` (settings and counters), ``demonstrations.npz`` (in-memory demonstrations; a path is
+        kept as a path) and, with ``include_replay_buffers``, ``subgoal_<i>_replay_buffer.pkl``.
+
+        The folder is written under a temporary name beside ``path`` and renamed into place, so an interrupted save
+        never leaves a half-written folder at ``path``; an existing folder is replaced only once the new one is
+        complete. The running episode is not saved: a loaded hierarchy starts a new one.
+
+        :param path: The folder.
+        :param include_replay_buffers: Also save each model's replay buffer (agent data and demonstration store).
+        """
+        final = pathlib.Path(path)
+        if final.exists() and not final.is_dir():
+            raise ValueError(f"{final} exists and is not a folder: HierarchicalForgER.save writes a folder")
+        final.parent.mkdir(parents=True, exist_ok=True)
+        partial = pathlib.Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent))
+        try:
+            subgoals = []
+            for i, model in enumerate(self.models):
+                model.save(partial / f"subgoal_{i}.zip")
+                buffer_file = None
+                if include_replay_buffers and getattr(model, "replay_buffer", None) is not None:
+                    buffer_file = f"subgoal_{i}_replay_buffer.pkl"
+                    model.save_replay_buffer(partial / buffer_file)
+                subgoals.append(
+                    {
+                        "file": f"subgoal_{i}.zip",
+                        "class": _class_path(type(model)),
+                        "given": self._given[i],
+                        "demo_has_extra": self._demo_has_extra[i],
+                        "replay_buffer": buffer_file,
+                    }
+                )
+            self.chain.save(partial / _CHAIN_FILE)
+            demonstrations: Optional[str] = None
+            if isinstance(self.demonstrations, str):
+                demonstrations = self.demonstrations
+            elif self.demonstrations is not None:
+                save_demonstrations_npz(self.demonstrations, partial / _DEMOS_FILE)
+                demonstrations = _DEMOS_FILE
+            meta = {
+                "format": HIERARCHY_FORMAT,
+                "subgoals": subgoals,
+                "settings": {
+                    "model_class": _class_path(self.model_class),
+                    "augmentation": self.augmentation,
+                    "inventory_keys": self.inventory_keys,
+                    "inventory_obs_key": self.inventory_obs_key,
+                    "ignore": self.ignore,
+                    "policy": self.policy if isinstance(self.policy, str) else _class_path(self.policy),
+                    "stats_window_size": self._stats_window_size,
+                    "seed": self.seed,
+                    "verbose": self.verbose,
+                    "tensorboard_log": self.tensorboard_log,
+                },
+                "demonstrations": demonstrations,
+                "counters": {
+                    "num_timesteps": self.num_timesteps,
+                    "episode_num": self._episode_num,
+                    "subgoals_reached": [int(n) for n in self.subgoals_reached_buffer],
+                    "ep_info_buffer": [
+                        {key: float(value) for key, value in info.items() if isinstance(value, (int, float, np.number))}
+                        for info in self.ep_info_buffer
+                    ],
+                },
+            }
+            with open(partial / _META_FILE, "w", encoding="utf-8") as file:
+                json.dump(meta, file, indent=2)
+            if final.exists():
+                # two renames: at every moment a complete folder exists (at path, or at the backup name)
+                backup = final.with_name(f".{final.name}.old-{uuid.uuid4().hex[:8]}")
+                os.rename(final, backup)
+                os.rename(partial, final)
+                shutil.rmtree(backup, ignore_errors=True)
+            else:
+                os.rename(partial, final)
+        finally:
+            if partial.exists():
+                shutil.rmtree(partial, ignore_errors=True)
+
+    @classmethod
+    def load(
+        cls: Type[SelfHierarchicalForgER],
+        path: PathType,
+        env: Optional[Union[GymEnv, str]] = None,
+        device: Union[th.device, str] = "auto",
+        custom_objects: Optional[Dict[str, Any]] = None,
+    ) -> SelfHierarchicalForgER:
+        """
+        Load a hierarchy saved with :meth:`save`. Without ``env`` it can predict; give one (or call :meth:`set_env`)
+        to continue training. A ForgER model whose imitating phase has not run yet still runs it (with the
+        augmentation data) at the next :meth:`learn`.
+
+        :param path: The folder.
+        :param env: The environment to continue training on (same spaces), or None.
+        :param device: Device of the models.
+        :param custom_objects: Passed to each model's ``load`` (objects to replace when unpickling).
+        :return: The hierarchy.
+        """
+        folder = pathlib.Path(path)
+        meta_path = folder / _META_FILE
+        if not meta_path.is_file():
+            raise ValueError(f"{folder} is not a saved HierarchicalForgER (no {_META_FILE})")
+        with open(meta_path, encoding="utf-8") as file:
+            meta = json.load(file)
+        if meta.get("format") != HIERARCHY_FORMAT:
+            raise ValueError(f"{meta_path}: format {meta.get('format')!r} is not {HIERARCHY_FORMAT!r}")
+        settings = meta["settings"]
+        self = cls.__new__(cls)
+        policy = settings["policy"]
+        self._init_settings(
+            settings["inventory_keys"],
+            settings["inventory_obs_key"],
+            settings["ignore"],
+            settings["augmentation"],
+            _import_class(policy) if ":" in policy else policy,
+            settings["stats_window_size"],
+            settings["seed"],
+            settings["verbose"],
+            settings["tensorboard_log"],
+        )
+        self.model_class = _import_class(settings["model_class"])
+        self.chain = SubgoalChain.load(folder / _CHAIN_FILE, known_items=self.inventory_keys)
+        counters = meta["counters"]
+        self.num_timesteps = int(counters["num_timesteps"])
+        self._episode_num = int(counters["episode_num"])
+        self.subgoals_reached_buffer.extend(counters["subgoals_reached"])
+        self.ep_info_buffer.extend(counters["ep_info_buffer"])
+
+        entries = meta["subgoals"]
+        if len(entries) != len(self.chain):
+            raise ValueError(f"{meta_path} lists {len(entries)} subgoal models for a chain of {len(self.chain)}")
+        models: List[OffPolicyAlgorithm] = [
+            cast(Type[OffPolicyAlgorithm], _import_class(entry["class"])).load(
+                folder / entry["file"], device=device, custom_objects=custom_objects
+            )
+            for entry in entries
+        ]
+        if env is not None:
+            self._set_real_env(self._wrap_and_check_env(env))
+        observation_space = self.env.observation_space if self.env is not None else models[0].observation_space
+        action_space = self.env.action_space if self.env is not None else models[0].action_space
+        self._check_obs_space(observation_space)
+
+        demonstrations = meta["demonstrations"]
+        self.demonstrations = None
+        self.subgoal_demonstrations = [[] for _ in self.chain]
+        if demonstrations is not None:
+            source = folder / demonstrations if demonstrations == _DEMOS_FILE else demonstrations
+            episodes = self._prepare_demonstrations(source, observation_space, action_space)
+            self.demonstrations = episodes if demonstrations == _DEMOS_FILE else demonstrations
+            self.subgoal_demonstrations = slice_demonstrations(
+                episodes, self.chain, keys=self.inventory_keys, obs_key=self.inventory_obs_key
+            )
+
+        self.models, self._given, self._demo_has_extra = [], [], [False] * len(self.chain)
+        for i, (entry, model) in enumerate(zip(entries, models)):
+            sub_env = SubgoalVecEnv(self, i, observation_space, action_space)
+            self._subgoal_envs.append(sub_env)
+            model.set_env(sub_env)  # checks the spaces against the given environment
+            self.models.append(model)
+            self._given.append(bool(entry["given"]))
+            if entry.get("replay_buffer"):
+                model.load_replay_buffer(folder / entry["replay_buffer"])
+                self._demo_has_extra[i] = bool(entry.get("demo_has_extra", False))
+            else:
+                self._fill_demo_store(i)
+        return self
