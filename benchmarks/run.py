@@ -33,6 +33,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--experiments", nargs="+", help="only these experiments")
     parser.add_argument("--methods", nargs="+", help="only these methods")
     parser.add_argument("--envs", nargs="+", help="only these environments")
+    parser.add_argument("--demos", nargs="+", help="only these demonstration datasets ('none': methods without demos)")
     parser.add_argument("--workers", type=int, default=2, help="parallel runs of the local process pool")
     parser.add_argument("--results", help="results folder (default benchmarks/results/<grid>)")
     parser.add_argument("--data-dir", help="demonstration datasets folder")
@@ -51,7 +52,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if n_seeds < 1:
             parser.error(f"--n-seeds {n_seeds}: give at least 1")
         seeds = list(range(n_seeds))
-    specs = grid_runs(grid, seeds, experiments=args.experiments, methods=args.methods, envs=args.envs)
+    specs = grid_runs(grid, seeds, experiments=args.experiments, methods=args.methods, envs=args.envs, demos=args.demos)
     results = args.results or os.path.join(BENCHMARKS_DIR, "results", grid)
     data_dir = args.data_dir or os.environ.get("SB3_FORGER_DATA") or os.path.join(BENCHMARKS_DIR, "demos")
     if args.dry_run:

@@ -42,6 +42,15 @@ def test_paper_grid_has_the_papers_comparisons():
     assert all(cell.eval_episodes >= 10 for cell in cells)
 
 
+def test_demos_filter_keeps_methods_without_demos_by_the_name_none():
+    runs = grid_runs("paper", [0], demos=["lunarlander-high", "none"])
+    # the high tier's 8 methods, DQN of the tier ablation, and DQN of the 3 classic envs
+    assert len(runs) == 8 + 1 + 3
+    assert {run.cell.demos for run in runs} == {"lunarlander-high", None}
+    with pytest.raises(ValueError, match="no demos \\['lunarlander-best'\\]"):
+        grid_runs("paper", [0], demos=["lunarlander-best"])
+
+
 def test_unknown_filters_are_rejected():
     with pytest.raises(ValueError, match="no method \\['forgr'\\]"):
         grid_runs("paper", [0], methods=["forgr"])

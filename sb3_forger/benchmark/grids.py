@@ -20,7 +20,10 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 from sb3_forger.benchmark.methods import METHODS
 
-__all__ = ["GRIDS", "Cell", "RunSpec", "grid_runs"]
+__all__ = ["GRIDS", "NO_DEMOS", "Cell", "RunSpec", "grid_runs"]
+
+NO_DEMOS = "none"
+"""The ``demos`` filter value of cells without demonstrations (DQN from scratch)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,31 +149,37 @@ def grid_runs(
     experiments: Optional[Sequence[str]] = None,
     methods: Optional[Sequence[str]] = None,
     envs: Optional[Sequence[str]] = None,
+    demos: Optional[Sequence[str]] = None,
 ) -> List[RunSpec]:
     """
-    The runs of a grid, seed by seed, optionally restricted to some experiments, methods or environments.
+    The runs of a grid, seed by seed, optionally restricted to some experiments, methods, environments or
+    demonstration datasets.
 
     :param grid: A key of :data:`GRIDS`.
     :param seeds: Seeds to run.
     :param experiments: Keep only these experiments.
     :param methods: Keep only these methods.
     :param envs: Keep only these environments.
+    :param demos: Keep only these datasets (``"none"`` stands for the methods without demonstrations).
     :return: The runs.
     """
     if grid not in GRIDS:
         raise ValueError(f"Unknown grid {grid!r}: choose one of {', '.join(GRIDS)}")
     cells = GRIDS[grid]
+    wanted_demos = None if demos is None else [None if name == NO_DEMOS else name for name in demos]
     for name, wanted, field in (
         ("experiment", experiments, "experiment"),
         ("method", methods, "method"),
         ("env", envs, "env"),
+        ("demos", wanted_demos, "demos"),
     ):
         if wanted is None:
             continue
         known = {getattr(cell, field) for cell in cells}
-        unknown = sorted(set(wanted) - known)
+        unknown = sorted(str(value) for value in set(wanted) - known)
         if unknown:
-            raise ValueError(f"grid {grid!r} has no {name} {unknown}: choose from {sorted(known)}")
+            choices = sorted(NO_DEMOS if value is None else value for value in known)
+            raise ValueError(f"grid {grid!r} has no {name} {unknown}: choose from {choices}")
         cells = [cell for cell in cells if getattr(cell, field) in wanted]
     unknown_methods = sorted({cell.method for cell in cells} - set(METHODS))
     if unknown_methods:
