@@ -12,10 +12,12 @@ import numpy as np
 
 from sb3_forger.experts.car_racing import CarRacingExpert, car_racing_env_id
 from sb3_forger.experts.classic_control import AcrobotExpert, CartPoleExpert, MountainCarExpert, ScriptedExpert
+from sb3_forger.experts.crafter import CrafterExpert
 from sb3_forger.experts.lunar_lander import LunarLanderExpert, lunar_lander_env_id
 from sb3_forger.experts.sb3_model import SB3ModelExpert, load_sb3_model
 
 __all__ = [
+    "CrafterExpert",
     "AcrobotExpert",
     "CarRacingExpert",
     "car_racing_env_id",
