@@ -7,7 +7,6 @@ own ``enjoy()`` with the command line untouched (``--exp-id``, ``--load-best``, 
 ``--no-render``, ``--deterministic``, ...). Playing needs no demonstrations. See ``docs/zoo.md``.
 """
 
-import sys
 from typing import List, Optional
 
 __all__ = ["main"]
@@ -21,19 +20,9 @@ def main(argv: Optional[List[str]] = None) -> None:
     """
     import rl_zoo3.enjoy
 
-    from sb3_forger.zoo import register_zoo
+    from sb3_forger.zoo import run_zoo_script
 
-    register_zoo()
-    if argv is None:
-        rl_zoo3.enjoy.enjoy()
-        return
-    # the zoo's enjoy() parses sys.argv itself
-    saved = sys.argv
-    sys.argv = [saved[0] if saved else "sb3_forger.enjoy", *argv]
-    try:
-        rl_zoo3.enjoy.enjoy()
-    finally:
-        sys.argv = saved
+    run_zoo_script(rl_zoo3.enjoy.enjoy, argv, "sb3_forger.enjoy")
 
 
 if __name__ == "__main__":

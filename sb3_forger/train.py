@@ -8,7 +8,6 @@ own ``train()`` with the command line untouched, so every zoo flag works (``-n``
 ``zoo_hyperparams/<algo>.yml``. See ``docs/zoo.md``.
 """
 
-import sys
 from typing import List, Optional
 
 __all__ = ["main"]
@@ -22,19 +21,9 @@ def main(argv: Optional[List[str]] = None) -> None:
     """
     import rl_zoo3.train
 
-    from sb3_forger.zoo import register_zoo
+    from sb3_forger.zoo import run_zoo_script
 
-    register_zoo()
-    if argv is None:
-        rl_zoo3.train.train()
-        return
-    # the zoo's train() parses sys.argv itself
-    saved = sys.argv
-    sys.argv = [saved[0] if saved else "sb3_forger.train", *argv]
-    try:
-        rl_zoo3.train.train()
-    finally:
-        sys.argv = saved
+    run_zoo_script(rl_zoo3.train.train, argv, "sb3_forger.train")
 
 
 if __name__ == "__main__":

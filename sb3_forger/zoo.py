@@ -17,6 +17,7 @@ key keeps its ``/``) and makes the environment from the original id.
 """
 
 import inspect
+import sys
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Tuple, Type
 
@@ -43,6 +44,7 @@ __all__ = [
     "ForgERExperimentManager",
     "default_conf_file",
     "register_zoo",
+    "run_zoo_script",
     "sample_dqfd_params",
     "sample_forger_dqn_params",
     "zoo_log_name",
@@ -235,3 +237,23 @@ def zoo_log_name(env_id: str) -> str:
     from huggingface_sb3 import EnvironmentName
 
     return str(EnvironmentName(env_id))
+
+
+def run_zoo_script(script: Callable[[], Any], argv: Optional[List[str]], program: str) -> None:
+    """
+    Register the algorithms, then run one of rl_zoo3's scripts (``train``, ``enjoy``), which parse ``sys.argv``.
+
+    :param script: The zoo's entry function, e.g. ``rl_zoo3.train.train``.
+    :param argv: Command-line arguments without the program name (``None``: the process's own ``sys.argv``).
+    :param program: Program name put in front of ``argv``.
+    """
+    register_zoo()
+    if argv is None:
+        script()
+        return
+    saved = sys.argv
+    sys.argv = [saved[0] if saved else program, *argv]
+    try:
+        script()
+    finally:
+        sys.argv = saved
