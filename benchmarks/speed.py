@@ -16,10 +16,12 @@ machine (the thread count is written to the JSON).
    actions; ForgER also holds demonstrations of the scripted LunarLander expert (``epsilon=0.1``) and samples
    half of each batch from them (``demo_ratio=0.5``), with n-step (10) returns, the large-margin loss and L2.
    ``ratio`` is the median over repetitions of ForgER's time divided by DQN's time in the same repetition
-   (target: at most 1.25). ``profile_ms`` splits one step of each into phases (sampling, loss forward,
-   backward + optimizer step, priority update) by timing the same calls ``train`` makes one by one;
-   ``cprofile`` lists where ForgER's step spends its time function by function (cProfile inflates Python
-   overhead, so read it for proportions, not absolute numbers).
+   (target: at most 1.25). ForgERDQN asks Adam for its fused implementation by default (SB3's DQN gets PyTorch's
+   per-parameter loop), so a third model, SB3's DQN with ``optimizer_kwargs=dict(fused=True)``, is timed in the
+   same repetitions too: ``ratio_same_optimizer`` is the cost of the rest of ForgER's step. ``profile_ms``
+   splits one step of each into phases (sampling, loss forward, backward + optimizer step, priority update) by
+   timing the same calls ``train`` makes one by one; ``cprofile`` lists where ForgER's step spends its time
+   function by function (cProfile inflates Python overhead, so read it for proportions, not absolute numbers).
 
 2. ``prioritized_buffer``: throughput of one "op" = sample a batch and update the priorities of exactly that
    batch, for batch sizes 32 and 256, priority exponent alpha = 0.4, at a capacity of one million
@@ -303,11 +305,11 @@ def profile_forger_step(model: ForgERDQN, steps: int) -> Dict[str, float]:
             policy.reset_noise()
         batch = buffer.sample(BATCH_SIZE, env=model._vec_normalize_env, demo_ratio=demo_ratio, beta=beta)
         sampled = time.perf_counter()
-        loss, _, td_errors = model.compute_loss(batch)
+        loss, _, td_errors = model.compute_loss(batch, include_l2=False)
         forward = time.perf_counter()
         policy.optimizer.zero_grad()
-        loss.backward()
-        th.nn.utils.clip_grad_norm_(policy.parameters(), model.max_grad_norm)
+        model.backward(loss)
+        th.nn.utils.clip_grad_norm_(model._q_net_parameters(), model.max_grad_norm)
         policy.optimizer.step()
         stepped = time.perf_counter()
         buffer.update_priorities(batch, td_errors.cpu().numpy())
@@ -396,11 +398,16 @@ def bench_gradient_step(settings: Settings, seed: int = 0) -> Dict[str, Any]:
         device="cpu",
     )
     dqn = DQN("MlpPolicy", gym.make(env_id), **common)
+    # SB3's DQN given the optimizer implementation ForgERDQN uses by default (fused Adam), to separate that choice
+    # from the rest of the step
+    fused_kwargs = dict(common, policy_kwargs=dict(net_arch=NET_ARCH, optimizer_kwargs=dict(fused=True)))
+    dqn_fused = DQN("MlpPolicy", gym.make(env_id), **fused_kwargs)
     forger = ForgERDQN("MlpPolicy", gym.make(env_id), demonstrations=demos, demo_ratio=DEMO_RATIO, n_step=N_STEP, **common)
-    # identical starting weights, so both nets see similar value scales (timing does not depend on them)
-    forger.q_net.load_state_dict(dqn.q_net.state_dict())
-    forger.q_net_target.load_state_dict(dqn.q_net_target.state_dict())
-    for model in (dqn, forger):
+    # identical starting weights, so the nets see similar value scales (timing does not depend on them)
+    for model in (forger, dqn_fused):
+        model.q_net.load_state_dict(dqn.q_net.state_dict())
+        model.q_net_target.load_state_dict(dqn.q_net_target.state_dict())
+    for model in (dqn, dqn_fused, forger):
         fill_replay_buffer(model.replay_buffer, data)  # type: ignore[arg-type]
         model.set_logger(Logger(None, []))
         model.train(gradient_steps=settings.grad_warmup_steps, batch_size=BATCH_SIZE)
@@ -410,11 +417,13 @@ def bench_gradient_step(settings: Settings, seed: int = 0) -> Dict[str, Any]:
         {
             "sb3_dqn": lambda: dqn.train(gradient_steps=steps, batch_size=BATCH_SIZE),
             "forger": lambda: forger.train(gradient_steps=steps, batch_size=BATCH_SIZE),
+            "sb3_dqn_fused_adam": lambda: dqn_fused.train(gradient_steps=steps, batch_size=BATCH_SIZE),
         },
         settings.grad_reps,
     )
     ms = {name: [1e3 * value / steps for value in values] for name, values in seconds.items()}
     ratio = paired_median_ratio(ms["forger"], ms["sb3_dqn"])
+    ratio_same_optimizer = paired_median_ratio(ms["forger"], ms["sb3_dqn_fused_adam"])
     profiles: Dict[str, List[Dict[str, float]]] = {"forger": [], "sb3_dqn": []}
     for rep in range(settings.profile_reps):  # the two profiles alternate as well
         for name in ("forger", "sb3_dqn") if rep % 2 == 0 else ("sb3_dqn", "forger"):
@@ -456,6 +465,16 @@ def bench_gradient_step(settings: Settings, seed: int = 0) -> Dict[str, Any]:
         "forger_ms_per_step": median(ms["forger"]),
         "ratio": ratio,
         "ratio_definition": "median over reps of forger ms / sb3_dqn ms in the same rep",
+        "optimizers": {
+            name: {"class": type(model.policy.optimizer).__name__, "fused": bool(model.policy.optimizer.defaults.get("fused"))}
+            for name, model in (("forger", forger), ("sb3_dqn", dqn), ("sb3_dqn_fused_adam", dqn_fused))
+        },
+        "sb3_dqn_fused_adam_ms_per_step": median(ms["sb3_dqn_fused_adam"]),
+        "ratio_same_optimizer": ratio_same_optimizer,
+        "ratio_same_optimizer_definition": (
+            "the same ratio against SB3's DQN given optimizer_kwargs=dict(fused=True), the Adam implementation "
+            "ForgERDQN uses by default: what the rest of ForgER's step costs"
+        ),
         "target": GRADIENT_STEP_TARGET,
         "target_met": bool(ratio <= GRADIENT_STEP_TARGET),
         "ms_per_step_reps": ms,
@@ -767,6 +786,7 @@ def print_report(report: Dict[str, Any]) -> None:
     print(f"   ForgERDQN.train     {grad['forger_ms_per_step']:8.3f} ms/step")
     status = "met" if grad["target_met"] else "MISSED"
     print(f"   ratio ForgER/DQN    {grad['ratio']:8.3f} x   (target <= {grad['target']}: {status})")
+    print(f"   vs DQN, fused Adam  {grad['ratio_same_optimizer']:8.3f} x   (both with the same optimizer implementation)")
     print("   profile, ms/step:   " + "".join(f"{name:>17s}" for name in (*FORGER_PHASES, "sum_of_phases")))
     for name in ("forger", "sb3_dqn"):
         phases = grad["profile_ms"][name]

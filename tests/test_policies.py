@@ -19,6 +19,7 @@ from sb3_forger.forger.policies import (
     MultiInputPolicy,
     NoisyLinear,
     noisy_layers,
+    with_fused_adam,
 )
 
 OBS_SPACE = spaces.Box(low=-1.0, high=1.0, shape=(6,), dtype=np.float32)
@@ -406,3 +407,37 @@ def test_sb3_dqn_learns_saves_and_loads(tmp_path):
     np.testing.assert_array_equal(
         model.predict(obs.numpy(), deterministic=True)[0], loaded.predict(obs.numpy(), deterministic=True)[0]
     )
+
+
+# ---------------------------------------------------------------------------- optimizer defaults
+
+
+def test_adam_gets_its_fused_implementation_unless_the_user_chose_one():
+    assert with_fused_adam(th.optim.Adam, None) == {"fused": True}
+    assert with_fused_adam(th.optim.AdamW, {"eps": 1e-5}) == {"eps": 1e-5, "fused": True}
+    assert with_fused_adam(th.optim.Adam, {"fused": False}) == {"fused": False}
+    assert with_fused_adam(th.optim.Adam, {"foreach": True}) == {"foreach": True}
+    assert with_fused_adam(th.optim.SGD, None) is None
+    user_kwargs = {"eps": 1e-5}
+    with_fused_adam(th.optim.Adam, user_kwargs)
+    assert user_kwargs == {"eps": 1e-5}  # the caller's dict is not modified
+
+
+def test_the_policy_builds_a_fused_adam_and_it_makes_the_same_update_as_the_default_loop():
+    obs_space = spaces.Box(-1, 1, (4,), np.float32)
+    policies = [
+        ForgERPolicy(obs_space, spaces.Discrete(3), constant_schedule, net_arch=[16], optimizer_kwargs=kwargs)
+        for kwargs in (None, {"fused": False})
+    ]
+    assert policies[0].optimizer.defaults["fused"] is True
+    assert not policies[1].optimizer.defaults["fused"]
+    policies[1].load_state_dict(policies[0].state_dict())
+    obs = random_obs(8)[:, :4]
+    for _ in range(3):
+        for policy in policies:
+            policy.optimizer.zero_grad()
+            policy.q_net(obs).pow(2).sum().backward()
+            policy.optimizer.step()
+    for fused, loop in zip(policies[0].q_net.parameters(), policies[1].q_net.parameters()):
+        th.testing.assert_close(fused, loop, rtol=1e-5, atol=1e-6)
+    assert not all(th.equal(a, b) for a, b in zip(policies[0].q_net.parameters(), policies[0].q_net_target.parameters()))

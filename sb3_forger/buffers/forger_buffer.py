@@ -213,32 +213,38 @@ class ForgERReplayBuffer(ReplayBuffer):
             parts.append((self.demo, strata[:n_demo] / w_demo, w_demo))
         if n_demo < batch_size:
             parts.append((self.agent, (strata[n_demo:] - w_demo) / (1.0 - w_demo), 1.0 - w_demo))
-        indices, probabilities, batches = [], [], []
+        # rows: r_t, 1-step discount, n-step return, n-step discount (written by the stores), margin weight, IS weight
+        scalars = np.empty((6, batch_size), dtype=np.float32)
+        indices, probabilities, blocks, actions = [], [], [], []
+        column = 0
         for store, fractions, share in parts:
             store_indices = store.sample_indices(fractions)
+            slots, envs = store.split(store_indices)
             indices.append(store_indices)
             probabilities.append(share * store.priorities(store_indices) / store.total_priority)
-            batches.append(store.gather(*store.split(store_indices)))
-        probabilities = np.concatenate(probabilities)
-        weights = probabilities ** (-beta)
-        weights /= weights.max()
+            blocks.append(store.gather_into(slots, envs, scalars[:4], column)[1])
+            actions.append(store.actions[slots, envs])
+            scalars[4, column : column + len(slots)] = store.margin_weight[slots, envs]
+            column += len(slots)
+        weights = np.concatenate(probabilities) ** (-beta)
+        scalars[5] = weights / weights.max()
 
+        # per key (3 * batch, ...) rows s, s', s+n; with two stores, each store's rows are regrouped by kind
         observations = {
-            key: np.concatenate([batch.observations[key] for batch in batches], axis=1) for key in batches[0].observations
+            key: (
+                blocks[0][key]
+                if len(blocks) == 1
+                else np.concatenate([block[key].reshape(3, -1, *block[key].shape[1:]) for block in blocks], axis=1).reshape(
+                    3 * batch_size, *blocks[0][key].shape[1:]
+                )
+            )
+            for key in blocks[0]
         }
-        observations = {key: value.reshape(3 * batch_size, *value.shape[2:]) for key, value in observations.items()}
-        scalars = np.stack(
-            [
-                np.concatenate([getattr(batch, name) for batch in batches])
-                for name in ("rewards", "discounts", "nstep_returns", "nstep_discounts", "margin_weights")
-            ]
-            + [weights]
-        ).astype(np.float32)
         if env is not None:
             observations = as_obs_dict(env.normalize_obs(from_obs_dict(observations, self.dict_observations)))
             scalars[0] = env.normalize_reward(scalars[0])
             scalars[2] = env.normalize_reward(scalars[2])
-        # one tensor per key for s, s' and s+n, split into views: the loss evaluates them in one forward pass
+        # one tensor per key for s, s' and s+n, split into views: the loss evaluates s' and s+n in one forward pass
         obs_tensors = {key: th.as_tensor(value, device=self.device).split(batch_size) for key, value in observations.items()}
         obs, next_obs, nstep_obs = (
             {key: views[i] for key, views in obs_tensors.items()} if self.dict_observations else obs_tensors[SINGLE_KEY][i]
@@ -249,7 +255,7 @@ class ForgERReplayBuffer(ReplayBuffer):
         )
         return ForgERReplaySamples(
             observations=obs,
-            actions=th.as_tensor(np.concatenate([batch.actions for batch in batches]), device=self.device),
+            actions=th.as_tensor(np.concatenate(actions), device=self.device),
             next_observations=next_obs,
             rewards=rewards,
             discounts=discounts,
@@ -271,8 +277,10 @@ class ForgERReplayBuffer(ReplayBuffer):
         :param td_errors: One TD error per item, in batch order.
         """
         td_errors = np.asarray(td_errors)
-        if samples.from_demo.any():
+        # a batch holds its demonstration items first (see sample), so each store's items are one slice
+        n_demo = int(np.count_nonzero(samples.from_demo))
+        if n_demo:
             assert self.demo is not None
-            self.demo.update_priorities(samples.indices[samples.from_demo], td_errors[samples.from_demo])
-        if not samples.from_demo.all():
-            self.agent.update_priorities(samples.indices[~samples.from_demo], td_errors[~samples.from_demo])
+            self.demo.update_priorities(samples.indices[:n_demo], td_errors[:n_demo])
+        if n_demo < len(td_errors):
+            self.agent.update_priorities(samples.indices[n_demo:], td_errors[n_demo:])

@@ -17,11 +17,12 @@ bootstrap term is dropped only on a true termination: a time-limit truncation bo
 observation.
 """
 
-from typing import Dict, NamedTuple, Sequence, Union
+from typing import Dict, NamedTuple, Sequence, Tuple, Union
 
 import numpy as np
 from gymnasium import spaces
 
+from sb3_forger.buffers import sum_tree
 from sb3_forger.buffers.sum_tree import SumTree
 
 ObsArrays = Dict[str, np.ndarray]
@@ -312,6 +313,62 @@ class PrioritizedTransitionStore:
         :param envs: Env of each transition, shape (batch,).
         :return: The batch.
         """
+        targets = np.empty((4, slots.shape[0]), dtype=np.float32)
+        lengths, observations = self.gather_into(slots, envs, targets, 0)
+        return TransitionBatch(
+            observations={key: block.reshape(3, slots.shape[0], *block.shape[1:]) for key, block in observations.items()},
+            actions=self.actions[slots, envs],
+            rewards=targets[0],
+            discounts=targets[1],
+            nstep_returns=targets[2],
+            nstep_discounts=targets[3],
+            nstep_lengths=lengths,
+            margin_weights=self.margin_weight[slots, envs],
+        )
+
+    def gather_into(
+        self, slots: np.ndarray, envs: np.ndarray, targets: np.ndarray, column: int
+    ) -> Tuple[np.ndarray, ObsArrays]:
+        """
+        The work of :meth:`gather`, writing the scalar targets into columns of a caller's array, so a batch drawn
+        from several stores is assembled without copies.
+
+        :param slots: Slot of each transition, shape (batch,), int64.
+        :param envs: Env of each transition, shape (batch,), int64.
+        :param targets: float32 array of shape (4, total), C-contiguous; rows ``r_t``, the 1-step discount,
+            the n-step return and the n-step bootstrap discount of item ``i`` are written to column ``column + i``.
+        :param column: First column to write.
+        :return: The window lengths, shape (batch,), and per key the observations as ``(3 * batch, ...)``:
+            ``s_t`` of every item, then the next observations, then the n-step bootstrap observations.
+        """
+        slots = np.ascontiguousarray(slots, dtype=np.int64)
+        envs = np.ascontiguousarray(envs, dtype=np.int64)
+        n = slots.shape[0]
+        kernels = sum_tree._c
+        if kernels is not None:
+            lengths = np.empty(n, dtype=np.int64)
+            rows = np.empty(3 * n, dtype=np.int64)
+            final_rows = np.empty(3 * n, dtype=np.int64)
+            kernels.nstep_windows(
+                self.episode_end, self.terminated, self.rewards, self.final_row, slots, envs, self.buffer_size,
+                self.n_envs, self.pos, self.n_step, self.gamma, self._discount_powers, targets, column, lengths, rows,
+                final_rows,
+            )  # fmt: skip
+        else:
+            lengths, rows, final_rows = self._nstep_windows_numpy(slots, envs, targets[:, column : column + n])
+        replaced = final_rows >= 0
+        observations = {}
+        for key, arr in self.observations.items():
+            block = arr.reshape(self.buffer_size * self.n_envs, *arr.shape[2:])[rows]
+            if replaced.any():
+                block[replaced] = self.final_observations[key][final_rows[replaced]]
+            observations[key] = block
+        return lengths, observations
+
+    def _nstep_windows_numpy(
+        self, slots: np.ndarray, envs: np.ndarray, targets: np.ndarray
+    ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # the reference implementation of the compiled nstep_windows kernel (same outputs)
         window = (slots[:, None] + self._step_offsets) % self.buffer_size
         env_column = envs[:, None]
         ends = self.episode_end[window, env_column]
@@ -320,32 +377,19 @@ class PrioritizedTransitionStore:
         inside = ((np.cumsum(ends, axis=1) - ends) == 0) & (self._step_offsets < available[:, None])
         lengths = inside.sum(axis=1)
         last = (slots + lengths - 1) % self.buffer_size
-        nstep_returns = np.where(inside, rewards, 0.0) @ self._discount_powers[: self.n_step]
-        nstep_discounts = np.where(self.terminated[last, envs], 0.0, self._discount_powers[lengths])
-        discounts = np.where(self.terminated[slots, envs], 0.0, self.gamma)
+        targets[0] = rewards[:, 0]
+        targets[1] = np.where(self.terminated[slots, envs], 0.0, self.gamma)
+        targets[2] = np.where(inside, rewards, 0.0) @ self._discount_powers[: self.n_step]
+        targets[3] = np.where(self.terminated[last, envs], 0.0, self._discount_powers[lengths])
 
-        # rows 0..B-1: s_t, B..2B-1: s_{t+1}, 2B..3B-1: s_{t+k}; final observations replace the reset ones
+        # s_t, s_{t+1}, s_{t+k}; where an episode ended there, its saved final observation replaces the reset one
         read_slots = np.concatenate([slots, (slots + 1) % self.buffer_size, (last + 1) % self.buffer_size])
-        read_envs = np.tile(envs, 3)
-        ended_at = np.concatenate([slots, slots, last])
-        ended = np.concatenate([np.zeros_like(slots, dtype=bool), ends[:, 0], self.episode_end[last, envs]])
-        final_rows = self.final_row[ended_at[ended], read_envs[ended]] if ended.any() else None
-        observations = {}
-        for key, arr in self.observations.items():
-            block = arr[read_slots, read_envs]
-            if final_rows is not None:
-                block[ended] = self.final_observations[key][final_rows]
-            observations[key] = block.reshape(3, slots.shape[0], *block.shape[1:])
-        return TransitionBatch(
-            observations=observations,
-            actions=self.actions[slots, envs],
-            rewards=rewards[:, 0],
-            discounts=discounts,
-            nstep_returns=nstep_returns,
-            nstep_discounts=nstep_discounts,
-            nstep_lengths=lengths,
-            margin_weights=self.margin_weight[slots, envs],
-        )
+        rows = read_slots * self.n_envs + np.concatenate([envs, envs, envs])
+        final_rows = np.full(3 * slots.shape[0], -1, dtype=np.int64)
+        for part, at in ((1, slots), (2, last)):
+            ended = self.episode_end[at, envs]
+            final_rows[part * slots.shape[0] : (part + 1) * slots.shape[0]][ended] = self.final_row[at[ended], envs[ended]]
+        return lengths, rows, final_rows
 
 
 def as_obs_dict(obs: Union[np.ndarray, ObsArrays]) -> ObsArrays:

@@ -21,6 +21,7 @@ from sb3_forger.schedules import DemoRatioSchedule, parse_demo_ratio
 SelfForgERDQN = TypeVar("SelfForgERDQN", bound="ForgERDQN")
 
 DemonstrationSource = Union[str, Sequence[Any], None]
+StepTerms = Dict[str, Union[th.Tensor, float]]  # what one gradient step reports for logging
 BUFFER_MODES = ("forger", "dqfd")
 MARGIN_NORMALIZATIONS = ("demo", "batch")
 
@@ -338,21 +339,28 @@ class ForgERDQN(DQN):
         return self.prioritized_beta0 + (1.0 - self.prioritized_beta0) * (1.0 - self._current_progress_remaining)
 
     # ------------------------------------------------------------------ loss
-    def compute_loss(self, batch: ForgERReplaySamples) -> Tuple[th.Tensor, Dict[str, th.Tensor], th.Tensor]:
+    def compute_loss(
+        self, batch: ForgERReplaySamples, include_l2: bool = True
+    ) -> Tuple[th.Tensor, Dict[str, th.Tensor], th.Tensor]:
         """
         DQfD's loss on a mixed batch: ``L = L_DQ + lambda_nstep * L_n + lambda_margin * L_E + l2_coef * L_L2``.
 
+        The L2 term is a constant in the returned graph: :meth:`backward` adds its gradient.
+
         :param batch: A batch from :meth:`ForgERReplayBuffer.sample`.
+        :param include_l2: Whether to evaluate the L2 term (its value only, see :meth:`l2_loss`). Training leaves
+            it out of each step and logs it once per ``train()`` call, since the value is not needed for the update.
         :return: The total loss, its terms (detached) and the 1-step TD errors (for priorities).
         """
         batch_size = batch.actions.shape[0]
-        # one forward pass of the online net over s, s' and s+n; one of the target net over s' and s+n
-        q_online = self.q_net(_concat_observations(batch.observations, batch.next_observations, batch.nstep_observations))
-        q, q_bootstrap_online = q_online[:batch_size], q_online[batch_size:]
-        with th.no_grad():
-            q_bootstrap_target = self.q_net_target(_concat_observations(batch.next_observations, batch.nstep_observations))
+        q = self.q_net(batch.observations)
+        with th.inference_mode():
+            # s' and s+n go through each net in one batched pass. They stay out of the graph: on small networks the
+            # backward pass costs in proportion to the rows it holds, so s' and s+n would triple it for nothing
+            bootstrap_observations = _concat_observations(batch.next_observations, batch.nstep_observations)
             # double Q-learning: the online net picks the action, the target net evaluates it
-            best_actions = q_bootstrap_online.argmax(dim=1, keepdim=True)
+            best_actions = self.q_net(bootstrap_observations).argmax(dim=1, keepdim=True)
+            q_bootstrap_target = self.q_net_target(bootstrap_observations)
             bootstrap_values = q_bootstrap_target.gather(1, best_actions).view(2, batch_size)
             # row 0: y_1 = r + gamma * Q'(s', a*);  row 1: y_n = sum_j gamma^j r_{t+j} + gamma^k * Q'(s_{t+k}, a*)
             returns = th.stack([batch.rewards, batch.nstep_returns])
@@ -369,14 +377,21 @@ class ForgERDQN(DQN):
         margin_samples = batch.margin_weights.sum().clamp(min=1.0) if self.margin_normalization == "demo" else batch_size
         loss_e = (batch.weights * batch.margin_weights * margin_gap).sum() / margin_samples
 
-        # L2 on the online network. Its gradient, 2 * l2_coef * theta, is added in one fused op after backward
-        # (see _gradient_step): the same update as back-propagating it, without a graph over every parameter.
-        with th.no_grad():
-            loss_l2 = th.stack(th._foreach_norm(self._q_net_parameters())).pow(2).sum()
-
-        loss = loss_dq + self.lambda_nstep * loss_n + self.lambda_margin * loss_e + self.l2_coef * loss_l2
-        terms = {"td_loss": loss_dq, "nstep_loss": loss_n, "margin_loss": loss_e, "l2_loss": loss_l2, "loss": loss}
+        loss = loss_dq + self.lambda_nstep * loss_n + self.lambda_margin * loss_e
+        terms = {"td_loss": loss_dq, "nstep_loss": loss_n, "margin_loss": loss_e}
+        if include_l2:
+            terms["l2_loss"] = self.l2_loss()
+            loss = loss + self.l2_coef * terms["l2_loss"]
+        terms["loss"] = loss
         return loss, {name: value.detach() for name, value in terms.items()}, td_errors[0].detach()
+
+    def l2_loss(self) -> th.Tensor:
+        """
+        ``L_L2 = ||theta||^2`` over the online network's parameters, without a graph: its gradient,
+        ``2 * l2_coef * theta``, is added in one fused op by :meth:`backward`, the same update as back-propagating it.
+        """
+        with th.no_grad():
+            return th.stack(th._foreach_norm(self._q_net_parameters())).pow(2).sum()
 
     def _q_net_parameters(self) -> List[th.Tensor]:
         # cached: walking the module tree on every gradient step costs more than the small networks' maths
@@ -397,24 +412,31 @@ class ForgERDQN(DQN):
             with_grad = [param for param in self._q_net_parameters() if param.grad is not None]
             th._foreach_add_([param.grad for param in with_grad], with_grad, alpha=2.0 * self.l2_coef)  # type: ignore[misc]
 
-    def _gradient_step(self, batch_size: int, demo_ratio: Optional[float]) -> Dict[str, th.Tensor]:
+    def _gradient_step(self, batch_size: int, demo_ratio: Optional[float]) -> StepTerms:
         if self.policy.noisy:
             self.policy.reset_noise()
         batch = self.replay_buffer.sample(
             batch_size, env=self._vec_normalize_env, demo_ratio=demo_ratio, beta=self.current_beta()
         )
-        loss, terms, td_errors = self.compute_loss(batch)
+        loss, terms, td_errors = self.compute_loss(batch, include_l2=False)
         self.policy.optimizer.zero_grad()
         self.backward(loss)
         th.nn.utils.clip_grad_norm_(self._q_net_parameters(), self.max_grad_norm)
         self.policy.optimizer.step()
         self.replay_buffer.update_priorities(batch, td_errors.cpu().numpy())
-        terms["demo_fraction_sampled"] = batch.is_demo.float().mean()
+        terms["demo_fraction_sampled"] = float(batch.from_demo.mean())
         return terms
 
-    def _record_terms(self, prefix: str, steps: List[Dict[str, th.Tensor]]) -> None:
-        for name in steps[0]:
-            self.logger.record(f"{prefix}/{name}", th.stack([step[name] for step in steps]).mean().item())
+    def _record_terms(self, prefix: str, steps: List[StepTerms]) -> None:
+        means = {}
+        for name, first in steps[0].items():
+            values = [step[name] for step in steps]
+            means[name] = th.stack(values).mean().item() if isinstance(first, th.Tensor) else float(np.mean(values))  # type: ignore
+        # the steps leave L2 out (see compute_loss): it is measured once, on the weights after the last step
+        means["l2_loss"] = self.l2_loss().item()
+        means["loss"] += self.l2_coef * means["l2_loss"]
+        for name, mean in means.items():
+            self.logger.record(f"{prefix}/{name}", mean)
 
     def _record_buffer_stats(self, prefix: str) -> None:
         demo = self.replay_buffer.demo
@@ -471,7 +493,7 @@ class ForgERDQN(DQN):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         progress = _progress(gradient_steps, progress_bar, "imitating")
-        window: List[Dict[str, th.Tensor]] = []
+        window: List[StepTerms] = []
         for _ in range(gradient_steps):
             window.append(self._gradient_step(self.batch_size, demo_ratio=1.0))
             self.pretrain_steps_done += 1
@@ -489,7 +511,7 @@ class ForgERDQN(DQN):
         self.policy.set_training_mode(False)
         return self
 
-    def _log_pretrain(self, window: List[Dict[str, th.Tensor]]) -> None:
+    def _log_pretrain(self, window: List[StepTerms]) -> None:
         self._record_terms("pretrain", window)
         self.logger.record("pretrain/steps", self.pretrain_steps_done)
         self._record_buffer_stats("pretrain")

@@ -389,6 +389,32 @@ class ForgERQNetwork(QNetwork):
         return data
 
 
+FUSED_ADAM_OPTIMIZERS = (th.optim.Adam, th.optim.AdamW)
+_FUSED_ON_CPU = tuple(int(part) for part in th.__version__.split("+")[0].split(".")[:2]) >= (2, 4)
+
+
+def with_fused_adam(
+    optimizer_class: Type[th.optim.Optimizer], optimizer_kwargs: Optional[Dict[str, Any]]
+) -> Optional[Dict[str, Any]]:
+    """
+    Ask Adam/AdamW for their fused implementation unless the user chose one.
+
+    The fused kernel applies the same update as PyTorch's default single-tensor loop in one call per parameter,
+    instead of about ten tensor operations each: on small Q-networks that loop costs as much as the backward pass.
+    PyTorch only picks a multi-tensor implementation on its own for CUDA, so on CPU the choice is made here.
+
+    :param optimizer_class: The optimizer class of the policy.
+    :param optimizer_kwargs: The user's optimizer keyword arguments (not modified).
+    :return: The keyword arguments to use: ``fused=True`` added for Adam and AdamW when neither ``fused`` nor
+        ``foreach`` is given and the installed PyTorch has fused CPU kernels (2.4 and later); otherwise unchanged.
+        Pass ``optimizer_kwargs=dict(fused=False)`` to get PyTorch's default.
+    """
+    kwargs = dict(optimizer_kwargs or {})
+    if optimizer_class in FUSED_ADAM_OPTIMIZERS and _FUSED_ON_CPU and not {"fused", "foreach"} & kwargs.keys():
+        kwargs["fused"] = True
+    return kwargs or optimizer_kwargs
+
+
 class ForgERPolicy(DQNPolicy):
     """
     Policy class with Q-Value Net and target net for ForgER, with optional dueling head and noisy layers.
@@ -409,7 +435,8 @@ class ForgERPolicy(DQNPolicy):
     :param optimizer_class: The optimizer to use,
         ``th.optim.Adam`` by default
     :param optimizer_kwargs: Additional keyword arguments,
-        excluding the learning rate, to pass to the optimizer
+        excluding the learning rate, to pass to the optimizer (Adam and AdamW get ``fused=True`` unless
+        ``fused`` or ``foreach`` is given, see :func:`with_fused_adam`)
     :param dueling: Whether to use a dueling head
     :param noisy: Whether to use factorised noisy linear layers in the Q head
     :param noisy_std_init: Initial noise scale ``sigma_0`` of the noisy layers
@@ -434,6 +461,7 @@ class ForgERPolicy(DQNPolicy):
         noisy: bool = False,
         noisy_std_init: float = 0.5,
     ) -> None:
+        optimizer_kwargs = with_fused_adam(optimizer_class, optimizer_kwargs)
         # Needed by ``make_q_net``, which the parent constructor calls
         self.dueling = dueling
         self.noisy = noisy
@@ -512,7 +540,8 @@ class CnnPolicy(ForgERPolicy):
     :param optimizer_class: The optimizer to use,
         ``th.optim.Adam`` by default
     :param optimizer_kwargs: Additional keyword arguments,
-        excluding the learning rate, to pass to the optimizer
+        excluding the learning rate, to pass to the optimizer (Adam and AdamW get ``fused=True`` unless
+        ``fused`` or ``foreach`` is given, see :func:`with_fused_adam`)
     :param dueling: Whether to use a dueling head
     :param noisy: Whether to use factorised noisy linear layers in the Q head
     :param noisy_std_init: Initial noise scale ``sigma_0`` of the noisy layers
@@ -568,7 +597,8 @@ class MultiInputPolicy(ForgERPolicy):
     :param optimizer_class: The optimizer to use,
         ``th.optim.Adam`` by default
     :param optimizer_kwargs: Additional keyword arguments,
-        excluding the learning rate, to pass to the optimizer
+        excluding the learning rate, to pass to the optimizer (Adam and AdamW get ``fused=True`` unless
+        ``fused`` or ``foreach`` is given, see :func:`with_fused_adam`)
     :param dueling: Whether to use a dueling head
     :param noisy: Whether to use factorised noisy linear layers in the Q head
     :param noisy_std_init: Initial noise scale ``sigma_0`` of the noisy layers

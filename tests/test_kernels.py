@@ -1,4 +1,5 @@
-"""The compiled sum-tree kernels against the numpy implementation: bit-identical trees and search results."""
+"""The compiled buffer kernels against the numpy implementations: bit-identical trees and search results, and the
+same n-step windows."""
 
 import contextlib
 import copy
@@ -18,11 +19,11 @@ from sb3_forger.buffers import PrioritizedTransitionStore, sum_tree
 from sb3_forger.buffers.sum_tree import SumTree
 
 try:
-    from sb3_forger.buffers import _sum_tree
+    from sb3_forger.buffers import _kernels
 except ImportError:  # pragma: no cover - installs without a compiler
-    _sum_tree = None
+    _kernels = None
 
-pytestmark = pytest.mark.skipif(_sum_tree is None, reason="the compiled sum-tree module is not built")
+pytestmark = pytest.mark.skipif(_kernels is None, reason="the compiled kernels module is not built")
 
 CAPACITIES = [1, 2, 15, 16, 17, 4097]
 # 64/65 straddle the widest row of the branch-free search; 200 sums its children with a split pairwise sum
@@ -48,7 +49,7 @@ class Twins:
         self.numpy = SumTree(capacity, branching=branching)
 
     def run(self, method: str, *args: Any) -> List[Any]:
-        with backend(_sum_tree):
+        with backend(_kernels):
             from_c = getattr(self.c, method)(*args)
         with backend(None):
             from_numpy = getattr(self.numpy, method)(*args)
@@ -228,23 +229,28 @@ def test_wrapper_conversions_match_the_numpy_path():
     twins.assert_same_find(np.linspace(0, twins.c.total, 24, dtype=np.float32).reshape(4, 6))
 
 
+class KernelSpy:
+    """Stands in for the compiled module: records the name of every kernel called, then calls it."""
+
+    def __init__(self) -> None:
+        self.calls: List[str] = []
+
+    def __getattr__(self, name: str) -> Any:
+        def call(*args: Any) -> Any:
+            self.calls.append(name)
+            return getattr(_kernels, name)(*args)
+
+        return call
+
+
 def test_the_compiled_kernels_are_the_ones_called():
-    calls = []
-
-    class Spy:
-        def __getattr__(self, name):
-            def call(*args):
-                calls.append(name)
-                return getattr(_sum_tree, name)(*args)
-
-            return call
-
+    spy = KernelSpy()
     tree = SumTree(100)
-    with backend(Spy()):
+    with backend(spy):
         tree.update(np.array([1, 2]), np.array([1.0, 2.0]))
         tree.update_range(3, 9, 0.5)
         tree.find(np.array([0.5, 2.5]))
-    assert calls == ["update", "update_range", "find"]
+    assert spy.calls == ["update", "update_range", "find"]
 
 
 def test_levels_are_views_of_one_array():
@@ -274,7 +280,7 @@ def assert_consistent(tree: SumTree) -> None:
 def test_pickling_round_trip_keeps_levels_views_of_the_storage(clone):
     rng = np.random.default_rng(0)
     original = SumTree(1000, branching=8)
-    with backend(_sum_tree):
+    with backend(_kernels):
         original.update(np.arange(1000), rng.random(1000))
     if clone == "pickle":
         restored = pickle.loads(pickle.dumps(original))
@@ -287,7 +293,7 @@ def test_pickling_round_trip_keeps_levels_views_of_the_storage(clone):
     for ours, reference in zip(restored.levels, original.levels):
         np.testing.assert_array_equal(ours, reference)
     before = [level.copy() for level in original.levels]
-    with backend(_sum_tree):
+    with backend(_kernels):
         restored.update(np.array([0, 999, 500]), np.array([7.0, 8.0, 9.0]))
         restored.update_range(10, 20, 0.0)
     assert restored.levels[0][999] == 8.0 and restored.levels[0][15] == 0.0
@@ -315,7 +321,7 @@ def test_pickled_store_keeps_its_tree_consistent():
             frame = {"obs": np.array([[step]], dtype=np.float32)}
             store.add(frame, frame, np.array([0]), np.array([1.0]), np.array([False]), np.array([step % 7 == 6]))
 
-    with backend(_sum_tree):
+    with backend(_kernels):
         add(20)
         store = pickle.loads(pickle.dumps(store))
         add(10)
@@ -336,27 +342,27 @@ def test_find_rejects_bad_buffers():
     tree = SumTree(10, branching=2)
     values, out = np.zeros(5), np.empty(5, dtype=np.int64)
     with pytest.raises(TypeError, match="float64"):
-        _sum_tree.find(*kernel_args(tree), values.astype(np.float32), out)
+        _kernels.find(*kernel_args(tree), values.astype(np.float32), out)
     with pytest.raises(TypeError, match="float64"):
-        _sum_tree.find(*kernel_args(tree), values.astype(">f8"), out)
+        _kernels.find(*kernel_args(tree), values.astype(">f8"), out)
     with pytest.raises(TypeError, match="float64"):
-        _sum_tree.find(*kernel_args(tree), [0.0] * 5, out)
+        _kernels.find(*kernel_args(tree), [0.0] * 5, out)
     with pytest.raises(TypeError, match="int64"):
-        _sum_tree.find(*kernel_args(tree), values, out.astype(np.int32))
+        _kernels.find(*kernel_args(tree), values, out.astype(np.int32))
     with pytest.raises(TypeError, match="int64"):
-        _sum_tree.find(*kernel_args(tree), values, out.astype(np.uint64))
+        _kernels.find(*kernel_args(tree), values, out.astype(np.uint64))
     with pytest.raises(ValueError, match="out has 4 entries for 5 values"):
-        _sum_tree.find(*kernel_args(tree), values, out[:4])
+        _kernels.find(*kernel_args(tree), values, out[:4])
     with pytest.raises(ValueError, match="contiguous"):
-        _sum_tree.find(*kernel_args(tree), np.zeros(10)[::2], out)
+        _kernels.find(*kernel_args(tree), np.zeros(10)[::2], out)
     read_only = out.copy()
     read_only.flags.writeable = False
     with pytest.raises(ValueError, match="read-only"):
-        _sum_tree.find(*kernel_args(tree), values, read_only)
+        _kernels.find(*kernel_args(tree), values, read_only)
     with pytest.raises(TypeError):
-        _sum_tree.find(tree._flat, 10, 2, values)  # an argument missing
+        _kernels.find(tree._flat, 10, 2, values)  # an argument missing
     with pytest.raises(TypeError):
-        _sum_tree.find(tree._flat, 10.0, 2, values, out)
+        _kernels.find(tree._flat, 10.0, 2, values, out)
 
 
 def test_kernels_reject_a_tree_buffer_that_does_not_fit():
@@ -364,40 +370,40 @@ def test_kernels_reject_a_tree_buffer_that_does_not_fit():
     flat = np.asarray(tree._flat)
     values, out = np.zeros(3), np.empty(3, dtype=np.int64)
     with pytest.raises(ValueError, match="expected 23 for capacity 10"):
-        _sum_tree.find(flat[:-1], 10, 2, values, out)
+        _kernels.find(flat[:-1], 10, 2, values, out)
     with pytest.raises(ValueError, match="expected"):
-        _sum_tree.find(flat, 11, 2, values, out)
+        _kernels.find(flat, 11, 2, values, out)
     with pytest.raises(ValueError, match="expected"):
-        _sum_tree.update(flat, 10, 3, np.array([1]), np.array([1.0]))
+        _kernels.update(flat, 10, 3, np.array([1]), np.array([1.0]))
     with pytest.raises(ValueError, match="capacity must be at least 1"):
-        _sum_tree.update_range(flat, 0, 2, 0, 1, 1.0)
+        _kernels.update_range(flat, 0, 2, 0, 1, 1.0)
     with pytest.raises(ValueError, match="branching must be at least 2"):
-        _sum_tree.find(flat, 10, 1, values, out)
+        _kernels.find(flat, 10, 1, values, out)
     with pytest.raises(TypeError, match="float64"):
-        _sum_tree.find(flat.view(np.int64), 10, 2, values, out)
+        _kernels.find(flat.view(np.int64), 10, 2, values, out)
     with pytest.raises(TypeError, match="float64"):
-        _sum_tree.update(bytearray(flat.tobytes()), 10, 2, np.array([1]), np.array([1.0]))
+        _kernels.update(bytearray(flat.tobytes()), 10, 2, np.array([1]), np.array([1.0]))
     read_only = flat.copy()
     read_only.flags.writeable = False
     with pytest.raises(ValueError, match="read-only"):
-        _sum_tree.update(read_only, 10, 2, np.array([1]), np.array([1.0]))
+        _kernels.update(read_only, 10, 2, np.array([1]), np.array([1.0]))
     with pytest.raises(ValueError, match="read-only"):
-        _sum_tree.update_range(read_only, 10, 2, 0, 1, 1.0)
+        _kernels.update_range(read_only, 10, 2, 0, 1, 1.0)
     assert not flat.any()
 
 
 def test_updates_reject_bad_indices_and_lengths_without_writing():
     tree = SumTree(10, branching=3)
-    with backend(_sum_tree):
+    with backend(_kernels):
         tree.update(np.arange(10), np.arange(1.0, 11.0))
     before = np.asarray(tree._flat).copy()
     with pytest.raises(TypeError, match="int64"):
-        _sum_tree.update(*kernel_args(tree), np.array([1.0, 2.0]), np.array([1.0, 2.0]))
+        _kernels.update(*kernel_args(tree), np.array([1.0, 2.0]), np.array([1.0, 2.0]))
     with pytest.raises(TypeError, match="float64"):
-        _sum_tree.update(*kernel_args(tree), np.array([1, 2]), np.array([1, 2]))
+        _kernels.update(*kernel_args(tree), np.array([1, 2]), np.array([1, 2]))
     with pytest.raises(ValueError, match="3 priorities for 2 indices"):
-        _sum_tree.update(*kernel_args(tree), np.array([1, 2]), np.array([1.0, 2.0, 3.0]))
-    with backend(_sum_tree):
+        _kernels.update(*kernel_args(tree), np.array([1, 2]), np.array([1.0, 2.0, 3.0]))
+    with backend(_kernels):
         for bad in ([0, 10], [-1], [3, 2**40]):
             with pytest.raises(IndexError, match="out of bounds"):
                 tree.update(np.array(bad), 5.0)
@@ -413,11 +419,11 @@ def test_updates_reject_bad_indices_and_lengths_without_writing():
 
 
 def load_module_copy(monkeypatch: pytest.MonkeyPatch, choice: Any) -> Any:
-    """Execute sum_tree.py afresh under another name with SB3_FORGER_SUM_TREE set to ``choice``."""
+    """Execute sum_tree.py afresh under another name with SB3_FORGER_KERNELS set to ``choice``."""
     if choice is None:
-        monkeypatch.delenv("SB3_FORGER_SUM_TREE", raising=False)
+        monkeypatch.delenv("SB3_FORGER_KERNELS", raising=False)
     else:
-        monkeypatch.setenv("SB3_FORGER_SUM_TREE", choice)
+        monkeypatch.setenv("SB3_FORGER_KERNELS", choice)
     spec = importlib.util.spec_from_file_location("sum_tree_backend_probe", sum_tree.__file__)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -433,13 +439,115 @@ def test_environment_variable_selects_the_backend(monkeypatch, choice, expected)
 
 
 def test_unknown_backend_name_is_an_error(monkeypatch):
-    with pytest.raises(ValueError, match="SB3_FORGER_SUM_TREE"):
+    with pytest.raises(ValueError, match="SB3_FORGER_KERNELS"):
         load_module_copy(monkeypatch, "cuda")
 
 
 def test_fallback_when_the_compiled_module_is_missing(monkeypatch):
-    monkeypatch.setitem(sys.modules, "sb3_forger.buffers._sum_tree", None)
-    monkeypatch.delattr(sb3_forger.buffers, "_sum_tree", raising=False)
+    monkeypatch.setitem(sys.modules, "sb3_forger.buffers._kernels", None)
+    monkeypatch.delattr(sb3_forger.buffers, "_kernels", raising=False)
     assert load_module_copy(monkeypatch, None).BACKEND == "numpy"
     with pytest.raises(ImportError, match="not built"):
         load_module_copy(monkeypatch, "c")
+
+
+# ---------------------------------------------------------------------------- n-step windows
+
+
+def random_store(seed: int, buffer_size: int, n_envs: int, n_step: int, steps: int) -> PrioritizedTransitionStore:
+    """A store filled with random episodes (terminations and truncations), wrapped around when steps > size."""
+    rng = np.random.default_rng(seed)
+    store = PrioritizedTransitionStore(buffer_size, n_envs, spaces.Box(-1e6, 1e6, (2,), np.float32), gamma=0.9, n_step=n_step)
+    obs = rng.normal(size=(n_envs, 2)).astype(np.float32)
+    for _ in range(steps):
+        next_obs = rng.normal(size=(n_envs, 2)).astype(np.float32)
+        end = rng.random(n_envs) < 0.2
+        terminated = end & (rng.random(n_envs) < 0.5)
+        store.add({"obs": obs}, {"obs": next_obs}, rng.integers(4, size=n_envs), rng.normal(size=n_envs), terminated, end)
+        # after an episode end the env was reset: the next stored observation is a fresh one
+        obs = np.where(end[:, None], rng.normal(size=(n_envs, 2)), next_obs).astype(np.float32)
+    return store
+
+
+def gather_with(kernels: Any, store: PrioritizedTransitionStore, slots: np.ndarray, envs: np.ndarray) -> Any:
+    with backend(kernels):
+        return store.gather(slots, envs)
+
+
+@pytest.mark.parametrize(
+    ("buffer_size", "n_envs", "n_step", "steps"),
+    [(50, 1, 10, 30), (50, 1, 10, 137), (17, 3, 5, 60), (8, 2, 1, 40), (64, 4, 20, 500), (3, 1, 4, 9)],
+)
+def test_nstep_windows_kernel_matches_numpy(buffer_size, n_envs, n_step, steps):
+    for seed in range(5):
+        store = random_store(seed, buffer_size, n_envs, n_step, steps)
+        flat = np.flatnonzero(store.tree.levels[0][: buffer_size * n_envs] > 0)  # every sampleable transition
+        slots, envs = store.split(flat)
+        from_c = gather_with(_kernels, store, slots, envs)
+        from_numpy = gather_with(None, store, slots, envs)
+        for field in ("actions", "nstep_lengths", "margin_weights", "rewards", "discounts", "nstep_discounts"):
+            np.testing.assert_array_equal(getattr(from_c, field), getattr(from_numpy, field), err_msg=field)
+        # the window return is summed in another order (numpy's dot): equal up to float32 rounding
+        np.testing.assert_allclose(from_c.nstep_returns, from_numpy.nstep_returns, rtol=1e-6, atol=1e-6)
+        np.testing.assert_array_equal(from_c.observations["obs"], from_numpy.observations["obs"])
+
+
+def test_nstep_windows_kernel_on_a_hand_built_episode():
+    # one env, gamma 0.5, n 3: rewards 1, 2, 4 then a termination at slot 2, then 8, 16 and the write head at 5
+    store = PrioritizedTransitionStore(8, 1, spaces.Box(-1e6, 1e6, (1,), np.float32), gamma=0.5, n_step=3)
+    steps = [(0, 1, 1.0, False, False), (1, 2, 2.0, False, False), (2, 99, 4.0, True, True), (10, 11, 8.0, False, False)]
+    steps.append((11, 12, 16.0, False, False))
+    for obs, next_obs, reward, terminated, end in steps:
+        store.add({"obs": np.array([[obs]], np.float32)}, {"obs": np.array([[next_obs]], np.float32)}, np.array([0]),
+                  np.array([reward]), np.array([terminated]), np.array([end]))  # fmt: skip
+    with backend(_kernels):
+        batch = store.gather(np.arange(5), np.zeros(5, dtype=np.int64))
+    np.testing.assert_allclose(batch.nstep_returns, [1 + 0.5 * 2 + 0.25 * 4, 2 + 0.5 * 4, 4, 8 + 0.5 * 16, 16])
+    np.testing.assert_array_equal(batch.nstep_lengths, [3, 2, 1, 2, 1])
+    np.testing.assert_allclose(batch.nstep_discounts, [0, 0, 0, 0.25, 0.5])
+    np.testing.assert_allclose(batch.discounts, [0.5, 0.5, 0, 0.5, 0.5])
+    # next observations: the saved final observation 99 after the termination; bootstrap observations likewise
+    np.testing.assert_array_equal(batch.observations["obs"][1].ravel(), [1, 2, 99, 11, 12])
+    np.testing.assert_array_equal(batch.observations["obs"][2].ravel(), [99, 99, 99, 12, 12])
+
+
+def test_nstep_windows_kernel_rejects_bad_input():
+    store = random_store(0, 10, 2, 3, 12)
+    n = 4
+    args = dict(
+        slots=np.array([0, 1, 2, 3]), envs=np.array([0, 1, 0, 1]), targets=np.zeros((4, n), np.float32),
+        lengths=np.zeros(n, np.int64), rows=np.zeros(3 * n, np.int64), final_rows=np.zeros(3 * n, np.int64),
+    )  # fmt: skip
+
+    def call(**changes: Any) -> None:
+        a = {**args, **changes}
+        _kernels.nstep_windows(
+            store.episode_end, store.terminated, store.rewards, store.final_row, a["slots"], a["envs"], 10, 2, store.pos,
+            3, 0.9, store._discount_powers, a["targets"], 0, a["lengths"], a["rows"], a["final_rows"],
+        )  # fmt: skip
+
+    call()
+    before = args["targets"].copy()
+    with pytest.raises(IndexError, match="outside a store"):
+        call(slots=np.array([0, 1, 10, 3]), targets=before.copy() + 7)
+    with pytest.raises(IndexError, match="outside a store"):
+        call(envs=np.array([0, 2, 0, 1]))
+    with pytest.raises(ValueError, match="3 \\* 4 rows"):
+        call(rows=np.zeros(n, np.int64))
+    with pytest.raises(TypeError, match="float32"):
+        call(targets=np.zeros((4, n), np.float64))
+    with pytest.raises(TypeError, match="int64"):
+        call(slots=np.array([0, 1, 2, 3], np.int32))
+    # a failed call writes nothing
+    bad_targets = np.full((4, n), 7.0, np.float32)
+    with pytest.raises(IndexError):
+        call(slots=np.array([0, 1, 10, 3]), targets=bad_targets)
+    assert (bad_targets == 7.0).all()
+
+
+def test_the_store_calls_the_compiled_window_kernel():
+    spy = KernelSpy()
+    store = random_store(1, 20, 1, 4, 15)
+    with backend(spy):
+        store.gather(np.array([0, 1]), np.array([0, 0]))
+    assert spy.calls == ["nstep_windows"]

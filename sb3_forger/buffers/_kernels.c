@@ -1,9 +1,10 @@
 /*
- * Compiled kernels for sb3_forger.buffers.sum_tree.SumTree.
+ * Compiled kernels of sb3_forger.buffers: the sum tree's search and updates (sum_tree.SumTree) and the
+ * n-step window reader of the transition store (transition_store.PrioritizedTransitionStore.gather).
  *
  * Only the Python C API and the buffer protocol are used (no numpy headers), so the module builds with a
  * C compiler and the Python headers alone and works with any numpy version: numpy arrays are received as
- * Py_buffer views and modified in place.
+ * Py_buffer views and read or modified in place.
  *
  * Tree layout
  * -----------
@@ -120,12 +121,15 @@ compute_layout(Py_ssize_t capacity, Py_ssize_t branching, Py_ssize_t tree_len, L
 
 /* -------------------------------------------------------------------------------------- buffer checks */
 
-enum { KIND_FLOAT64, KIND_INT64 };
+enum { KIND_FLOAT64, KIND_INT64, KIND_FLOAT32, KIND_BOOL };
+
+static const char *const KIND_NAMES[] = {"float64", "int64", "float32", "bool"};
+static const Py_ssize_t KIND_ITEMSIZE[] = {8, 8, 4, 1};
 
 /*
- * Whether a struct-module format string describes one native float64 ('d') or signed 64-bit integer
- * ('q', or 'l' where long has 8 bytes); the item size is checked separately.  A byte-order prefix is
- * accepted when it means the native order.
+ * Whether a struct-module format string describes one native item of the kind: float64 ('d'), signed
+ * 64-bit integer ('q', or 'l' where long has 8 bytes), float32 ('f') or numpy's bool ('?'); the item size
+ * is checked separately.  A byte-order prefix is accepted when it means the native order.
  */
 static int
 format_matches(const char *format, int kind)
@@ -148,15 +152,21 @@ format_matches(const char *format, int kind)
     if (format[0] == '\0' || format[1] != '\0') {
         return 0;
     }
-    if (kind == KIND_FLOAT64) {
+    switch (kind) {
+    case KIND_FLOAT64:
         return format[0] == 'd';
+    case KIND_FLOAT32:
+        return format[0] == 'f';
+    case KIND_BOOL:
+        return format[0] == '?';
+    default:
+        return format[0] == 'q' || format[0] == 'l';
     }
-    return format[0] == 'q' || format[0] == 'l';
 }
 
 /*
- * Acquire a C-contiguous buffer of 8-byte items of the given kind.  The format is requested (PyBUF_FORMAT)
- * so that the dtype can be checked: a plain ``y*`` / ``w*`` buffer carries no format.
+ * Acquire a C-contiguous buffer of items of the given kind.  The format is requested (PyBUF_FORMAT) so
+ * that the dtype can be checked: a plain ``y*`` / ``w*`` buffer carries no format.
  */
 static int
 acquire(PyObject *obj, Py_buffer *view, int kind, int writable)
@@ -164,17 +174,16 @@ acquire(PyObject *obj, Py_buffer *view, int kind, int writable)
     int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
 
     if (!PyObject_CheckBuffer(obj)) {
-        PyErr_Format(PyExc_TypeError, "expected a contiguous %s array, got %.200s",
-                     kind == KIND_FLOAT64 ? "float64" : "int64", Py_TYPE(obj)->tp_name);
+        PyErr_Format(PyExc_TypeError, "expected a contiguous %s array, got %.200s", KIND_NAMES[kind],
+                     Py_TYPE(obj)->tp_name);
         return 0;
     }
     if (PyObject_GetBuffer(obj, view, flags) < 0) {
         return 0;
     }
-    if (view->itemsize != 8 || !format_matches(view->format, kind)) {
-        PyErr_Format(PyExc_TypeError, "expected a %s buffer, got format '%s' with %zd-byte items",
-                     kind == KIND_FLOAT64 ? "float64" : "int64", view->format ? view->format : "B",
-                     view->itemsize);
+    if (view->itemsize != KIND_ITEMSIZE[kind] || !format_matches(view->format, kind)) {
+        PyErr_Format(PyExc_TypeError, "expected a %s buffer, got format '%s' with %zd-byte items", KIND_NAMES[kind],
+                     view->format ? view->format : "B", view->itemsize);
         PyBuffer_Release(view);
         return 0;
     }
@@ -196,8 +205,11 @@ DEFINE_CONVERTER(float64_in, KIND_FLOAT64, 0)
 DEFINE_CONVERTER(float64_inout, KIND_FLOAT64, 1)
 DEFINE_CONVERTER(int64_in, KIND_INT64, 0)
 DEFINE_CONVERTER(int64_out, KIND_INT64, 1)
+DEFINE_CONVERTER(float32_in, KIND_FLOAT32, 0)
+DEFINE_CONVERTER(float32_out, KIND_FLOAT32, 1)
+DEFINE_CONVERTER(bool_in, KIND_BOOL, 0)
 
-#define N_ITEMS(view) ((view).len / 8)
+#define N_ITEMS(view) ((view).len / (view).itemsize)
 
 /* ------------------------------------------------------------------------------------------ kernels */
 
@@ -628,19 +640,157 @@ fail:
     return NULL;
 }
 
+/* ------------------------------------------------------------------------------------- n-step windows */
+
+PyDoc_STRVAR(nstep_windows_doc,
+             "nstep_windows(episode_end, terminated, rewards, final_row, slots, envs, buffer_size, n_envs, pos,\n"
+             "              n_step, gamma, discount_powers, targets, column, lengths, rows, final_rows)\n--\n\n"
+             "Targets and observation rows of the transitions (slots[i], envs[i]) of a ring store of shape\n"
+             "(buffer_size, n_envs), all store arrays flat and C-ordered: episode_end, terminated (bool),\n"
+             "rewards (float32), final_row (int64). The window from slot t holds up to n_step rewards and stops\n"
+             "after the first episode end and before the write head ``pos``. Written, for batch item i:\n"
+             "targets (float32, 4 rows of equal length, columns column + i): r_t; gamma or 0 after a\n"
+             "termination; the discounted window return (discount_powers[k] = gamma ** k, n_step + 1 of\n"
+             "them); discount_powers[length], or 0 when the window ends in a termination.  lengths[i]: the\n"
+             "number of rewards in the window.  rows (3 * batch): flat indices slot * n_envs + env of s_t, of\n"
+             "its next observation and of the bootstrap observation after the window; final_rows (3 * batch):\n"
+             "the final-observation row replacing that observation where an episode ended, else -1.");
+
+static PyObject *
+py_nstep_windows(PyObject *module, PyObject *args)
+{
+    Py_buffer episode_end, terminated, rewards, final_row, slots, envs, powers, targets, lengths, rows, finals;
+    Py_ssize_t buffer_size, n_envs, pos, n_step, column, n, stride, bad = -1;
+    double gamma;
+    PyObject *result = NULL;
+
+    (void)module;
+    if (!PyArg_ParseTuple(args, "O&O&O&O&O&O&nnnndO&O&nO&O&O&:nstep_windows", bool_in, &episode_end, bool_in,
+                          &terminated, float32_in, &rewards, int64_in, &final_row, int64_in, &slots, int64_in, &envs,
+                          &buffer_size, &n_envs, &pos, &n_step, &gamma, float64_in, &powers, float32_out, &targets,
+                          &column, int64_out, &lengths, int64_out, &rows, int64_out, &finals)) {
+        return NULL;
+    }
+    n = N_ITEMS(slots);
+    stride = N_ITEMS(targets) / 4;
+    if (buffer_size < 1 || n_envs < 1 || n_step < 1 || pos < 0 || pos >= buffer_size) {
+        PyErr_Format(PyExc_ValueError,
+                     "nstep_windows: need buffer_size, n_envs, n_step >= 1 and 0 <= pos < buffer_size, got %zd, %zd, "
+                     "%zd and pos %zd",
+                     buffer_size, n_envs, n_step, pos);
+        goto done;
+    }
+    if (N_ITEMS(episode_end) != buffer_size * n_envs || N_ITEMS(terminated) != buffer_size * n_envs ||
+        N_ITEMS(rewards) != buffer_size * n_envs || N_ITEMS(final_row) != buffer_size * n_envs) {
+        PyErr_Format(PyExc_ValueError, "nstep_windows: every store array must have buffer_size * n_envs = %zd items",
+                     buffer_size * n_envs);
+        goto done;
+    }
+    if (N_ITEMS(envs) != n || N_ITEMS(lengths) != n || N_ITEMS(rows) != 3 * n || N_ITEMS(finals) != 3 * n ||
+        N_ITEMS(powers) != n_step + 1 || N_ITEMS(targets) != 4 * stride || column < 0 || column + n > stride) {
+        PyErr_Format(PyExc_ValueError,
+                     "nstep_windows: %zd slots need as many envs and lengths, 3 * %zd rows and final_rows, n_step + 1 "
+                     "discount powers and targets columns %zd .. %zd of 4 equal rows",
+                     n, n, column, column + n - 1);
+        goto done;
+    }
+
+    Py_BEGIN_ALLOW_THREADS
+    const char *ends = (const char *)episode_end.buf;
+    const char *term = (const char *)terminated.buf;
+    const float *rew = (const float *)rewards.buf;
+    const int64_t *final = (const int64_t *)final_row.buf;
+    const int64_t *slot_of = (const int64_t *)slots.buf;
+    const int64_t *env_of = (const int64_t *)envs.buf;
+    const double *pw = (const double *)powers.buf;
+    float *out = (float *)targets.buf + column;
+    int64_t *len_out = (int64_t *)lengths.buf;
+    int64_t *row_out = (int64_t *)rows.buf;
+    int64_t *final_out = (int64_t *)finals.buf;
+
+    /* check every item first, so a bad batch writes nothing */
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (slot_of[i] < 0 || slot_of[i] >= (int64_t)buffer_size || env_of[i] < 0 || env_of[i] >= (int64_t)n_envs) {
+            bad = i;
+            break;
+        }
+    }
+    if (bad < 0) {
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const Py_ssize_t slot = (Py_ssize_t)slot_of[i], env = (Py_ssize_t)env_of[i];
+            const Py_ssize_t first = slot * n_envs + env;
+            /* transitions from t up to (not including) the write head */
+            const Py_ssize_t available = ((pos - slot) % buffer_size + buffer_size) % buffer_size;
+            double window_return = 0.0;
+            Py_ssize_t k = 0, at = slot;
+            while (k < n_step && k < available) {
+                const Py_ssize_t flat = at * n_envs + env;
+                window_return += pw[k] * (double)rew[flat];
+                k++;
+                if (ends[flat]) {
+                    break;
+                }
+                at = at + 1 == buffer_size ? 0 : at + 1;
+            }
+            /* the window's last transition (slot - 1 for an empty window at the write head) */
+            const Py_ssize_t last = ((slot + k - 1) % buffer_size + buffer_size) % buffer_size;
+            const Py_ssize_t last_flat = last * n_envs + env;
+            const Py_ssize_t next_slot = slot + 1 == buffer_size ? 0 : slot + 1;
+            const Py_ssize_t after_last = last + 1 == buffer_size ? 0 : last + 1;
+
+            out[i] = rew[first];
+            out[stride + i] = term[first] ? 0.0f : (float)gamma;
+            out[2 * stride + i] = (float)window_return;
+            out[3 * stride + i] = term[last_flat] ? 0.0f : (float)pw[k];
+            len_out[i] = (int64_t)k;
+            row_out[i] = (int64_t)first;
+            row_out[n + i] = (int64_t)(next_slot * n_envs + env);
+            row_out[2 * n + i] = (int64_t)(after_last * n_envs + env);
+            final_out[i] = -1;
+            final_out[n + i] = ends[first] ? final[first] : -1;
+            final_out[2 * n + i] = ends[last_flat] ? final[last_flat] : -1;
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_IndexError, "transition (slot %lld, env %lld) is outside a store of %zd slots and %zd envs",
+                     (long long)((const int64_t *)slots.buf)[bad], (long long)((const int64_t *)envs.buf)[bad],
+                     buffer_size, n_envs);
+        goto done;
+    }
+    Py_INCREF(Py_None);
+    result = Py_None;
+
+done:
+    PyBuffer_Release(&episode_end);
+    PyBuffer_Release(&terminated);
+    PyBuffer_Release(&rewards);
+    PyBuffer_Release(&final_row);
+    PyBuffer_Release(&slots);
+    PyBuffer_Release(&envs);
+    PyBuffer_Release(&powers);
+    PyBuffer_Release(&targets);
+    PyBuffer_Release(&lengths);
+    PyBuffer_Release(&rows);
+    PyBuffer_Release(&finals);
+    return result;
+}
+
 /* ------------------------------------------------------------------------------------------- module */
 
 static PyMethodDef methods[] = {
     {"find", py_find, METH_VARARGS, find_doc},
     {"update", py_update, METH_VARARGS, update_doc},
     {"update_range", py_update_range, METH_VARARGS, update_range_doc},
+    {"nstep_windows", py_nstep_windows, METH_VARARGS, nstep_windows_doc},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module_def = {
     PyModuleDef_HEAD_INIT,
-    "sb3_forger.buffers._sum_tree",
-    "Compiled kernels of sb3_forger.buffers.sum_tree.SumTree (flat float64 tree, modified in place).",
+    "sb3_forger.buffers._kernels",
+    "Compiled kernels of sb3_forger.buffers: the sum tree and the n-step window reader.",
     0,
     methods,
     NULL,
@@ -650,7 +800,7 @@ static struct PyModuleDef module_def = {
 };
 
 PyMODINIT_FUNC
-PyInit__sum_tree(void)
+PyInit__kernels(void)
 {
     return PyModule_Create(&module_def);
 }
