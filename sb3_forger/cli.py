@@ -9,6 +9,8 @@ Examples::
         --discretize lunar-lander-4 --out demos/llc-high
     sb3-forger collect-demos --env CartPole-v1 --return-range 100 300 --episodes 20 --out demos/cp
     sb3-forger collect-demos --env CartPole-v1 --expert ppo_cartpole.zip --episodes 20 --out demos/cp-ppo
+    sb3-forger collect-demos --env sb3_forger/CrafterObtainDiamond-v0 --quality high --episodes 20 \\
+        --out demos/crafter-high.npz
     sb3-forger inspect-demos demos/ll-medium --plot ll-medium.png
 """
 
@@ -39,7 +41,11 @@ def _build_parser() -> argparse.ArgumentParser:
         help="record a demonstration dataset of a given quality",
         description=f"Record demonstrations whose episode returns fall in a band. Preset bands: {presets}.",
     )
-    collect.add_argument("--env", required=True, help="environment id, e.g. LunarLander-v2, CartPole-v1, CarRacing-v2")
+    collect.add_argument(
+        "--env",
+        required=True,
+        help="environment id, e.g. LunarLander-v2, CartPole-v1, CarRacing-v2, sb3_forger/CrafterObtainDiamond-v0",
+    )
     collect.add_argument("--quality", choices=QUALITIES, help="return tier (the preset band of the environment)")
     collect.add_argument(
         "--return-range", nargs=2, type=float, metavar=("LO", "HI"), help="explicit return band instead of --quality"
@@ -56,7 +62,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "--format",
         choices=("auto", "imitation", "npz"),
         default="auto",
-        help="imitation (HuggingFace datasets folder), npz (sb3_forger's file), auto: imitation if installed",
+        help="imitation (HuggingFace datasets folder), npz (sb3_forger's file), auto: imitation if installed, npz for "
+        "Dict observations (Crafter)",
     )
     collect.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")

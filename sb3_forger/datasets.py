@@ -60,7 +60,9 @@ DATASETS: Dict[str, DatasetSpec] = {
     for quality in QUALITIES
 }
 """Every preset environment in every quality tier: ``cartpole-high``, ..., ``lunarlandercontinuous-low``
-(relabelled to the 4 LunarLander actions), ``carracing-high`` (relabelled to ``car-racing-4``)."""
+(relabelled to the 4 LunarLander actions), ``carracing-high`` (relabelled to ``car-racing-4``), ...,
+``crafterobtaindiamond-low`` (``Dict`` observations with the inventory vector, infos with the inventories and
+achievements, 3000-step episodes)."""
 
 
 def is_dataset_name(source: object) -> bool:

@@ -20,7 +20,7 @@ import re
 import shutil
 import tempfile
 import warnings
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, SupportsFloat, Tuple, Union
 
 import gymnasium as gym
 import numpy as np
@@ -36,11 +36,13 @@ from sb3_forger.demonstrations import (
 )
 
 __all__ = [
+    "CRAFTER_BANDS",
     "ENV_PRESETS",
     "NOISE_MODES",
     "QUALITIES",
     "BandNotReachedError",
     "EnvPreset",
+    "KeepInfoKeys",
     "NoisyExpert",
     "collect_demonstrations",
     "collect_in_band",
@@ -56,6 +58,7 @@ QUALITIES = ("high", "medium", "low")
 NOISE_MODES = ("epsilon", "perturb", "broken")
 METADATA_FILE = "metadata.json"
 METADATA_FORMAT = "sb3_forger.demonstrations.metadata/1"
+OWN_NAMESPACE = "sb3_forger/"
 INITIAL_LEVELS = {"high": 0.15, "medium": 0.3, "low": 0.6, None: 0.0}
 """Noise level each tier's search starts from (it then adapts to the band)."""
 
@@ -282,6 +285,12 @@ def _car_racing(env: gym.Env, seed: Optional[int]) -> Any:
     return CarRacingExpert(env, seed=seed)
 
 
+def _crafter(env: gym.Env, seed: Optional[int]) -> Any:
+    from sb3_forger.experts.crafter import CrafterExpert
+
+    return CrafterExpert(env, seed=seed)
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvPreset:
     """
@@ -293,6 +302,8 @@ class EnvPreset:
     :param expert: Factory ``(env, seed) -> expert``.
     :param bands: Return band of each quality.
     :param discretizer: Name of the matching nearest-action discretizer, if the actions are continuous.
+    :param info_keys: The info entries recorded in the datasets (``None``: all of them). ``"TimeLimit.truncated"``
+        is always kept. Used to leave out large per-step entries, such as Crafter's 64x64 ``semantic`` map.
     """
 
     name: str
@@ -301,6 +312,41 @@ class EnvPreset:
     expert: Callable[[gym.Env, Optional[int]], Any]
     bands: Dict[str, Band]
     discretizer: Optional[str] = None
+    info_keys: Optional[Tuple[str, ...]] = None
+
+
+def _obtain_diamond_return(achievements: Sequence[str]) -> float:
+    """The ``sb3_forger/CrafterObtainDiamond-v0`` return of an episode that unlocked ``achievements``."""
+    from sb3_forger.envs.crafter import OBTAIN_DIAMOND_REWARDS
+
+    return float(sum(OBTAIN_DIAMOND_REWARDS[name] for name in achievements))
+
+
+_CRAFTER_WOOD = ("collect_wood", "place_table", "make_wood_pickaxe", "collect_stone", "collect_coal")
+"""What can be had with wood tools alone (stone and coal need the wood pickaxe)."""
+_CRAFTER_STONE = _CRAFTER_WOOD + ("make_stone_pickaxe", "place_furnace", "collect_iron")
+"""Everything short of the iron pickaxe (iron needs the stone pickaxe)."""
+_CRAFTER_IRON = _CRAFTER_STONE + ("make_iron_pickaxe",)
+CRAFTER_MAX_RECORD_STEPS = 3000
+"""Time limit of the recorded Crafter demonstrations (the registered ids allow 10000 steps): the noise-free expert
+needs about 300 steps for the diamond, and a dataset of 64x64x3 frames stays moderate."""
+CRAFTER_BANDS: Dict[str, Band] = {
+    # The ObtainDiamond reward pays each achievement once and every item needs the ones before it, so an episode's
+    # return is a sum along the tech tree. The bands cover every such sum but 0, and tell the levels apart (nothing
+    # reachable lies strictly between 31 and 47, or between 159 and 287).
+    # high: the iron pickaxe (287), or also the diamond (799)
+    "high": (_obtain_diamond_return(_CRAFTER_IRON), _obtain_diamond_return(_CRAFTER_IRON + ("collect_diamond",))),
+    # medium: a stone pickaxe or a furnace (47 = wood to stone plus either one), up to everything short of the iron
+    # pickaxe (159)
+    "medium": (_obtain_diamond_return(_CRAFTER_WOOD[:4] + ("make_stone_pickaxe",)), _obtain_diamond_return(_CRAFTER_STONE)),
+    # low: wood at least (1), at most the stone and coal a wood pickaxe mines (31)
+    "low": (_obtain_diamond_return(_CRAFTER_WOOD[:1]), _obtain_diamond_return(_CRAFTER_WOOD)),
+}
+"""Return bands of ``sb3_forger/CrafterObtainDiamond-v0`` (see :data:`sb3_forger.envs.crafter.OBTAIN_DIAMOND_REWARDS`):
+high 287..799, medium 47..159, low 1..31."""
+CRAFTER_INFO_KEYS = ("inventory", "achievements", "discount")
+"""Info entries kept in Crafter datasets: the inventories the hierarchy reads, the achievements and the death flag
+(crafter's ``semantic`` map and ``player_pos`` are left out)."""
 
 
 _LUNAR_BANDS = {"high": (100.0, 200.0), "medium": (0.0, 100.0), "low": (-100.0, 0.0)}
@@ -344,11 +390,19 @@ _PRESETS = (
         {"high": (700.0, 900.0), "medium": (350.0, 700.0), "low": (0.0, 350.0)},
         discretizer="car-racing-5",
     ),
+    EnvPreset(
+        "CrafterObtainDiamond",
+        ("sb3_forger/CrafterObtainDiamond-v0",),
+        {"max_episode_steps": CRAFTER_MAX_RECORD_STEPS},
+        _crafter,
+        CRAFTER_BANDS,
+        info_keys=CRAFTER_INFO_KEYS,
+    ),
 )
 ENV_PRESETS: Dict[str, EnvPreset] = {preset.name: preset for preset in _PRESETS}
 """Supported environments by base name (``CartPole``, ``MountainCar``, ``Acrobot``, ``LunarLander``,
-``LunarLanderContinuous``, ``CarRacing``). Other registered ids work with a saved model as the expert
-(``--expert``) and an explicit return band."""
+``LunarLanderContinuous``, ``CarRacing``, ``CrafterObtainDiamond``). Other registered ids work with a saved model as
+the expert (``--expert``) and an explicit return band."""
 
 
 def resolve_env(env: str) -> Tuple[str, Dict[str, Any], Optional[EnvPreset]]:
@@ -356,14 +410,17 @@ def resolve_env(env: str) -> Tuple[str, Dict[str, Any], Optional[EnvPreset]]:
     Resolve an environment name to a registered id, its ``gym.make`` kwargs and its preset.
 
     ``LunarLander-v2`` and ``LunarLander-v3`` both resolve to whichever the installed gymnasium registers;
-    ``LunarLanderContinuous-v2`` becomes LunarLander with ``continuous=True``. Ids without a preset are returned
-    as they are, if registered.
+    ``LunarLanderContinuous-v2`` becomes LunarLander with ``continuous=True``. This package's own ids may be given
+    with or without their namespace (``sb3_forger/CrafterObtainDiamond-v0`` or ``CrafterObtainDiamond-v0``). Ids
+    without a preset are returned as they are, if registered.
 
     :param env: An environment id.
     :return: ``(env_id, env_kwargs, preset or None)``.
     :raises ValueError: If the environment is unknown.
     """
     base = re.sub(r"-v\d+$", "", env)
+    if base.startswith(OWN_NAMESPACE):
+        base = base[len(OWN_NAMESPACE) :]
     preset = ENV_PRESETS.get(base)
     if preset is not None:
         for env_id in preset.env_ids:
@@ -373,6 +430,30 @@ def resolve_env(env: str) -> Tuple[str, Dict[str, Any], Optional[EnvPreset]]:
         return env, {}, None
     known = ", ".join(f"{p.name}-v{p.env_ids[-1].rsplit('-v', 1)[1]}" for p in _PRESETS)
     raise ValueError(f"Unknown environment {env!r}: not registered in gymnasium {gym.__version__}; presets: {known}")
+
+
+class KeepInfoKeys(gym.Wrapper):
+    """
+    Keep only some entries of the ``reset`` and ``step`` infos.
+
+    :param env: The environment.
+    :param keys: The entries to keep (the others are dropped; missing ones are not added).
+    """
+
+    def __init__(self, env: gym.Env, keys: Sequence[str]) -> None:
+        super().__init__(env)
+        self.keys = tuple(str(key) for key in keys)
+
+    def _keep(self, info: Dict[str, Any]) -> Dict[str, Any]:
+        return {key: info[key] for key in self.keys if key in info}
+
+    def reset(self, **kwargs: Any) -> Tuple[Any, Dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        return obs, self._keep(info)
+
+    def step(self, action: Any) -> Tuple[Any, SupportsFloat, bool, bool, Dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, self._keep(info)
 
 
 def make_env(env_id: str, env_kwargs: Optional[Dict[str, Any]] = None) -> gym.Env:
@@ -424,7 +505,16 @@ def dataset_paths(out: PathType, fmt: str) -> Tuple[str, str]:
     raise ValueError(f"Unknown dataset format {fmt!r}: choose 'imitation' or 'npz'")
 
 
-def _choose_format(fmt: str, out: str) -> str:
+def _choose_format(fmt: str, out: str, dict_obs: bool = False) -> str:
+    """The storage format of ``fmt`` (``"auto"`` resolved) for a dataset at ``out`` (with ``Dict`` observations?)."""
+    if dict_obs:
+        if fmt == "imitation":
+            raise ValueError(
+                "format 'imitation' cannot store Dict observations (imitation's dataset serialisation rejects DictObs): "
+                "use format 'npz' (--format npz) instead"
+            )
+        if fmt == "auto":
+            return "npz"
     if fmt == "auto":
         if os.fspath(out).endswith(".npz"):
             return "npz"
@@ -489,8 +579,9 @@ def write_dataset(
 
     ``fmt="imitation"`` writes ``imitation.data.serialize.save``'s folder at ``out`` with ``metadata.json`` inside;
     ``fmt="npz"`` writes :func:`~sb3_forger.demonstrations.save_demonstrations_npz`'s file ``out.npz`` (with infos)
-    and ``out.json`` beside it; ``"auto"`` picks imitation when it is installed and npz otherwise (with a warning).
-    Everything is first built in a temporary path next to the target and moved into place at the end, so a failure
+    and ``out.json`` beside it; ``"auto"`` picks imitation when it is installed and npz otherwise (with a warning),
+    and npz for ``Dict`` observations, which imitation's format cannot store (``"imitation"`` raises a ``ValueError``
+    for them). Everything is first built in a temporary path next to the target and moved into place at the end, so a failure
     writes nothing partial. The metadata gets ``format``, ``storage`` and the dataset summary added.
 
     :param episodes: The episodes.
@@ -502,7 +593,7 @@ def write_dataset(
     """
     if not episodes:
         raise ValueError("no episodes to write")
-    fmt = _choose_format(fmt, os.fspath(out))
+    fmt = _choose_format(fmt, os.fspath(out), dict_obs=isinstance(episodes[0].obs, dict))
     data_path, meta_path = dataset_paths(out, fmt)
     existing = [path for path in (data_path, meta_path) if os.path.lexists(path)]
     if existing and not overwrite:
@@ -597,6 +688,13 @@ def read_metadata(path: PathType) -> Dict[str, Any]:
 # ----------------------------------------------------------------------------------------------------------------
 
 
+def _check_free(paths: Sequence[str], overwrite: bool) -> None:
+    """Raise ``FileExistsError`` if one of ``paths`` exists and ``overwrite`` is off."""
+    for path in paths:
+        if os.path.lexists(path) and not overwrite:
+            raise FileExistsError(f"{path!r} already exists: choose another output path or pass --overwrite")
+
+
 def _library_versions() -> Dict[str, str]:
     import sb3_forger
 
@@ -630,7 +728,8 @@ def collect_demonstrations(
     Build a demonstration dataset of one quality tier and write it with its metadata.
 
     Everything that can be checked before collecting is (environment, expert, discretizer against the action
-    space, output path); nothing is written unless the whole dataset was collected.
+    space, output path); nothing is written unless the whole dataset was collected. A preset with ``info_keys``
+    records only those info entries (Crafter: the inventories, achievements and death flag).
 
     :param env: Environment id (see :func:`resolve_env`).
     :param out: Output path (see :func:`write_dataset`).
@@ -646,7 +745,8 @@ def collect_demonstrations(
         expert's continuous actions.
     :param seed: Seed of the first reset and of the noise.
     :param max_tries: Most episodes to record (see :func:`collect_in_band`).
-    :param fmt: ``"auto"``, ``"imitation"`` or ``"npz"``.
+    :param fmt: ``"auto"``, ``"imitation"`` or ``"npz"`` (see :func:`write_dataset`; ``Dict`` observations such
+        as Crafter's need npz, which ``"auto"`` picks for them).
     :param overwrite: Whether to replace an existing dataset.
     :param progress_bar: Whether to show a progress bar.
     :return: The dataset path and its metadata.
@@ -671,13 +771,16 @@ def collect_demonstrations(
         )
 
     chosen_fmt = _choose_format(fmt, os.fspath(out))
-    data_path, meta_path = dataset_paths(out, chosen_fmt)
-    for path in (data_path, meta_path):
-        if os.path.lexists(path) and not overwrite:
-            raise FileExistsError(f"{path!r} already exists: choose another output path or pass --overwrite")
+    _check_free(dataset_paths(out, chosen_fmt), overwrite)
 
     environment = make_env(env_id, env_kwargs)
+    info_keys = preset.info_keys if preset is not None else None
     try:
+        if isinstance(environment.observation_space, spaces.Dict) and chosen_fmt == "imitation":
+            chosen_fmt = _choose_format(fmt, os.fspath(out), dict_obs=True)
+            _check_free(dataset_paths(out, chosen_fmt), overwrite)
+        if info_keys is not None:
+            environment = KeepInfoKeys(environment, info_keys)
         discretizer = None
         if discretize is not None:
             from sb3_forger.discretize import get_discretizer
@@ -729,6 +832,7 @@ def collect_demonstrations(
         "env_id": env_id,
         "env_requested": env,
         "env_kwargs": env_kwargs,
+        "info_keys": list(info_keys) if info_keys is not None else None,
         "expert": expert_name,
         "noise": {
             "mode": noise,
