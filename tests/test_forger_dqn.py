@@ -204,6 +204,23 @@ def test_logged_keys(cartpole_demos):
     assert expected <= writer.keys
 
 
+def test_logged_loss_terms_are_step_means_and_l2_is_measured_on_the_updated_weights(cartpole_demos):
+    model = small_model(demonstrations=cartpole_demos, l2_coef=0.01)
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    steps = []
+    original = model._gradient_step
+    model._gradient_step = lambda *args: steps.append(original(*args)) or steps[-1]  # type: ignore[method-assign]
+    model.train(gradient_steps=4, batch_size=16)
+    logged = model.logger.name_to_value
+    l2 = sum(float((param.detach() ** 2).sum()) for param in model.q_net.parameters())
+    assert logged["train/l2_loss"] == pytest.approx(l2, rel=1e-5)
+    for name in ("td_loss", "nstep_loss", "margin_loss"):
+        assert logged[f"train/{name}"] == pytest.approx(np.mean([float(step[name]) for step in steps]), rel=1e-5)
+    unregularised = np.mean([float(step["loss"]) for step in steps])
+    assert logged["train/loss"] == pytest.approx(unregularised + 0.01 * l2, rel=1e-5)
+    assert "l2_loss" not in steps[0]  # each step leaves the L2 value out
+
+
 # ---------------------------------------------------------------------------- SB3 integration
 
 
