@@ -4,6 +4,7 @@ Turn the benchmark's run files into tables, plots, a JSON summary and ``REPORT.m
 Usage::
 
     python benchmarks/report.py [--results benchmarks/results/paper] [--out benchmarks] [--reps 2000] [--seed 0]
+        [--crafter-results benchmarks/results/crafter]
 
 Reads every run file under ``<results>/runs`` (see :func:`sb3_forger.benchmark.aggregate.load_runs`) and writes
 
@@ -11,7 +12,10 @@ Reads every run file under ``<results>/runs`` (see :func:`sb3_forger.benchmark.a
 - ``<results>/summary.json``: every aggregated number (per-cell IQMs and intervals of both scores, mean curves
   with their bands, the claims and their verdicts, the protocol read from the runs);
 - ``<results>/plots/*.png``: the learning curves, one per group;
-- ``<out>/REPORT.md``: intro, per experiment its tables, plots and claim sentences, and the seeds of every cell.
+- ``<out>/REPORT.md``: intro, per experiment its tables, plots and claim sentences, and the seeds of every cell;
+  then, when ``--crafter-results`` (default: the ``crafter`` folder beside ``--results``) holds Crafter runs (see
+  ``benchmarks/crafter.py``), the Crafter section: per-item success table, Crafter score, augmentation ablation,
+  the verdict on the target, the missing runs, and ``<crafter-results>/plots/crafter_items.png``.
 
 ``REPORT.md`` is regenerated from scratch every time, so each number in it comes from the run files; the one
 hand-written part is the block between ``<!-- notes:start -->`` and ``<!-- notes:end -->``, which is carried over
@@ -48,7 +52,16 @@ from sb3_forger.benchmark.aggregate import (
     method_sort_key,
     paper_claims,
 )
-from sb3_forger.benchmark.plots import plot_all
+from sb3_forger.benchmark.crafter import (
+    DEEP_ITEMS,
+    EDITED_CHAIN_PATH,
+    ITEM_LABELS,
+    aggregate_crafter,
+    load_crafter_records,
+    missing_runs,
+)
+from sb3_forger.benchmark.plots import plot_all, plot_item_success
+from sb3_forger.experts.crafter import TECH_TREE
 
 SUMMARY_FORMAT = "sb3_forger.benchmark.summary/1"
 NOTES_START, NOTES_END = "<!-- notes:start -->", "<!-- notes:end -->"
@@ -222,8 +235,189 @@ def _write(path: str, text: str) -> None:
     os.replace(tmp, path)
 
 
+CRAFTER_CHAIN_EDITS = (
+    "`wood x 9` became `wood x 5`: the table takes 2 wood and the wood, stone and iron pickaxes 1 each; the expert "
+    "collects more because it also makes swords, which the diamond does not need.",
+    "`wood_sword x 1` and `stone_sword x 1` were removed: swords are not on the way to the diamond (the expert makes "
+    "them to fight), and each subgoal costs the agent the steps of its own model.",
+    "The material subgoals after `coal x 1` (`wood x 10`, `stone x 7`, `stone x 9`, `coal x 2`, `stone x 13`) were "
+    "removed: their amounts are what the demonstrations happened to collect on the way (the expert's own stock for "
+    "swords, bridges and shelters), not what the recipes need; `stone x 5` (1 for the stone pickaxe, 4 for the "
+    "furnace, as collected stone) and `coal x 1` stay, and `iron x 1` follows `coal x 1` directly.",
+    "The craft and place actions were trimmed to those the recipes use (`place_table` for the pickaxes, "
+    "`place_furnace` before the iron and the iron pickaxe); the extraction had also attached `place_stone` and "
+    "`place_plant`, taken by the noise or for bridging water. The actions are recorded on the subgoals and do not "
+    "restrict their models, so this edit only documents the plan.",
+    "Names were added to the two material subgoals whose amounts were chosen by hand.",
+)
+"""Why each hand edit of ``benchmarks/crafter_chain_edited.json`` (ForgER++) was made, for the report."""
+
+
+def _share(count: int, n: int) -> str:
+    return f"{count}/{n}"
+
+
+def _reset_share(records: Sequence[Mapping[str, Any]]) -> str:
+    """A sentence on the time evaluation spent building worlds (``reset``), from the episodes that recorded it."""
+    timed = [e for r in records for e in r.get("episodes", []) if "reset_seconds" in e]
+    if not timed:
+        return ""
+    total = sum(float(e["reset_seconds"]) for e in timed)
+    return (
+        f" Crafter builds every new world in Python: over the {len(timed)} evaluation episodes that timed it, a reset "
+        f"took {total / len(timed):.1f} s on average."
+    )
+
+
+def crafter_section(crafter_results: str, report_dir: str) -> str:
+    """
+    The Crafter section of REPORT.md, from the run files of ``crafter_results`` (empty string when there are none).
+
+    :param crafter_results: The Crafter results folder (``benchmarks/results/crafter``).
+    :param report_dir: Folder of REPORT.md (the plot is linked relative to it).
+    :return: Markdown.
+    """
+    records = load_crafter_records(crafter_results)
+    if not records:
+        return ""
+    tables = aggregate_crafter(records)
+    lines = ["## Crafter: HierarchicalForgER on ObtainDiamond (`benchmarks/crafter.py`)", ""]
+    for settings in tables["settings"]:
+        lines += [
+            f"Protocol (from the run files): every method of the main table trains for **{settings['budget']:,} env steps** "
+            f"(training episodes cut at {settings['train_max_steps']:,} steps) on `sb3_forger/CrafterObtainDiamond-v0`, "
+            f"then plays one episode in each world of a fixed pool of **{settings['eval_episodes']} evaluation seeds** "
+            f"({settings['eval_first_seed']}..{settings['eval_first_seed'] + settings['eval_episodes'] - 1}), each cut "
+            f"at {settings['eval_max_steps']:,} steps, greedy with {settings['eval_epsilon']:.0%} random actions. The "
+            f"demonstrations are {settings['n_demos']} episodes of the scripted expert with epsilon noise "
+            f"{settings['demo_noise']:g} (cut at {settings['demo_max_steps']:,} steps); the demonstrator row is that "
+            f"noisy expert on the same pool. Flat ForgERDQN imitates for {settings['pretrain_steps']:,} gradient steps, "
+            f"each subgoal model of a hierarchy for {settings['subgoal_pretrain_steps']:,} (none for a "
+            "subgoal without demonstration segments); ForgER forgets linearly until episode "
+            f"{settings['demo_ratio_episodes']} (sub-episode of a subgoal). All agents use the same small CNN + "
+            "inventory network, "
+            f"buffer {settings['buffer_size']:,}, batch {settings['batch_size']}, learning rate "
+            f"{settings['learning_rate']:g}.",
+            "",
+        ]
+    head = (
+        "| method | training seed(s) | "
+        + " | ".join(ITEM_LABELS[item] for item in TECH_TREE)
+        + " | Crafter score | return | length | deaths | train + eval time |"
+    )
+    lines += [
+        "Episodes (out of *n* = episodes per seed x seeds) in which each item was obtained:",
+        "",
+        head,
+        "|---|---|" + "---:|" * (len(TECH_TREE) + 5),
+    ]
+    for row in tables["main"]:
+        n = row["n_episodes"]
+        cells = " | ".join(_share(row["success"][item], n) for item in TECH_TREE)
+        seeds = ", ".join(str(s) for s in row["seeds"]) if row["method"] != "demonstrator" else "—"
+        lines.append(
+            f"| {row['label']} (`{row['method']}`) | {seeds} | {cells} | {row['crafter_score']:.2f} | "
+            f"{row['return_mean']:.1f} | {row['length_mean']:.0f} | {row['deaths']}/{n} | "
+            f"{row['train_seconds'] / 60:.0f} + {row['eval_seconds'] / 60:.0f} min |"
+        )
+    lines += [
+        "",
+        "The Crafter score is crafter's: `S = exp(mean_i ln(1 + s_i)) - 1` over the success rates `s_i` (in percent) of "
+        "all 22 achievements, survival ones included (mean over seeds). *return* is the ObtainDiamond return, *length* "
+        "the mean episode length. The budget is this small because the whole plan had to run on one shared CPU core: "
+        "the last column is each run's wall time." + _reset_share(records),
+        "",
+    ]
+    rows = [{"label": row["label"], "success": row["success"], "n_episodes": row["n_episodes"]} for row in tables["main"]]
+    plot = plot_item_success(
+        rows, list(TECH_TREE), [ITEM_LABELS[i] for i in TECH_TREE], os.path.join(crafter_results, "plots", "crafter_items.png")
+    )
+    image = os.path.relpath(plot, os.path.abspath(report_dir)).replace(os.sep, "/")
+    lines += [f"![Crafter per-item success]({image})", ""]
+
+    lines += ["**Target** (the hierarchy obtains the deep items, stone pickaxe, iron and iron pickaxe, in clearly more "
+              "episodes than both flat agents; *clearly* = more episodes and a pooled two-proportion z of at least "
+              f"{tables['z_threshold']:g}):", ""]  # fmt: skip
+    if not tables["verdicts"]:
+        lines += ["- not decided: no hierarchical run yet.", ""]
+    for verdict in tables["verdicts"]:
+        parts = []
+        for comparison in verdict["comparisons"]:
+            items = ", ".join(
+                f"{ITEM_LABELS[i['item']]} {i['hier']} vs {i['flat']} (z {i['z']:.1f})" for i in comparison["items"]
+            )
+            parts.append(f"against `{comparison['flat']}`: {items}")
+        missing = [m for m in ("forger", "dqn") if m not in {c["flat"] for c in verdict["comparisons"]}]
+        status = "**held**" if verdict["held"] else ("**not decided**" if missing else "**did not hold**")
+        extra = f" (no run of {', '.join(f'`{m}`' for m in missing)} yet)" if missing else ""
+        lines.append(f"- `{verdict['hier']}`: {status}{extra}; " + "; ".join(parts) + ".")
+    lines += [""]
+    learned = [row for row in tables["main"] if row["method"] != "demonstrator"]
+    if learned and not any(row["success"][item] for row in learned for item in DEEP_ITEMS):
+        deepest = max((TECH_TREE.index(item) for row in learned for item in TECH_TREE if row["success"][item]), default=-1)
+        reached = f"none got further than the {ITEM_LABELS[TECH_TREE[deepest]]}" if deepest >= 0 else "none got any item"
+        lines += [
+            f"No learned agent obtained a deep item in any evaluation episode ({reached}): at this budget the target "
+            "fails because no agent, hierarchical or flat, gets that far, not because the flat agents do better.",
+            "",
+        ]
+
+    extracted = next((row["chain"] for row in tables["main"] if row["method"] == "hier-extract" and row["chain"]), None)
+    edited = next((row["chain"] for row in tables["main"] if row["method"] == "hier-edited" and row["chain"]), None)
+    if extracted:
+        lines += ["The extracted chain (`hier-extract`, subgoals held by at least half of the demonstrations):", "", "```",
+                  extracted, "```", ""]  # fmt: skip
+    chain_file = os.path.relpath(EDITED_CHAIN_PATH, os.path.abspath(report_dir)).replace(os.sep, "/")
+    lines += [f"The hand-edited chain (`hier-edited`, [`{os.path.basename(EDITED_CHAIN_PATH)}`]({chain_file})):", ""]
+    if edited:
+        lines += ["```", edited, "```", ""]
+    lines += ["Edits, from the chain extracted from the same demonstrations:", ""]
+    lines += [f"{i}. {text}" for i, text in enumerate(CRAFTER_CHAIN_EDITS, 1)] + [""]
+
+    lines += ["### Augmentation ablation on the stone subgoal", ""]
+    if tables["ablation"]:
+        first = tables["ablation"][0]
+        lines += [
+            "A hierarchy on the hand-edited chain up to its first `stone x 1` subgoal (`wood x 5`, `wood_pickaxe x 1`, "
+            f"`stone x 1`), trained for {first['budget']:,} env steps after the imitating phase, with task-specific "
+            "augmentation (the other subgoals' segments with reward 0 and margin loss off in each subgoal's imitating "
+            "phase) on and off; evaluated on the first worlds of the pool (episodes that obtained stone):",
+            "",
+            "| arm | seeds | stone per seed | stone, total | wood pickaxe, total | wood, total |",
+            "|---|---|---|---:|---:|---:|",
+        ]
+        for row in tables["ablation"]:
+            per_seed = ", ".join(f"{_share(p['stone'], p['n'])} (seed {p['seed']})" for p in row["per_seed"])
+            n = row["n_episodes"]
+            lines.append(
+                f"| {row['label']} (`{row['method']}`) | {len(row['seeds'])} | {per_seed} | {_share(row['stone'], n)} | "
+                f"{_share(row['wood_pickaxe'], n)} | {_share(row['wood'], n)} |"
+            )
+        lines.append("")
+    else:
+        lines += ["No ablation run yet.", ""]
+
+    missing = missing_runs(records)
+    if missing:
+        lines += [
+            f"**Missing runs** ({len(missing)} of the plan): " + ", ".join(f"`{m}`" for m in missing) + ". "
+            "`python benchmarks/crafter.py` runs them (finished runs are skipped), then `python benchmarks/report.py`.",
+            "",
+        ]
+    else:
+        lines += ["Every run of the plan (`python benchmarks/crafter.py`) has finished.", ""]
+    hours = sum(r["wall_seconds"]["train"] + r["wall_seconds"]["eval"] for r in records) / 3600.0
+    lines += [f"Compute: {len(records)} run files, {hours:.1f} h of training and evaluation (one process at a time).", ""]
+    return "\n".join(lines)
+
+
 def build_report(
-    results: str, out: str, reps: int = DEFAULT_REPS, seed: int = DEFAULT_SEED, backend: str = "auto"
+    results: str,
+    out: str,
+    reps: int = DEFAULT_REPS,
+    seed: int = DEFAULT_SEED,
+    backend: str = "auto",
+    crafter_results: Optional[str] = None,
 ) -> Dict[str, Any]:
     """
     Load the runs of ``results`` and write its tables, summary and plots, and ``<out>/REPORT.md``.
@@ -233,6 +427,7 @@ def build_report(
     :param reps: Bootstrap resamples.
     :param seed: Seed of the resampling.
     :param backend: Bootstrap implementation, see :func:`sb3_forger.benchmark.aggregate.interval_estimate`.
+    :param crafter_results: The Crafter results folder whose section REPORT.md gets (None: no Crafter section).
     :return: The summary written to ``summary.json``.
     """
     runs = load_runs(results)
@@ -299,6 +494,7 @@ def build_report(
             "",
             *sections,
             _seed_table(tables["final_return"]),
+            *([crafter_section(crafter_results, out)] if crafter_results else []),
         ]
     )
     summary = {
@@ -349,8 +545,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--reps", type=int, default=DEFAULT_REPS, help="bootstrap resamples (default %(default)s)")
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the bootstrap (default %(default)s)")
     parser.add_argument("--backend", choices=("auto", "rliable", "numpy"), default="auto", help="bootstrap implementation")
+    parser.add_argument(
+        "--crafter-results", help="Crafter results folder (default: the 'crafter' folder beside --results; absent: none)"
+    )
     args = parser.parse_args(argv)
-    summary = build_report(args.results, args.out, reps=args.reps, seed=args.seed, backend=args.backend)
+    crafter_results = args.crafter_results or os.path.join(os.path.dirname(os.path.abspath(args.results)), "crafter")
+    summary = build_report(
+        args.results, args.out, reps=args.reps, seed=args.seed, backend=args.backend, crafter_results=crafter_results
+    )
     n_cells = len(summary["cells"]["final_return"])
     print(
         f"{len(summary['generated_from'])} runs, {n_cells} cells, {len(summary['claims'])} claims "

@@ -19,7 +19,7 @@ import sys
 from typing import Optional, Sequence
 
 from sb3_forger.benchmark.grids import GRIDS, grid_runs
-from sb3_forger.benchmark.runner import grid_status, run_grid
+from sb3_forger.benchmark.runner import grid_status, print_outcome, run_grid
 
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 
@@ -72,10 +72,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         progress_bar=not args.no_progress,
         log=lambda line: print(line, flush=True),
     )
-    print(f"{len(written)} runs written to {results}; {len(failed)} failed")
-    for run_id, error in failed:
-        print(f"  {run_id}: {error}")
-    return 1 if failed else 0
+    return print_outcome(written, failed, results)
 
 
 if __name__ == "__main__":

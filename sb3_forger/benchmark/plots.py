@@ -28,7 +28,7 @@ from sb3_forger.benchmark.aggregate import (
     tier_name,
 )
 
-__all__ = ["method_color", "plot_all", "plot_filename", "plot_group"]
+__all__ = ["method_color", "plot_all", "plot_filename", "plot_group", "plot_item_success"]
 
 
 def method_color(method: str) -> Any:
@@ -134,3 +134,50 @@ def plot_all(
         path = os.path.join(out_dir, plot_filename(group))
         paths[group] = plot_group(group, group_runs(runs_list, group), path, reps=reps, seed=seed, confidence=confidence)
     return paths
+
+
+def plot_item_success(
+    rows: Sequence[Mapping[str, Any]],
+    items: Sequence[str],
+    labels: Sequence[str],
+    path: str,
+    title: str = "Crafter: episodes that obtained each item",
+) -> str:
+    """
+    A grouped bar chart of per-item success: one group of bars per item, one bar per method (the Crafter table).
+
+    :param rows: One per method: ``label`` (legend text), ``success`` (item -> episodes that obtained it) and
+        ``n_episodes`` (the episodes those counts are out of).
+    :param items: The items, in the order of the x axis (keys of each row's ``success``).
+    :param labels: The x tick label of each item.
+    :param path: Where to write the PNG (its folder is created).
+    :param title: The title.
+    :return: ``path``.
+    """
+    from matplotlib import colormaps
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if len(items) != len(labels):
+        raise ValueError(f"{len(items)} items but {len(labels)} labels: give one label per item")
+    fig = Figure(figsize=(9.0, 4.2), dpi=120)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    cmap = colormaps["tab10"]
+    width = 0.8 / max(1, len(rows))
+    for k, row in enumerate(rows):
+        n = max(1, int(row["n_episodes"]))
+        shares = [100.0 * float(row["success"].get(item, 0)) / n for item in items]
+        positions = [i - 0.4 + width * (k + 0.5) for i in range(len(items))]
+        ax.bar(positions, shares, width=width, color=cmap(k % 10), label=f"{row['label']} (n={n})")
+    ax.set_xticks(list(range(len(items))))
+    ax.set_xticklabels(list(labels), rotation=30, ha="right")
+    ax.set_ylabel("episodes that obtained the item (%)")
+    ax.set_ylim(0, 105)
+    ax.set_title(title)
+    ax.grid(True, axis="y", alpha=0.3)
+    if rows:
+        ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, bbox_inches="tight")
+    return path

@@ -201,6 +201,21 @@ class _RayPool:
         self.ray.shutdown()
 
 
+def print_outcome(written: Sequence[Any], failed: Sequence[Tuple[str, str]], results: Any) -> int:
+    """
+    Print what a :func:`run_grid` call did and return the matching exit status.
+
+    :param written: The runs written.
+    :param failed: ``(run id, error)`` of every run that failed.
+    :param results: The results folder.
+    :return: 1 if any run failed, else 0.
+    """
+    print(f"{len(written)} runs written to {results}; {len(failed)} failed")
+    for run_id, error in failed:
+        print(f"  {run_id}: {error}")
+    return 1 if failed else 0
+
+
 def run_grid(
     specs: Sequence[RunSpec],
     results_dir: str,

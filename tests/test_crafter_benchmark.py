@@ -1,0 +1,340 @@
+import importlib.util
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+
+from sb3_forger.benchmark.crafter import (
+    CRAFTER_ACHIEVEMENTS,
+    CRAFTER_EXPERIMENTS,
+    EDITED_CHAIN_PATH,
+    SMOKE_SETTINGS,
+    STANDARD_SETTINGS,
+    CrafterExtractor,
+    CrafterRunSpec,
+    CrafterSettings,
+    count_items,
+    crafter_runs,
+    crafter_score,
+    load_crafter_records,
+    stone_chain,
+    summarize_episodes,
+)
+from sb3_forger.benchmark.runner import grid_status, run_path
+from sb3_forger.experts.crafter import TECH_TREE
+from sb3_forger.hierarchy import CRAFTER_ITEMS, Subgoal, SubgoalChain
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def zero_rates():
+    return dict.fromkeys(CRAFTER_ACHIEVEMENTS, 0.0)
+
+
+def test_achievements_are_crafters():
+    crafter = pytest.importorskip("crafter")
+    assert sorted(CRAFTER_ACHIEVEMENTS) == sorted(crafter.constants.achievements)
+    assert len(CRAFTER_ACHIEVEMENTS) == 22
+    assert set(TECH_TREE) <= set(CRAFTER_ACHIEVEMENTS)
+
+
+def test_crafter_score_hand_computed():
+    assert crafter_score(zero_rates()) == pytest.approx(0.0, abs=1e-12)
+    assert crafter_score(dict.fromkeys(CRAFTER_ACHIEVEMENTS, 100.0)) == pytest.approx(100.0)
+    # one achievement always, the others never: (101 * 1^21)^(1/22) - 1
+    rates = zero_rates()
+    rates["collect_wood"] = 100.0
+    assert crafter_score(rates) == pytest.approx(101 ** (1 / 22) - 1)
+    assert crafter_score(rates) == pytest.approx(0.23339, abs=1e-4)
+    # 50% and 20%: the geometric mean of 51, 21 and twenty 1s, minus 1
+    rates["collect_wood"], rates["place_table"] = 50.0, 20.0
+    assert crafter_score(rates) == pytest.approx((51 * 21) ** (1 / 22) - 1)
+    # the score is not the arithmetic mean of the rates (which would be 70 / 22 = 3.18)
+    assert crafter_score(rates) < 1.0
+
+
+def test_crafter_score_rejects_bad_input():
+    rates = zero_rates()
+    del rates["wake_up"]
+    with pytest.raises(ValueError, match="missing \\['wake_up'\\]"):
+        crafter_score(rates)
+    with pytest.raises(ValueError, match="unknown \\['collect_gold'\\]"):
+        crafter_score({**zero_rates(), "collect_gold": 1.0})
+    with pytest.raises(ValueError, match="percentages"):
+        crafter_score({**zero_rates(), "collect_wood": 0.5 * 300})
+
+
+def hand_episodes():
+    # 3 episodes: wood in all, table and wood pickaxe in two, stone in one; a count of 0 does not count
+    return [
+        {"achievements": {"collect_wood": 3, "place_table": 1, "make_wood_pickaxe": 1, "collect_stone": 2, "eat_cow": 1},
+         "return": 15.0, "length": 300, "died": True},
+        {"achievements": {"collect_wood": 1, "place_table": 1, "make_wood_pickaxe": 1, "collect_stone": 0},
+         "return": 7.0, "length": 200, "died": False},
+        {"achievements": {"collect_wood": 2}, "return": 1.0, "length": 100, "died": True},
+    ]  # fmt: skip
+
+
+def test_count_items_counts_episodes_not_achievement_counts():
+    counts = count_items(hand_episodes())
+    assert list(counts) == list(TECH_TREE)
+    expected = dict.fromkeys(TECH_TREE, 0)
+    expected.update(collect_wood=3, place_table=2, make_wood_pickaxe=2, collect_stone=1)
+    assert counts == expected
+    assert count_items(hand_episodes(), ["eat_cow", "wake_up"]) == {"eat_cow": 1, "wake_up": 0}
+    with pytest.raises(ValueError, match="no 'achievements'"):
+        count_items([{"return": 1.0}])
+
+
+def test_summary_of_hand_made_episodes():
+    summary = summarize_episodes(hand_episodes())
+    assert summary["n_episodes"] == 3 and summary["deaths"] == 2
+    assert summary["return_mean"] == pytest.approx(23.0 / 3) and summary["length_mean"] == pytest.approx(200.0)
+    assert summary["achievement_rates"]["collect_wood"] == pytest.approx(100.0)
+    assert summary["achievement_rates"]["collect_stone"] == pytest.approx(100.0 / 3)
+    # rates in percent: wood 100, table 200/3, wood pickaxe 200/3, stone 100/3, eat_cow 100/3, 17 others 0
+    product = 101 * (1 + 200 / 3) ** 2 * (1 + 100 / 3) ** 2
+    assert summary["crafter_score"] == pytest.approx(product ** (1 / 22) - 1)
+    with pytest.raises(ValueError, match="no evaluation episodes"):
+        summarize_episodes([])
+
+
+def test_edited_chain_loads_and_validates():
+    assert os.path.isfile(EDITED_CHAIN_PATH)
+    chain = SubgoalChain.load(EDITED_CHAIN_PATH, known_items=CRAFTER_ITEMS)
+    assert [(s.item, s.count) for s in chain] == [
+        ("wood", 5),
+        ("wood_pickaxe", 1),
+        ("stone", 1),
+        ("stone_pickaxe", 1),
+        ("stone", 5),
+        ("coal", 1),
+        ("iron", 1),
+        ("iron_pickaxe", 1),
+        ("diamond", 1),
+    ]
+    names = dict(chain.action_names)
+    assert [names[a] for a in chain[1].actions] == ["place_table", "make_wood_pickaxe"]
+    assert [names[a] for a in chain[7].actions] == ["place_table", "place_furnace", "make_iron_pickaxe"]
+    # routing by collected counts: 5 wood and a pickaxe -> the first stone subgoal
+    assert chain.active_index({"wood": 5, "wood_pickaxe": 1}) == 2
+    assert chain.active_index({"wood": 7, "wood_pickaxe": 1, "stone": 3, "stone_pickaxe": 1}) == 4
+
+
+def test_stone_chain_is_the_prefix_up_to_stone():
+    chain = SubgoalChain.load(EDITED_CHAIN_PATH)
+    short = stone_chain(chain)
+    assert [(s.item, s.count) for s in short] == [("wood", 5), ("wood_pickaxe", 1), ("stone", 1)]
+    with pytest.raises(ValueError, match="no stone subgoal"):
+        stone_chain(SubgoalChain([Subgoal("wood", 1)]))
+
+
+def test_runs_order_and_filters():
+    specs = crafter_runs(seeds=[0, 1], ablation_seeds=[0, 1, 2])
+    ids = [spec.run_id for spec in specs]
+    # main first, methods by importance, the demonstrator once; then the ablation, on/off per seed
+    assert ids[:5] == [f"main/{m}/seed0" for m in CRAFTER_EXPERIMENTS["main"]]
+    assert "main/demonstrator/seed1" not in ids and "main/hier-extract/seed1" in ids
+    assert ids[-6:] == [f"ablation/stone-aug-{arm}/seed{s}" for s in (0, 1, 2) for arm in ("on", "off")]
+    assert all(spec.settings == STANDARD_SETTINGS for spec in specs)
+    smoke = crafter_runs(experiments=["ablation"], smoke=True)
+    assert {spec.grid for spec in smoke} == {"crafter-smoke"} and all(s.settings == SMOKE_SETTINGS for s in smoke)
+    assert len(smoke) == 6
+    assert [s.run_id for s in crafter_runs(methods=["dqn"], ablation_seeds=[])] == ["main/dqn/seed0"]
+    with pytest.raises(ValueError, match="unknown Crafter methods"):
+        crafter_runs(methods=["ppo"])
+    with pytest.raises(ValueError, match="unknown Crafter experiments"):
+        crafter_runs(experiments=["speed"])
+    with pytest.raises(ValueError, match="distinct non-negative"):
+        crafter_runs(seeds=[0, 0])
+    with pytest.raises(ValueError, match="not part of experiment 'main'"):
+        CrafterRunSpec("crafter", "main", "stone-aug-on", 0, STANDARD_SETTINGS)
+
+
+def test_settings_are_checked():
+    assert len(STANDARD_SETTINGS.eval_seeds) >= 100
+    assert STANDARD_SETTINGS.eval_seeds[:2] == [1_000_000, 1_000_001]
+    with pytest.raises(ValueError, match="eval_epsilon=1.5 must lie in"):
+        CrafterSettings(eval_epsilon=1.5)
+    with pytest.raises(ValueError, match="eval_episodes=0 must be >= 1"):
+        CrafterSettings(eval_episodes=0)
+    with pytest.raises(ValueError, match="ablation_eval_episodes=20 exceeds eval_episodes=10"):
+        CrafterSettings(eval_episodes=10)
+    # a spec's stored form holds every setting, so a changed setting makes its run file stale
+    changed = CrafterRunSpec("crafter", "main", "dqn", 0, CrafterSettings(budget=10))
+    assert changed.to_dict() != CrafterRunSpec("crafter", "main", "dqn", 0, STANDARD_SETTINGS).to_dict()
+    assert json.loads(json.dumps(changed.to_dict()))["settings"]["budget"] == 10
+
+
+def test_extractor_shapes():
+    space = spaces.Dict(
+        {
+            "pov": spaces.Box(0, 255, (3, 64, 64), np.uint8),
+            "inventory": spaces.Box(0.0, 9.0, (16,), np.float32),
+        }
+    )
+    extractor = CrafterExtractor(space, cnn_features=20, inventory_features=4)
+    assert extractor.features_dim == 24
+    out = extractor({"pov": th.rand(5, 3, 64, 64), "inventory": th.ones(5, 16)})
+    assert out.shape == (5, 24)
+    with pytest.raises(ValueError, match="Dict\\(pov, inventory\\)"):
+        CrafterExtractor(spaces.Dict({"pov": space["pov"]}))
+
+
+def _cli():
+    spec = importlib.util.spec_from_file_location("crafter_benchmark_cli", os.path.join(REPO, "benchmarks", "crafter.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_smoke_runs_resume(tmp_path, capsys):
+    pytest.importorskip("crafter")
+    results, data = tmp_path / "results", tmp_path / "demos"
+    cli = _cli()
+    args = ["--smoke", "--experiments", "main", "--methods", "demonstrator", "--seeds", "0", "1", "--results", str(results)]
+    args += ["--data-dir", str(data)]
+    assert cli.main(args) == 0
+    specs = crafter_runs(seeds=[0, 1], experiments=["main"], methods=["demonstrator"], smoke=True)
+    assert len(specs) == 1  # the demonstrator is not trained: one run whatever the seeds
+    paths = [run_path(str(results), spec) for spec in specs]
+    assert all(os.path.isfile(path) for path in paths)
+    records = load_crafter_records(str(results))
+    assert [r["run_id"] for r in records] == ["main/demonstrator/seed0"]
+    for record in records:
+        assert record["n_episodes"] == SMOKE_SETTINGS.eval_episodes == len(record["episodes"])
+        assert record["success"] == count_items(record["episodes"])
+        assert [e["seed"] for e in record["episodes"]] == SMOKE_SETTINGS.eval_seeds
+        assert all(e["length"] <= SMOKE_SETTINGS.eval_max_steps for e in record["episodes"])
+        assert math.isfinite(record["crafter_score"])
+    assert len(list(data.glob("*.npz"))) == 1  # recorded once, shared by the runs
+    # the same command again runs nothing and leaves the files as they are
+    stamps = [os.stat(path).st_mtime_ns for path in paths]
+    capsys.readouterr()
+    assert cli.main(args) == 0
+    assert "1 runs: 1 done, 0 to run" in capsys.readouterr().out
+    assert [os.stat(path).st_mtime_ns for path in paths] == stamps
+    assert not grid_status(specs, str(results)).todo
+    # a lost file is run again; a file of other settings is stale (the command stops rather than mix settings)
+    with open(paths[0]) as file:
+        record = json.load(file)
+    record["spec"]["settings"]["budget"] += 1
+    with open(paths[0], "w") as file:
+        json.dump(record, file)
+    assert [s.run_id for s in grid_status(specs, str(results)).stale] == ["main/demonstrator/seed0"]
+    with pytest.raises(ValueError, match="hold another spec"):
+        cli.main(args)
+    os.remove(paths[0])
+    assert [s.run_id for s in grid_status(specs, str(results)).todo] == ["main/demonstrator/seed0"]
+
+
+def test_two_proportion_z_hand_computed():
+    from sb3_forger.benchmark.crafter import two_proportion_z
+
+    # 30/100 vs 5/100: pooled p = 0.175, se = sqrt(0.175 * 0.825 * 0.02) = 0.053735
+    assert two_proportion_z(30, 100, 5, 100) == pytest.approx(0.25 / 0.053735, rel=1e-4)
+    assert two_proportion_z(5, 100, 30, 100) == pytest.approx(-0.25 / 0.053735, rel=1e-4)
+    assert two_proportion_z(0, 100, 0, 100) == 0.0 and two_proportion_z(7, 7, 3, 3) == 0.0
+    with pytest.raises(ValueError, match="0 <= k <= n"):
+        two_proportion_z(5, 4, 0, 4)
+
+
+def fake_record(method, seed, success, n=100, experiment="main", chain=None):
+    spec = CrafterRunSpec("crafter", experiment, method, seed, STANDARD_SETTINGS)
+    full = dict.fromkeys(TECH_TREE, 0)
+    full.update(success)
+    return {
+        "format": "sb3_forger.benchmark.run/1",
+        "run_id": spec.run_id,
+        "spec": spec.to_dict(),
+        "grid": "crafter",
+        "experiment": experiment,
+        "method": method,
+        "seed": seed,
+        "budget": STANDARD_SETTINGS.budget,
+        "n_episodes": n,
+        "success": full,
+        "crafter_score": 2.5,
+        "return_mean": 10.0,
+        "length_mean": 150.0,
+        "deaths": n - 1,
+        "wall_seconds": {"demonstrations": 0.0, "train": 1800.0, "eval": 1800.0},
+        "train": {"chain": chain} if chain else {},
+    }
+
+
+def test_crafter_report_section(tmp_path):
+    pytest.importorskip("matplotlib")
+    from sb3_forger.benchmark.crafter import aggregate_crafter, missing_runs
+
+    results, out = tmp_path / "results", tmp_path / "out"
+    (results / "paper" / "runs").mkdir(parents=True)
+    deep = {"make_stone_pickaxe": 30, "collect_iron": 20, "make_iron_pickaxe": 10}
+    records = [
+        fake_record("hier-edited", 0, {"collect_wood": 90, **deep}, chain="1. wood x 5"),
+        fake_record("hier-extract", 0, {"collect_wood": 80, "make_stone_pickaxe": 6}),
+        fake_record("forger", 0, {"collect_wood": 70, "make_stone_pickaxe": 5}),
+        fake_record("dqn", 0, {"collect_wood": 10}),
+        fake_record("stone-aug-on", 0, {"collect_stone": 4}, n=20, experiment="ablation"),
+        fake_record("stone-aug-on", 1, {"collect_stone": 6}, n=20, experiment="ablation"),
+    ]
+    for record in records:
+        path = run_path(str(results / "crafter"), CrafterRunSpec(**{**record["spec"], "settings": STANDARD_SETTINGS}))
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        with open(path, "w") as file:
+            json.dump(record, file)
+    tables = aggregate_crafter(load_crafter_records(str(results / "crafter")))
+    verdicts = {v["hier"]: v for v in tables["verdicts"]}
+    # 30 vs 5 (z 4.65), 20 vs 0, 10 vs 0 (z 3.24): clearly more than both flat agents
+    assert verdicts["hier-edited"]["held"]
+    # 6 vs 5 stone pickaxes is more, not clearly more; 0 vs 0 iron is not more
+    assert not verdicts["hier-extract"]["held"]
+    [on] = tables["ablation"]
+    assert on["stone"] == 10 and on["n_episodes"] == 40 and on["seeds"] == [0, 1]
+    assert missing_runs(load_crafter_records(str(results / "crafter")))[:1] == ["main/demonstrator/seed0"]
+
+    report = _report_module().main(["--results", str(results / "paper"), "--out", str(out), "--reps", "50"])
+    assert report == 0
+    text = (out / "REPORT.md").read_text()
+    assert "## Crafter: HierarchicalForgER on ObtainDiamond" in text
+    row = next(line for line in text.splitlines() if "(`hier-edited`) |" in line)
+    assert row.startswith("| HierarchicalForgER, hand-edited chain (ForgER++) (`hier-edited`) | 0 | 90/100 | 0/100 |")
+    assert "| 30/100 | 0/100 | 20/100 | 10/100 | 0/100 | 2.50 | 10.0 | 150 | 99/100 | 30 + 30 min |" in row
+    assert "- `hier-edited`: **held**" in text and "stone pickaxe 30 vs 5 (z 4.7)" in text
+    assert "- `hier-extract`: **did not hold**" in text
+    assert "No learned agent obtained a deep item" not in text  # hier-edited did
+    assert "4/20 (seed 0), 6/20 (seed 1) | 10/40 |" in text
+    # the plan has 11 runs, 6 are done
+    missing = "`main/demonstrator/seed0`, `ablation/stone-aug-off/seed0`, `ablation/stone-aug-off/seed1`, "
+    missing += "`ablation/stone-aug-on/seed2`, `ablation/stone-aug-off/seed2`."
+    assert f"**Missing runs** (5 of the plan): {missing}" in text
+    assert "1. wood x 5" in text
+    plot = results / "crafter" / "plots" / "crafter_items.png"
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "](../results/crafter/plots/crafter_items.png)" in text
+
+
+def _report_module():
+    spec = importlib.util.spec_from_file_location("report_for_crafter", os.path.join(REPO, "benchmarks", "report.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_crafter_report_says_when_no_agent_gets_deep(tmp_path):
+    pytest.importorskip("matplotlib")
+    results = tmp_path / "crafter"
+    for method, success in [("hier-edited", {"collect_wood": 30, "place_table": 3}), ("forger", {"collect_wood": 20})]:
+        record = fake_record(method, 0, success)
+        path = run_path(str(results), CrafterRunSpec("crafter", "main", method, 0, STANDARD_SETTINGS))
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        with open(path, "w") as file:
+            json.dump(record, file)
+    text = _report_module().crafter_section(str(results), str(tmp_path))
+    assert "- `hier-edited`: **not decided** (no run of `dqn` yet); against `forger`: stone pickaxe 0 vs 0 (z 0.0)" in text
+    assert "No learned agent obtained a deep item in any evaluation episode (none got further than the table)" in text
+    assert _report_module().crafter_section(str(tmp_path / "empty"), str(tmp_path)) == ""
