@@ -28,7 +28,6 @@ import datetime
 import json
 import os
 import sys
-import tempfile
 import time
 from typing import Any, Dict, List, Optional, Sequence
 
@@ -36,6 +35,7 @@ import numpy as np
 from gymnasium.utils import seeding
 
 import sb3_forger
+from sb3_forger.demonstrations import write_file_atomically
 from sb3_forger.experts.crafter import TECH_TREE, evaluate_crafter_expert
 
 ENV_ID = "sb3_forger/CrafterObtainDiamond-v0"
@@ -100,22 +100,7 @@ def summarise(episodes: Sequence[Dict[str, Any]], max_episode_steps: int) -> Dic
 
 def write_json(report: Dict[str, Any], path: str) -> None:
     """Write ``report`` to ``path`` atomically (a temporary file in the same folder, then ``os.replace``)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as file:
-            json.dump(report, file, indent=2)
-            file.write("\n")
-        # mkstemp creates the file private (0600): give it the permissions a plain open() would have
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    write_file_atomically(path, lambda file: file.write((json.dumps(report, indent=2) + "\n").encode()))
 
 
 def run(

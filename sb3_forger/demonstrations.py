@@ -18,7 +18,7 @@ import sys
 import tempfile
 import warnings
 from collections.abc import Mapping
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, BinaryIO, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import gymnasium as gym
 import numpy as np
@@ -403,13 +403,24 @@ def save_demonstrations_npz(episodes: Sequence[Episode], path: PathType, include
         if array.dtype == object:
             raise ValueError(f"demonstrations: {name} has dtype object (ragged or non-numeric data) and cannot be saved")
 
+    write_file_atomically(path, lambda file: np.savez_compressed(file, **arrays))
+
+
+def write_file_atomically(path: Union[str, "os.PathLike[str]"], write: Callable[[BinaryIO], Any]) -> None:
+    """
+    Write a file so that readers see either the old file or the complete new one, never a partial one: ``write``
+    fills a temporary file in the same folder, which is synced and then renamed over ``path``.
+
+    :param path: The file to write (its folder is created if needed).
+    :param write: Called with the temporary file, opened for binary writing.
+    """
     path = os.fsdecode(path)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     fd, tmp_path = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as file:
-            np.savez_compressed(file, **arrays)
+            write(file)
             file.flush()
             os.fsync(file.fileno())
         # mkstemp creates the file private (0600): give it the permissions a plain open() would have
