@@ -144,7 +144,7 @@ def _protocol(runs: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
 
 def _configs(runs: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
     """Per experiment, env and method the distinct configs, so hyperparameters are in the summary too."""
-    out: Dict[str, List[Dict[str, Any]]] = defaultdict(list)
+    out: Dict[str, List[Optional[Dict[str, Any]]]] = defaultdict(list)
     for run in runs:
         key = f"{run['experiment']}/{run['env']}/{run['method']}"
         if run.get("config") not in out[key]:

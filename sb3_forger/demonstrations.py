@@ -313,22 +313,55 @@ def load_demonstrations(source: Union[PathType, Sequence[Any]]) -> List[Episode]
     return episodes
 
 
-def to_jsonable(value: Any) -> Any:
+def to_jsonable(value: Any, other: Optional[Callable[[Any], Any]] = None) -> Any:
     """
     Convert numpy arrays and scalars (also inside mappings, lists and tuples) to plain Python for ``json``.
 
     :param value: Any value.
+    :param other: Applied to every value that is neither a JSON type nor a numpy one (e.g. ``repr`` for the classes
+        in a configuration); by default those are left as they are.
     :return: The value with numpy types replaced by lists and Python numbers.
     """
     if isinstance(value, Mapping):
-        return {str(key): to_jsonable(item) for key, item in value.items()}
+        return {str(key): to_jsonable(item, other) for key, item in value.items()}
     if isinstance(value, (list, tuple)):
-        return [to_jsonable(item) for item in value]
+        return [to_jsonable(item, other) for item in value]
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
-    return value
+    if other is None or value is None or isinstance(value, (str, int, float, bool)):
+        return value
+    return other(value)
+
+
+def library_versions() -> Dict[str, str]:
+    """
+    The versions of Python and of the libraries that fix a result (stored with datasets and benchmark runs).
+
+    :return: Package -> version, for sb3_forger, stable_baselines3, gymnasium, torch, numpy, python and, when it is
+        installed, imitation.
+    """
+    import stable_baselines3
+    import torch
+
+    import sb3_forger
+
+    versions = {
+        "sb3_forger": sb3_forger.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "gymnasium": gym.__version__,
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "python": sys.version.split()[0],
+    }
+    try:
+        import imitation
+
+        versions["imitation"] = imitation.__version__
+    except ImportError:
+        pass
+    return versions
 
 
 def save_demonstrations_npz(episodes: Sequence[Episode], path: PathType, include_infos: bool = False) -> None:
@@ -406,7 +439,7 @@ def save_demonstrations_npz(episodes: Sequence[Episode], path: PathType, include
     write_file_atomically(path, lambda file: np.savez_compressed(file, **arrays))
 
 
-def write_file_atomically(path: Union[str, "os.PathLike[str]"], write: Callable[[BinaryIO], Any]) -> None:
+def write_file_atomically(path: PathType, write: Callable[[BinaryIO], Any]) -> None:
     """
     Write a file so that readers see either the old file or the complete new one, never a partial one: ``write``
     fills a temporary file in the same folder, which is synced and then renamed over ``path``.

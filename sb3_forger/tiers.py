@@ -31,6 +31,7 @@ from sb3_forger.demonstrations import (
     Episode,
     collect_episodes,
     demonstrations_summary,
+    library_versions,
     save_demonstrations_npz,
     to_jsonable,
 )
@@ -695,19 +696,6 @@ def _check_free(paths: Sequence[str], overwrite: bool) -> None:
             raise FileExistsError(f"{path!r} already exists: choose another output path or pass --overwrite")
 
 
-def _library_versions() -> Dict[str, str]:
-    import sb3_forger
-
-    versions = {"sb3_forger": sb3_forger.__version__, "gymnasium": gym.__version__, "numpy": np.__version__}
-    try:
-        import stable_baselines3
-
-        versions["stable_baselines3"] = stable_baselines3.__version__
-    except ImportError:
-        pass
-    return versions
-
-
 def collect_demonstrations(
     env: str,
     out: PathType,
@@ -849,7 +837,7 @@ def collect_demonstrations(
         "returns_seen": report["returns_seen"],
         "discretizer": discretizer_meta,
         "seed": seed,
-        "versions": _library_versions(),
+        "versions": library_versions(),
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     }
     data_path, _ = write_dataset(episodes, out, metadata, fmt=chosen_fmt, overwrite=overwrite)

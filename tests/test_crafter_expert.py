@@ -39,6 +39,13 @@ def grid(rows: Sequence[str]) -> Tuple[np.ndarray, dict]:
     return cost, marks
 
 
+def goal_at(cost: np.ndarray, cell: Tuple[int, int]) -> np.ndarray:
+    """A goal mask of the grid's shape that holds one cell."""
+    goal = np.zeros(cost.shape, bool)
+    goal[cell] = True
+    return goal
+
+
 def assert_connected(path: List[Tuple[int, int]]) -> None:
     for a, b in zip(path, path[1:]):
         assert abs(a[0] - b[0]) + abs(a[1] - b[1]) == 1
@@ -53,8 +60,7 @@ def test_plan_path_goes_around_water():
             ".......",
         ]
     )
-    goal = np.zeros(cost.shape, bool)
-    goal[marks["G"]] = True
+    goal = goal_at(cost, marks["G"])
     path = plan_path(cost, marks["S"], goal, adjacent=False)
     assert path is not None and path[0] == marks["S"] and path[-1] == marks["G"]
     assert_connected(path)
@@ -74,8 +80,7 @@ def test_plan_path_never_enters_lava_and_prefers_walking_to_mining():
             "......",
         ]
     )
-    goal = np.zeros(cost.shape, bool)
-    goal[marks["G"]] = True
+    goal = goal_at(cost, marks["G"])
     path = plan_path(cost, marks["S"], goal, adjacent=False)
     assert path is not None and path[-1] == marks["G"]
     assert_connected(path)
@@ -89,13 +94,11 @@ def test_plan_path_adjacent_goals_end_on_the_target():
     # A target to face (a tree) is entered at cost 1 whatever its own cost, and the route ends on it.
     cost, marks = grid(["S..~G"])
     cost[marks["G"]] = np.inf
-    goal = np.zeros(cost.shape, bool)
-    goal[marks["G"]] = True
+    goal = goal_at(cost, marks["G"])
     assert plan_path(cost, marks["S"], goal, adjacent=True) is None  # the water is in the way
     cost2, marks2 = grid(["S..G~"])
     cost2[marks2["G"]] = np.inf
-    goal2 = np.zeros(cost2.shape, bool)
-    goal2[marks2["G"]] = True
+    goal2 = goal_at(cost2, marks2["G"])
     path = plan_path(cost2, marks2["S"], goal2, adjacent=True)
     assert path == [(0, 0), (1, 0), (2, 0), (3, 0)]
     # already next to it: a two-cell route (face it, then act)

@@ -1,4 +1,5 @@
 import dataclasses
+import json
 import os
 import subprocess
 import sys
@@ -15,8 +16,10 @@ from sb3_forger.demonstrations import (
     Episode,
     collect_episodes,
     demonstrations_summary,
+    library_versions,
     load_demonstrations,
     save_demonstrations_npz,
+    to_jsonable,
     validate_demonstrations,
 )
 
@@ -725,3 +728,23 @@ def test_npz_gets_the_usual_file_permissions(tmp_path):
     finally:
         os.umask(umask)
     assert stat.S_IMODE(os.stat(tmp_path / "d.npz").st_mode) == 0o644
+
+
+def test_to_jsonable_converts_numpy_and_applies_other_only_to_foreign_types():
+    value = {1: np.int64(3), "arrays": (np.arange(2), np.float32(0.5)), "none": None, "cls": int}
+    assert to_jsonable(value) == {"1": 3, "arrays": [[0, 1], 0.5], "none": None, "cls": int}
+    converted = to_jsonable(value, other=repr)
+    assert converted == {"1": 3, "arrays": [[0, 1], 0.5], "none": None, "cls": "<class 'int'>"}
+    assert type(converted["1"]) is int and json.loads(json.dumps(converted)) == converted
+
+
+def test_library_versions_match_the_imported_packages():
+    import sys
+
+    import stable_baselines3
+    import torch
+
+    versions = library_versions()
+    assert versions["python"] == ".".join(str(part) for part in sys.version_info[:3])
+    assert versions["torch"] == torch.__version__ and versions["stable_baselines3"] == stable_baselines3.__version__
+    assert versions["numpy"] == np.__version__

@@ -34,7 +34,8 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-from sb3_forger.benchmark.runner import RUN_FORMAT, _jsonable, _versions
+from sb3_forger.benchmark.runner import RUN_FORMAT
+from sb3_forger.demonstrations import library_versions, to_jsonable
 from sb3_forger.experts.crafter import TECH_TREE
 
 __all__ = [
@@ -800,10 +801,10 @@ def execute_crafter_run(spec: CrafterRunSpec, data_dir: Optional[str] = None) ->
         "eval_max_steps": max_steps,
         **summary,
         "final_return": summary["return_mean"],
-        "train": _jsonable(info),
+        "train": to_jsonable(info, other=repr),
         "episodes": episodes,
         "wall_seconds": {"demonstrations": demos_seconds, "train": train_seconds, "eval": eval_seconds},
-        "versions": _versions(),
+        "versions": library_versions(),
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
 

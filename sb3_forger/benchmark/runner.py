@@ -11,7 +11,6 @@ import dataclasses
 import datetime
 import json
 import os
-import sys
 import time
 import traceback
 import warnings
@@ -20,6 +19,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 from sb3_forger.benchmark.grids import RunSpec
 from sb3_forger.benchmark.methods import METHODS, train_and_evaluate
+from sb3_forger.demonstrations import library_versions, to_jsonable
 
 __all__ = ["RUN_FORMAT", "GridStatus", "execute_run", "grid_status", "run_grid", "run_path"]
 
@@ -29,31 +29,6 @@ RUN_FORMAT = "sb3_forger.benchmark.run/1"
 def run_path(results_dir: str, spec: RunSpec) -> str:
     """Where the file of a run goes: ``<results_dir>/runs/<run_id>.json``."""
     return os.path.join(results_dir, "runs", spec.run_id + ".json")
-
-
-def _versions() -> Dict[str, str]:
-    import gymnasium
-    import numpy
-    import stable_baselines3
-    import torch
-
-    import sb3_forger
-
-    versions = {
-        "sb3_forger": sb3_forger.__version__,
-        "stable_baselines3": stable_baselines3.__version__,
-        "gymnasium": gymnasium.__version__,
-        "torch": torch.__version__,
-        "numpy": numpy.__version__,
-        "python": sys.version.split()[0],
-    }
-    try:
-        import imitation
-
-        versions["imitation"] = imitation.__version__
-    except ImportError:
-        pass
-    return versions
 
 
 def execute_run(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]:
@@ -92,25 +67,15 @@ def execute_run(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]
         "seed": spec.seed,
         "budget": cell.budget,
         "offline": method.offline,
-        "config": _jsonable(result["config"]),
+        "config": to_jsonable(result["config"], other=repr),
         "demo_return": result["demo_return"],
         "curve": curve,
         "final_return": curve[-1]["mean"],
         "mean_curve_return": float(sum(point["mean"] for point in curve) / len(curve)),
         "wall_seconds": result["wall_seconds"],
-        "versions": _versions(),
+        "versions": library_versions(),
         "finished_at": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
     }
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, (str, int, float, bool)) or value is None:
-        return value
-    return repr(value)
 
 
 def _write_record(path: str, record: Dict[str, Any]) -> None:

@@ -418,7 +418,8 @@ class ForgERDQN(DQN):
         batch = self.replay_buffer.sample(
             batch_size, env=self._vec_normalize_env, demo_ratio=demo_ratio, beta=self.current_beta()
         )
-        loss, terms, td_errors = self.compute_loss(batch, include_l2=False)
+        loss, loss_terms, td_errors = self.compute_loss(batch, include_l2=False)
+        terms: StepTerms = dict(loss_terms)
         self.policy.optimizer.zero_grad()
         self.backward(loss)
         th.nn.utils.clip_grad_norm_(self._q_net_parameters(), self.max_grad_norm)
