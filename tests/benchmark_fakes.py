@@ -1,5 +1,7 @@
 """Stand-ins for ``execute_run`` that the runner's worker processes can import (they must be module-level)."""
 
+import os
+import time
 from typing import Any, Dict, Optional
 
 from sb3_forger.benchmark.grids import RunSpec
@@ -20,3 +22,16 @@ def fake_execute(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any
         "curve": [{"timesteps": 0, "returns": [value], "mean": value}],
         "final_return": value,
     }
+
+
+def dying_execute(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]:
+    """Like :func:`fake_execute`, but the process of seed 1 dies without a word (exit code 3)."""
+    if spec.seed == 1:
+        os._exit(3)
+    return fake_execute(spec, data_dir)
+
+
+def sleeping_execute(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]:
+    """A run that takes a minute."""
+    time.sleep(60)
+    return fake_execute(spec, data_dir)

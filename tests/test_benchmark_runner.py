@@ -1,13 +1,18 @@
 import json
+import multiprocessing
 import os
+import subprocess
+import sys
+import textwrap
+import time
 
 import numpy as np
 import pytest
-from benchmark_fakes import fake_execute
+from benchmark_fakes import dying_execute, fake_execute, sleeping_execute
 
 from sb3_forger.benchmark.grids import GRIDS, Cell, RunSpec, grid_runs
 from sb3_forger.benchmark.methods import METHODS, EvaluationCurve, forger_hyperparams, make_env_fn
-from sb3_forger.benchmark.runner import RUN_FORMAT, execute_run, grid_status, run_grid, run_path
+from sb3_forger.benchmark.runner import RUN_FORMAT, _LocalPool, execute_run, grid_status, run_grid, run_path
 
 yaml = pytest.importorskip("yaml")
 ZOO_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "zoo_hyperparams")
@@ -114,6 +119,46 @@ def test_resume_skips_finished_runs_and_reruns_nothing_twice(tmp_path):
     written, failed = run_grid(specs, str(tmp_path), workers=1, progress_bar=False, log=quiet, execute=fake_execute)
     assert written == [] and len(failed) == 1
     assert not [name for _, _, names in os.walk(tmp_path) for name in names if name.endswith(".partial")]
+
+
+def test_a_run_whose_process_dies_fails_alone_and_no_process_is_left(tmp_path):
+    specs = [spec("forger", 0), spec("forger", 1), spec("forger", 2)]
+    written, failed = run_grid(specs, str(tmp_path), workers=2, progress_bar=False, log=quiet, execute=dying_execute)
+    assert [run_id for run_id, _ in failed] == [specs[1].run_id] and "exit code 3" in failed[0][1]
+    assert sorted(written) == sorted(run_path(str(tmp_path), s) for s in (specs[0], specs[2]))
+    assert multiprocessing.active_children() == []
+
+
+def test_shutdown_stops_the_runs_still_going():
+    pool = _LocalPool()
+    future = pool.submit(sleeping_execute, spec("forger", 0), None)
+    time.sleep(1.0)
+    start = time.time()
+    pool.shutdown()
+    assert time.time() - start < 20  # not the run's 60 s
+    with pytest.raises(RuntimeError, match="without sending a result"):
+        future.result(timeout=20)
+    assert multiprocessing.active_children() == []
+
+
+def test_the_interpreter_exits_after_a_parallel_grid(tmp_path):
+    # ProcessPoolExecutor(max_tasks_per_child=1) could leave a worker that hangs the interpreter's exit on Python 3.11
+    tests_dir = os.path.dirname(os.path.abspath(__file__))
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {tests_dir!r})
+        from benchmark_fakes import fake_execute
+        from sb3_forger.benchmark.grids import Cell, RunSpec
+        from sb3_forger.benchmark.runner import run_grid
+        if __name__ == "__main__":
+            specs = [RunSpec("test", Cell("smoke", "CartPole-v1", "cartpole-low", "forger", 600, 300), s) for s in range(4)]
+            results = {str(tmp_path)!r}
+            written, failed = run_grid(specs, results, workers=2, progress_bar=False, log=print, execute=fake_execute)
+            print("written", len(written), "failed", len(failed))
+        """)
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "written 4 failed 0" in done.stdout
 
 
 def test_a_changed_grid_stops_before_running(tmp_path):

@@ -10,11 +10,15 @@ stops the grid before any work, with the list of stale files, unless ``rerun_sta
 import dataclasses
 import datetime
 import json
+import multiprocessing
 import os
+import threading
 import time
 import traceback
 import warnings
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 from sb3_forger.benchmark.grids import RunSpec
@@ -127,19 +131,70 @@ def grid_status(specs: Sequence[RunSpec], results_dir: str) -> GridStatus:
     return status
 
 
+def _run_in_child(sender: Connection, execute: Callable[..., Dict[str, Any]], spec: RunSpec, data_dir: Optional[str]) -> None:
+    """The body of a run's process: run it and send back ``(True, record)`` or ``(False, exception)``."""
+    try:
+        outcome: Tuple[bool, Any] = (True, execute(spec, data_dir))
+    except BaseException as err:  # KeyboardInterrupt included: the driver reports it as the run's failure
+        outcome = (False, err)
+    try:
+        sender.send(outcome)
+    except Exception as err:  # an exception or a record that does not pickle
+        sender.send((False, RuntimeError(f"the run's outcome could not be sent back: {err!r} ({outcome[1]!r})")))
+    finally:
+        sender.close()
+
+
 class _LocalPool:
-    """A process pool with one fresh process per run (no state leaks between runs)."""
+    """
+    One fresh spawned process per run (no state leaks between runs); ``run_grid`` keeps at most ``workers`` in flight.
 
-    def __init__(self, workers: int) -> None:
-        import multiprocessing
+    Not ``ProcessPoolExecutor(max_tasks_per_child=1)``: on Python 3.11 its replacement workers can hang interpreter
+    exit after a shutdown (CPython issues 115634 and 152967). Here each run's process is started, collected and, on
+    shutdown, terminated by this class, so nothing is left behind.
+    """
 
-        self.executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), max_tasks_per_child=1)
+    def __init__(self) -> None:
+        self.context = multiprocessing.get_context("spawn")
+        self.processes: List[BaseProcess] = []
 
     def submit(self, execute: Callable[..., Dict[str, Any]], spec: RunSpec, data_dir: Optional[str]) -> Future:
-        return self.executor.submit(execute, spec, data_dir)
+        future: Future = Future()
+        future.set_running_or_notify_cancel()
+        receiver, sender = self.context.Pipe(duplex=False)
+        process = self.context.Process(target=_run_in_child, args=(sender, execute, spec, data_dir), name=spec.run_id)
+        process.start()
+        sender.close()  # the child holds the only sending end: its death ends the receiver with EOFError
+        self.processes.append(process)
+        threading.Thread(target=self._collect, args=(process, receiver, future), daemon=True).start()
+        return future
+
+    @staticmethod
+    def _collect(process: BaseProcess, receiver: Connection, future: Future) -> None:
+        try:
+            succeeded, payload = receiver.recv()
+        except EOFError:
+            process.join()
+            future.set_exception(
+                RuntimeError(f"the run's process ended (exit code {process.exitcode}) without sending a result")
+            )
+            return
+        finally:
+            receiver.close()
+        process.join()
+        if succeeded:
+            future.set_result(payload)
+        else:
+            future.set_exception(payload)
 
     def shutdown(self) -> None:
-        self.executor.shutdown(wait=False, cancel_futures=True)
+        # after a normal end every process has exited; after an interruption the runs still going are stopped
+        for process in self.processes:
+            if process.is_alive():
+                process.terminate()
+        for process in self.processes:
+            process.join()
+        self.processes = []
 
 
 class _RayPool:
@@ -229,7 +284,7 @@ def run_grid(
     # each run records its demonstrations on first use (atomically: when two runs record the same dataset at once,
     # the first to finish wins), so the grid starts at once and works the same on every Ray node
     if ray_address is None:
-        pool: Any = _LocalPool(workers)
+        pool: Any = _LocalPool()
         in_flight_limit = workers
     else:
         pool = _RayPool(ray_address, ray_num_cpus)
