@@ -269,6 +269,32 @@ def _reset_share(records: Sequence[Mapping[str, Any]]) -> str:
     )
 
 
+def _reward_scale_lines(crafter_results: str) -> List[str]:
+    """The table of ``benchmarks/crafter_reward_scale.py`` (``reward_scale.json``), if it ran."""
+    path = os.path.join(crafter_results, "reward_scale.json")
+    if not os.path.isfile(path):
+        return []
+    with open(path) as file:
+        measured = json.load(file)
+    lines = [
+        "### Reward scale of the flat agents (`benchmarks/crafter_reward_scale.py`)",
+        "",
+        f"Flat ForgERDQN's imitating phase on the {measured['settings']['n_demos']} demonstrations above, with the "
+        "recorded ObtainDiamond reward and with its sign: *agreement* is the share of demonstration steps at which "
+        "the greedy action is the demonstrator's, the losses are the means of the last measured window.",
+        "",
+        "| reward | gradient steps | agreement | 1-step TD loss | n-step TD loss | margin loss |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for row in measured["measurements"]:
+        losses = row["losses"]
+        lines.append(
+            f"| {row['reward']} | {row['gradient_steps']:,} | {row['agreement']:.1%} | {losses['td_loss']:.3g} | "
+            f"{losses['nstep_loss']:.3g} | {losses['margin_loss']:.3g} |"
+        )
+    return lines + [""]
+
+
 def crafter_section(crafter_results: str, report_dir: str) -> str:
     """
     The Crafter section of REPORT.md, from the run files of ``crafter_results`` (empty string when there are none).
@@ -297,7 +323,15 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
             f"{settings['demo_ratio_episodes']} (sub-episode of a subgoal). All agents use the same small CNN + "
             "inventory network, "
             f"buffer {settings['buffer_size']:,}, batch {settings['batch_size']}, learning rate "
-            f"{settings['learning_rate']:g}.",
+            f"{settings['learning_rate']:g}."
+            + (
+                " The flat agents learn from the sign of the ObtainDiamond reward (+1 for each new tech-tree item, in "
+                "the environment and in the demonstrations); the subgoal models from their pseudo-rewards. With the "
+                "raw doubling values (up to 1024) the n-step TD loss of the flat ForgERDQN drowns its margin loss "
+                "and it hardly imitates (`benchmarks/crafter_reward_scale.py`, below)."
+                if settings.get("clip_flat_reward")
+                else ""
+            ),
             "",
         ]
     head = (
@@ -324,8 +358,8 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
         "",
         "The Crafter score is crafter's: `S = exp(mean_i ln(1 + s_i)) - 1` over the success rates `s_i` (in percent) of "
         "all 22 achievements, survival ones included (mean over seeds). *return* is the ObtainDiamond return, *length* "
-        "the mean episode length. The budget is this small because the whole plan had to run on one shared CPU core: "
-        "the last column is each run's wall time." + _reset_share(records),
+        "the mean episode length. The budget is this small because the whole plan had to run on the two CPU cores of "
+        "this machine within a working session: the last column is each run's wall time." + _reset_share(records),
         "",
     ]
     rows = [{"label": row["label"], "success": row["success"], "n_episodes": row["n_episodes"]} for row in tables["main"]]
@@ -374,6 +408,7 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
     lines += ["Edits, from the chain extracted from the same demonstrations:", ""]
     lines += [f"{i}. {text}" for i, text in enumerate(CRAFTER_CHAIN_EDITS, 1)] + [""]
 
+    lines += _reward_scale_lines(crafter_results)
     lines += ["### Augmentation ablation on the stone subgoal", ""]
     if tables["ablation"]:
         first = tables["ablation"][0]
@@ -407,7 +442,7 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
     else:
         lines += ["Every run of the plan (`python benchmarks/crafter.py`) has finished.", ""]
     hours = sum(r["wall_seconds"]["train"] + r["wall_seconds"]["eval"] for r in records) / 3600.0
-    lines += [f"Compute: {len(records)} run files, {hours:.1f} h of training and evaluation (one process at a time).", ""]
+    lines += [f"Compute: {len(records)} run files, {hours:.1f} h of training and evaluation in all.", ""]
     return "\n".join(lines)
 
 

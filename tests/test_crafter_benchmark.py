@@ -17,6 +17,9 @@ from sb3_forger.benchmark.crafter import (
     CrafterExtractor,
     CrafterRunSpec,
     CrafterSettings,
+    _flat_demonstrations,
+    _flat_env,
+    clipped_reward,
     count_items,
     crafter_runs,
     crafter_score,
@@ -25,6 +28,7 @@ from sb3_forger.benchmark.crafter import (
     summarize_episodes,
 )
 from sb3_forger.benchmark.runner import grid_status, run_path
+from sb3_forger.demonstrations import Episode, save_demonstrations_npz
 from sb3_forger.experts.crafter import TECH_TREE
 from sb3_forger.hierarchy import CRAFTER_ITEMS, Subgoal, SubgoalChain
 
@@ -192,6 +196,26 @@ def _cli():
     return module
 
 
+def test_flat_agents_learn_from_the_clipped_reward(tmp_path):
+    assert [clipped_reward(r) for r in (0.0, 1.0, 32.0, 1024.0, -1.0)] == [0.0, 1.0, 1.0, 1.0, -1.0]
+    episode = Episode(
+        obs=np.zeros((4, 2), np.float32), acts=np.zeros(3, np.int64), rews=np.array([0, 32, 1], np.float32), terminated=True
+    )
+    path = str(tmp_path / "demos.npz")
+    save_demonstrations_npz([episode], path)
+    assert _flat_demonstrations(path, CrafterSettings())[0].rews.tolist() == [0.0, 1.0, 1.0]
+    assert _flat_demonstrations(path, CrafterSettings(clip_flat_reward=False)) == path  # the file, rewards untouched
+    with pytest.raises(ValueError, match="clip_flat_reward=1 must be True or False"):
+        CrafterSettings(clip_flat_reward=1)  # type: ignore[arg-type]
+    pytest.importorskip("crafter")
+    env = _flat_env(SMOKE_SETTINGS)
+    assert env.reward(64.0) == 1.0 and env.reward(0.0) == 0.0  # type: ignore[attr-defined]
+    unclipped = _flat_env(CrafterSettings(clip_flat_reward=False))
+    assert not hasattr(unclipped, "reward")
+    env.close()
+    unclipped.close()
+
+
 def test_smoke_runs_resume(tmp_path, capsys):
     pytest.importorskip("crafter")
     results, data = tmp_path / "results", tmp_path / "demos"
@@ -297,10 +321,21 @@ def test_crafter_report_section(tmp_path):
     assert on["stone"] == 10 and on["n_episodes"] == 40 and on["seeds"] == [0, 1]
     assert missing_runs(load_crafter_records(str(results / "crafter")))[:1] == ["main/demonstrator/seed0"]
 
+    scale = {"settings": {"n_demos": 100}, "measurements": []}
+    for reward, agreement, td, nstep, margin in (
+        ("obtain_diamond", 0.0754, 20.6, 836.9, 1.74),
+        ("sign", 0.4976, 0.053, 0.133, 0.297),
+    ):
+        losses = {"td_loss": td, "nstep_loss": nstep, "margin_loss": margin, "l2_loss": 1.0}
+        scale["measurements"].append({"reward": reward, "gradient_steps": 3000, "agreement": agreement, "losses": losses})
+    (results / "crafter" / "reward_scale.json").write_text(json.dumps(scale))
+
     report = _report_module().main(["--results", str(results / "paper"), "--out", str(out), "--reps", "50"])
     assert report == 0
     text = (out / "REPORT.md").read_text()
     assert "## Crafter: HierarchicalForgER on ObtainDiamond" in text
+    assert "| obtain_diamond | 3,000 | 7.5% | 20.6 | 837 | 1.74 |" in text
+    assert "| sign | 3,000 | 49.8% | 0.053 | 0.133 | 0.297 |" in text
     row = next(line for line in text.splitlines() if "(`hier-edited`) |" in line)
     assert row.startswith("| HierarchicalForgER, hand-edited chain (ForgER++) (`hier-edited`) | 0 | 90/100 | 0/100 |")
     assert "| 30/100 | 0/100 | 20/100 | 10/100 | 0/100 | 2.50 | 10.0 | 150 | 99/100 | 30 + 30 min |" in row

@@ -26,7 +26,7 @@ import json
 import os
 import time
 import warnings
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, SupportsFloat, Tuple
 
 import gymnasium as gym
 import numpy as np
@@ -52,6 +52,7 @@ __all__ = [
     "CrafterRunSpec",
     "CrafterSettings",
     "aggregate_crafter",
+    "clipped_reward",
     "count_items",
     "crafter_runs",
     "crafter_score",
@@ -277,35 +278,44 @@ class CrafterSettings:
     :param ablation_budget: Environment steps of training of each ablation run.
     :param ablation_eval_episodes: The ablation is evaluated on the first this many worlds of the pool.
     :param ablation_eval_max_steps: Time limit of the ablation's evaluation episodes.
+    :param clip_flat_reward: Whether the flat agents (``forger``, ``dqn``) learn from the sign of the ObtainDiamond
+        reward (+1 for each new tech tree item, in the environment and in the demonstrations), as Atari agents learn
+        from clipped scores. Its doubling values (up to 1024) give n-step targets in the hundreds, whose TD loss drowns
+        the large-margin loss: the flat ForgERDQN then hardly imitates at all. The subgoal models have their
+        pseudo-rewards (+1 per unit of their item) either way, and the evaluation counts items, not reward.
     """
 
-    budget: int = 5000
+    budget: int = 10_000
     train_max_steps: int = 1000
     eval_first_seed: int = 1_000_000
     eval_episodes: int = 100
     eval_max_steps: int = 1000
     eval_epsilon: float = 0.05
-    n_demos: int = 20
+    n_demos: int = 100
     demo_first_seed: int = 10_000
     demo_noise: float = 0.1
     demo_max_steps: int = 1000
-    pretrain_steps: int = 1000
-    subgoal_pretrain_steps: int = 300
+    pretrain_steps: int = 13_500  # the hand-edited hierarchy's total: 9 subgoals x subgoal_pretrain_steps
+    subgoal_pretrain_steps: int = 1500
     demo_ratio_episodes: int = 30
     buffer_size: int = 20_000
     learning_starts: int = 200
     batch_size: int = 32
     learning_rate: float = 2.5e-4
     target_update_interval: int = 500
-    ablation_budget: int = 1500
+    ablation_budget: int = 3000
     ablation_eval_episodes: int = 20
     ablation_eval_max_steps: int = 300
+    clip_flat_reward: bool = True
 
     def __post_init__(self) -> None:
         may_be_zero = ("budget", "ablation_budget", "pretrain_steps", "subgoal_pretrain_steps", "learning_starts")
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
-            if field.name in ("eval_epsilon", "demo_noise", "learning_rate"):
+            if field.name == "clip_flat_reward":
+                if not isinstance(value, bool):
+                    raise ValueError(f"CrafterSettings.clip_flat_reward={value!r} must be True or False")
+            elif field.name in ("eval_epsilon", "demo_noise", "learning_rate"):
                 if not 0.0 <= float(value) <= 1.0:
                     raise ValueError(f"CrafterSettings.{field.name}={value} must lie in [0, 1]")
             elif field.name in may_be_zero or field.name.endswith("_first_seed"):
@@ -656,6 +666,28 @@ def _train_env(settings: CrafterSettings) -> gym.Env:
     return gym.make(ENV_ID, max_episode_steps=settings.train_max_steps)
 
 
+def _flat_env(settings: CrafterSettings) -> gym.Env:
+    env = _train_env(settings)
+    return gym.wrappers.TransformReward(env, clipped_reward) if settings.clip_flat_reward else env
+
+
+def clipped_reward(reward: SupportsFloat) -> float:
+    """The sign of a reward: what the flat agents learn from with :attr:`CrafterSettings.clip_flat_reward`."""
+    return float(np.sign(float(reward)))
+
+
+def _flat_demonstrations(demos: str, settings: CrafterSettings) -> Any:
+    """The flat ForgERDQN's demonstrations: the file, or its episodes with :func:`clipped_reward` applied."""
+    if not settings.clip_flat_reward:
+        return demos
+    from sb3_forger.demonstrations import load_demonstrations
+
+    episodes = load_demonstrations(demos)
+    for episode in episodes:
+        episode.rews = np.sign(episode.rews).astype(np.float32)
+    return episodes
+
+
 def extract_kwargs(settings: CrafterSettings) -> Dict[str, Any]:
     """
     The ``extract_kwargs`` of the ``hier-extract`` method: Crafter's craft/place actions, and only the subgoals that
@@ -726,15 +758,15 @@ def _train(spec: CrafterRunSpec, demos: str) -> Tuple[Any, Callable[[Dict[str, n
     if method == "forger":
         agent = ForgERDQN(
             "MultiInputPolicy",
-            _train_env(settings),
-            demonstrations=demos,
+            _flat_env(settings),
+            demonstrations=_flat_demonstrations(demos, settings),
             seed=seed,
             **_forger_kwargs(settings, settings.pretrain_steps),
         )
     elif method == "dqn":
         agent = DQN(
             "MultiInputPolicy",
-            _train_env(settings),
+            _flat_env(settings),
             seed=seed,
             exploration_fraction=0.1,
             exploration_initial_eps=1.0,

@@ -1,0 +1,137 @@
+"""How well flat ForgERDQN imitates the Crafter demonstrations with the raw ObtainDiamond reward and with its sign.
+
+Usage::
+
+    python benchmarks/crafter_reward_scale.py [--steps 3000] [--every 1000] \\
+        [--out benchmarks/results/crafter/reward_scale.json]
+
+The demonstrations are those of the Crafter benchmark's settings (:data:`sb3_forger.benchmark.crafter.STANDARD_SETTINGS`,
+recorded on first use). For each reward (``obtain_diamond``: the doubling values 1..1024 as recorded; ``sign``: +1 for
+each new item, :func:`~sb3_forger.benchmark.crafter.clipped_reward`) one ForgERDQN with the benchmark's network and
+hyperparameters runs its imitating phase on them, and every ``--every`` gradient steps the script measures:
+
+- ``agreement``: the share of demonstration steps whose greedy action is the demonstrator's (on the data it trains on:
+  how far the large-margin loss has pulled the demonstrated action to the top);
+- the mean 1-step TD, n-step TD and margin losses of the last ``--every`` steps, as the model logs them.
+
+The JSON is rewritten atomically after every measurement.
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import Any, Dict, List, Optional, Sequence
+
+BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
+# this script's folder is first on sys.path, where crafter.py would shadow the crafter package
+sys.path[:] = [entry for entry in sys.path if os.path.abspath(entry or os.curdir) != BENCHMARKS_DIR]
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+import torch as th  # noqa: E402
+from stable_baselines3.common.logger import KVWriter, Logger  # noqa: E402
+
+from sb3_forger import ForgERDQN  # noqa: E402
+from sb3_forger.benchmark.crafter import (  # noqa: E402
+    ENV_ID,
+    STANDARD_SETTINGS,
+    _forger_kwargs,
+    ensure_crafter_demonstrations,
+)
+from sb3_forger.demonstrations import (  # noqa: E402
+    Episode,
+    library_versions,
+    load_demonstrations,
+    match_image_layout,
+    write_file_atomically,
+)
+
+REWARDS = ("obtain_diamond", "sign")
+
+
+class LastValues(KVWriter):
+    """A logger output that keeps the values of the last dump."""
+
+    def __init__(self) -> None:
+        self.values: Dict[str, Any] = {}
+
+    def write(self, key_values: Dict[str, Any], key_excluded: Dict[str, Any], step: int = 0) -> None:
+        self.values = dict(key_values)
+
+
+def greedy_agreement(model: ForgERDQN, episodes: Sequence[Episode], chunk: int = 2048) -> float:
+    """The share of the episodes' steps at which the model's greedy action is the recorded one."""
+    episodes = match_image_layout(episodes, model.observation_space)
+    keys = list(episodes[0].obs)
+    observations = {key: np.concatenate([episode.obs[key][:-1] for episode in episodes]) for key in keys}
+    actions = np.concatenate([episode.acts for episode in episodes])
+    hits = 0
+    for start in range(0, len(actions), chunk):
+        part = {key: value[start : start + chunk] for key, value in observations.items()}
+        with th.no_grad():
+            q_values = model.policy.q_net(model.policy.obs_to_tensor(part)[0])
+        hits += int((q_values.argmax(dim=1).cpu().numpy() == actions[start : start + chunk]).sum())
+    return hits / len(actions)
+
+
+def measure(reward: str, episodes: List[Episode], steps: int, every: int, seed: int, report: Any) -> None:
+    """Run the imitating phase of one ForgERDQN on ``episodes`` with ``reward``; call ``report`` per measurement."""
+    for episode in episodes:
+        if reward == "sign":
+            episode.rews = np.sign(episode.rews).astype(np.float32)
+    env = gym.make(ENV_ID, max_episode_steps=STANDARD_SETTINGS.train_max_steps)
+    model = ForgERDQN("MultiInputPolicy", env, demonstrations=episodes, seed=seed, **_forger_kwargs(STANDARD_SETTINGS, 0))
+    losses = LastValues()
+    model.set_logger(Logger(None, [losses]))
+    for done in range(every, steps + 1, every):
+        start = time.time()
+        model.pretrain(every, log_interval=every)  # logs the means of the window's loss terms once, at its end
+        report(
+            {
+                "reward": reward,
+                "gradient_steps": done,
+                "agreement": greedy_agreement(model, episodes),
+                "losses": {
+                    key.split("/", 1)[1]: float(value) for key, value in losses.values.items() if key.endswith("_loss")
+                },
+                "seconds": time.time() - start,
+            }
+        )
+    env.close()
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=3000, help="imitating-phase gradient steps per reward")
+    parser.add_argument("--every", type=int, default=1000, help="gradient steps between measurements")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--data-dir", default=os.environ.get("SB3_FORGER_DATA") or os.path.join(BENCHMARKS_DIR, "demos"))
+    parser.add_argument("--out", default=os.path.join(BENCHMARKS_DIR, "results", "crafter", "reward_scale.json"))
+    args = parser.parse_args(argv)
+    if args.steps < 1 or args.every < 1 or args.steps % args.every:
+        parser.error(f"--steps ({args.steps}) must be a positive multiple of --every ({args.every})")
+    th.set_num_threads(1)
+    path = ensure_crafter_demonstrations(STANDARD_SETTINGS, args.data_dir)
+    result: Dict[str, Any] = {
+        "demonstrations": os.path.basename(path),
+        "settings": STANDARD_SETTINGS.to_dict(),
+        "seed": args.seed,
+        "versions": library_versions(),
+        "measurements": [],
+    }
+
+    def report(row: Dict[str, Any]) -> None:
+        result["measurements"].append(row)
+        write_file_atomically(args.out, lambda file: file.write(json.dumps(result, indent=1).encode()))
+        print(f"{row['reward']:>15} after {row['gradient_steps']:>5} steps: agreement {row['agreement']:.3f}, "
+              f"losses {', '.join(f'{k} {v:.3g}' for k, v in row['losses'].items())}", flush=True)  # fmt: skip
+
+    for reward in REWARDS:
+        measure(reward, load_demonstrations(path), args.steps, args.every, args.seed, report)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
