@@ -1,9 +1,9 @@
 """
 The Crafter evaluation of HierarchicalForgER (see ``sb3_forger/benchmark/crafter.py``), resuming where it stopped.
 
-    python benchmarks/crafter.py                                  # every run of the committed results, one at a time
+    python benchmarks/crafter.py --workers 2                      # every run of the committed results, two at a time
     python benchmarks/crafter.py --experiments main --methods hier-extract forger
-    python benchmarks/crafter.py --seeds 0 1 --ablation-seeds 0 1 2
+    python benchmarks/crafter.py --seeds 0 1 2 --ablation-seeds 0 1 2 3 4   # more seeds
     python benchmarks/crafter.py --smoke                          # tiny budget, a few minutes
     python benchmarks/crafter.py --dry-run                        # what is done, what is left
 
@@ -30,7 +30,7 @@ from sb3_forger.benchmark.runner import grid_status, print_outcome, run_grid  # 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--smoke", action="store_true", help="tiny budget and pool (grid crafter-smoke)")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds of the main experiment (default 0)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds of the main experiment (default 0 1)")
     parser.add_argument("--ablation-seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds of the ablation")
     parser.add_argument("--experiments", nargs="+", choices=sorted(CRAFTER_EXPERIMENTS), help="only these experiments")
     parser.add_argument("--methods", nargs="+", choices=list(CRAFTER_METHODS), help="only these methods")

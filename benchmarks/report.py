@@ -238,9 +238,9 @@ def _write(path: str, text: str) -> None:
 CRAFTER_CHAIN_EDITS = (
     "`wood x 9` became `wood x 5`: the table takes 2 wood and the wood, stone and iron pickaxes 1 each; the expert "
     "collects more because it also makes swords, which the diamond does not need.",
-    "`wood_sword x 1` and `stone_sword x 1` were removed: swords are not on the way to the diamond (the expert makes "
+    "The sword subgoals (`wood_sword x 1`) were removed: swords are not on the way to the diamond (the expert makes "
     "them to fight), and each subgoal costs the agent the steps of its own model.",
-    "The material subgoals after `coal x 1` (`wood x 10`, `stone x 7`, `stone x 9`, `coal x 2`, `stone x 13`) were "
+    "The material subgoals after `coal x 1` (the further `wood` and `stone` amounts of the extracted chain) were "
     "removed: their amounts are what the demonstrations happened to collect on the way (the expert's own stock for "
     "swords, bridges and shelters), not what the recipes need; `stone x 5` (1 for the stone pickaxe, 4 for the "
     "furnace, as collected stone) and `coal x 1` stay, and `iron x 1` follows `coal x 1` directly.",

@@ -148,7 +148,7 @@ def test_runs_order_and_filters():
     smoke = crafter_runs(experiments=["ablation"], smoke=True)
     assert {spec.grid for spec in smoke} == {"crafter-smoke"} and all(s.settings == SMOKE_SETTINGS for s in smoke)
     assert len(smoke) == 6
-    assert [s.run_id for s in crafter_runs(methods=["dqn"], ablation_seeds=[])] == ["main/dqn/seed0"]
+    assert [s.run_id for s in crafter_runs(methods=["dqn"], ablation_seeds=[])] == ["main/dqn/seed0", "main/dqn/seed1"]
     with pytest.raises(ValueError, match="unknown Crafter methods"):
         crafter_runs(methods=["ppo"])
     with pytest.raises(ValueError, match="unknown Crafter experiments"):

@@ -407,7 +407,7 @@ class CrafterRunSpec:
 
 
 def crafter_runs(
-    seeds: Sequence[int] = (0,),
+    seeds: Sequence[int] = (0, 1),
     ablation_seeds: Sequence[int] = (0, 1, 2),
     experiments: Optional[Sequence[str]] = None,
     methods: Optional[Sequence[str]] = None,
