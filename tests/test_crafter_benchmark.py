@@ -344,9 +344,13 @@ def test_crafter_report_section(tmp_path):
     assert "No learned agent obtained a deep item" not in text  # hier-edited did
     assert "4/20 (seed 0), 6/20 (seed 1) | 10/40 |" in text
     # the plan has 11 runs, 6 are done
-    missing = "`main/demonstrator/seed0`, `ablation/stone-aug-off/seed0`, `ablation/stone-aug-off/seed1`, "
-    missing += "`ablation/stone-aug-on/seed2`, `ablation/stone-aug-off/seed2`."
-    assert f"**Missing runs** (5 of the plan): {missing}" in text
+    # the plan: main on seeds 0 and 1 (the demonstrator once), the ablation on seeds 0-2
+    missing = "`main/demonstrator/seed0`, " + ", ".join(
+        f"`main/{m}/seed1`" for m in ("hier-extract", "forger", "dqn", "hier-edited")
+    )
+    missing += ", `ablation/stone-aug-off/seed0`, `ablation/stone-aug-off/seed1`, `ablation/stone-aug-on/seed2`, "
+    missing += "`ablation/stone-aug-off/seed2`."
+    assert f"**Missing runs** (9 of the plan): {missing}" in text
     assert "1. wood x 5" in text
     plot = results / "crafter" / "plots" / "crafter_items.png"
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
