@@ -18,6 +18,7 @@ The JSON is rewritten atomically after every measurement.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -37,6 +38,7 @@ from sb3_forger import ForgERDQN  # noqa: E402
 from sb3_forger.benchmark.crafter import (  # noqa: E402
     ENV_ID,
     STANDARD_SETTINGS,
+    _flat_demonstrations,
     _forger_kwargs,
     ensure_crafter_demonstrations,
 )
@@ -76,11 +78,12 @@ def greedy_agreement(model: ForgERDQN, episodes: Sequence[Episode], chunk: int =
     return hits / len(actions)
 
 
-def measure(reward: str, episodes: List[Episode], steps: int, every: int, seed: int, report: Any) -> None:
-    """Run the imitating phase of one ForgERDQN on ``episodes`` with ``reward``; call ``report`` per measurement."""
-    for episode in episodes:
-        if reward == "sign":
-            episode.rews = np.sign(episode.rews).astype(np.float32)
+def measure(reward: str, path: str, steps: int, every: int, seed: int, report: Any) -> None:
+    """Run the imitating phase of one ForgERDQN on the demonstrations with ``reward``; call ``report`` per measurement."""
+    if reward == "sign":  # the benchmark's own transform of the flat agents' demonstrations
+        episodes: List[Episode] = _flat_demonstrations(path, dataclasses.replace(STANDARD_SETTINGS, clip_flat_reward=True))
+    else:
+        episodes = load_demonstrations(path)
     env = gym.make(ENV_ID, max_episode_steps=STANDARD_SETTINGS.train_max_steps)
     model = ForgERDQN("MultiInputPolicy", env, demonstrations=episodes, seed=seed, **_forger_kwargs(STANDARD_SETTINGS, 0))
     losses = LastValues()
@@ -129,7 +132,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
               f"losses {', '.join(f'{k} {v:.3g}' for k, v in row['losses'].items())}", flush=True)  # fmt: skip
 
     for reward in REWARDS:
-        measure(reward, load_demonstrations(path), args.steps, args.every, args.seed, report)
+        measure(reward, path, args.steps, args.every, args.seed, report)
     return 0
 
 

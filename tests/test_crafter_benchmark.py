@@ -189,8 +189,9 @@ def test_extractor_shapes():
         CrafterExtractor(spaces.Dict({"pov": space["pov"]}))
 
 
-def _cli():
-    spec = importlib.util.spec_from_file_location("crafter_benchmark_cli", os.path.join(REPO, "benchmarks", "crafter.py"))
+def _benchmark_script(name):
+    """Import ``benchmarks/<name>.py`` (the folder is not a package)."""
+    spec = importlib.util.spec_from_file_location(f"benchmark_script_{name}", os.path.join(REPO, "benchmarks", f"{name}.py"))
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -219,7 +220,7 @@ def test_flat_agents_learn_from_the_clipped_reward(tmp_path):
 def test_smoke_runs_resume(tmp_path, capsys):
     pytest.importorskip("crafter")
     results, data = tmp_path / "results", tmp_path / "demos"
-    cli = _cli()
+    cli = _benchmark_script("crafter")
     args = ["--smoke", "--experiments", "main", "--methods", "demonstrator", "--seeds", "0", "1", "--results", str(results)]
     args += ["--data-dir", str(data)]
     assert cli.main(args) == 0
@@ -330,7 +331,7 @@ def test_crafter_report_section(tmp_path):
         scale["measurements"].append({"reward": reward, "gradient_steps": 3000, "agreement": agreement, "losses": losses})
     (results / "crafter" / "reward_scale.json").write_text(json.dumps(scale))
 
-    report = _report_module().main(["--results", str(results / "paper"), "--out", str(out), "--reps", "50"])
+    report = _benchmark_script("report").main(["--results", str(results / "paper"), "--out", str(out), "--reps", "50"])
     assert report == 0
     text = (out / "REPORT.md").read_text()
     assert "## Crafter: HierarchicalForgER on ObtainDiamond" in text
@@ -357,13 +358,6 @@ def test_crafter_report_section(tmp_path):
     assert "](../results/crafter/plots/crafter_items.png)" in text
 
 
-def _report_module():
-    spec = importlib.util.spec_from_file_location("report_for_crafter", os.path.join(REPO, "benchmarks", "report.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_crafter_report_says_when_no_agent_gets_deep(tmp_path):
     pytest.importorskip("matplotlib")
     results = tmp_path / "crafter"
@@ -373,7 +367,7 @@ def test_crafter_report_says_when_no_agent_gets_deep(tmp_path):
         os.makedirs(os.path.dirname(path), exist_ok=True)
         with open(path, "w") as file:
             json.dump(record, file)
-    text = _report_module().crafter_section(str(results), str(tmp_path))
+    text = _benchmark_script("report").crafter_section(str(results), str(tmp_path))
     assert "- `hier-edited`: **not decided** (no run of `dqn` yet); against `forger`: stone pickaxe 0 vs 0 (z 0.0)" in text
     assert "No learned agent obtained a deep item in any evaluation episode (none got further than the table)" in text
-    assert _report_module().crafter_section(str(tmp_path / "empty"), str(tmp_path)) == ""
+    assert _benchmark_script("report").crafter_section(str(tmp_path / "empty"), str(tmp_path)) == ""
