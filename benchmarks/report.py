@@ -61,6 +61,7 @@ from sb3_forger.benchmark.crafter import (
     missing_runs,
 )
 from sb3_forger.benchmark.plots import plot_all, plot_item_success
+from sb3_forger.demonstrations import write_file_atomically
 from sb3_forger.experts.crafter import TECH_TREE
 
 SUMMARY_FORMAT = "sb3_forger.benchmark.summary/1"
@@ -228,11 +229,7 @@ def _existing_notes(path: str) -> str:
 
 def _write(path: str, text: str) -> None:
     """Write through a temporary file and a rename, so a reader never sees half a report."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp"
-    with open(tmp, "w", encoding="utf-8") as file:
-        file.write(text)
-    os.replace(tmp, path)
+    write_file_atomically(path, lambda file: file.write(text.encode("utf-8")))
 
 
 CRAFTER_CHAIN_EDITS = (

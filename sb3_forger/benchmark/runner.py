@@ -23,7 +23,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 from sb3_forger.benchmark.grids import RunSpec
 from sb3_forger.benchmark.methods import METHODS, train_and_evaluate
-from sb3_forger.demonstrations import library_versions, to_jsonable
+from sb3_forger.demonstrations import library_versions, to_jsonable, write_file_atomically
 
 __all__ = ["RUN_FORMAT", "GridStatus", "execute_run", "grid_status", "run_grid", "run_path"]
 
@@ -83,13 +83,7 @@ def execute_run(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]
 
 
 def _write_record(path: str, record: Dict[str, Any]) -> None:
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    partial = f"{path}.partial"
-    with open(partial, "w") as file:
-        json.dump(record, file, indent=1)
-        file.flush()
-        os.fsync(file.fileno())
-    os.replace(partial, path)
+    write_file_atomically(path, lambda file: file.write(json.dumps(record, indent=1).encode()))
 
 
 @dataclasses.dataclass
