@@ -38,9 +38,9 @@ from sb3_forger import ForgERDQN  # noqa: E402
 from sb3_forger.benchmark.crafter import (  # noqa: E402
     ENV_ID,
     STANDARD_SETTINGS,
-    _flat_demonstrations,
-    _forger_kwargs,
     ensure_crafter_demonstrations,
+    flat_demonstrations,
+    forger_kwargs,
 )
 from sb3_forger.demonstrations import (  # noqa: E402
     Episode,
@@ -81,11 +81,11 @@ def greedy_agreement(model: ForgERDQN, episodes: Sequence[Episode], chunk: int =
 def measure(reward: str, path: str, steps: int, every: int, seed: int, report: Any) -> None:
     """Run the imitating phase of one ForgERDQN on the demonstrations with ``reward``; call ``report`` per measurement."""
     if reward == "sign":  # the benchmark's own transform of the flat agents' demonstrations
-        episodes: List[Episode] = _flat_demonstrations(path, dataclasses.replace(STANDARD_SETTINGS, clip_flat_reward=True))
+        episodes: List[Episode] = flat_demonstrations(path, dataclasses.replace(STANDARD_SETTINGS, clip_flat_reward=True))
     else:
         episodes = load_demonstrations(path)
     env = gym.make(ENV_ID, max_episode_steps=STANDARD_SETTINGS.train_max_steps)
-    model = ForgERDQN("MultiInputPolicy", env, demonstrations=episodes, seed=seed, **_forger_kwargs(STANDARD_SETTINGS, 0))
+    model = ForgERDQN("MultiInputPolicy", env, demonstrations=episodes, seed=seed, **forger_kwargs(STANDARD_SETTINGS, 0))
     losses = LastValues()
     model.set_logger(Logger(None, [losses]))
     for done in range(every, steps + 1, every):

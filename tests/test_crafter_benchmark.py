@@ -17,12 +17,12 @@ from sb3_forger.benchmark.crafter import (
     CrafterExtractor,
     CrafterRunSpec,
     CrafterSettings,
-    _flat_demonstrations,
     _flat_env,
     clipped_reward,
     count_items,
     crafter_runs,
     crafter_score,
+    flat_demonstrations,
     load_crafter_records,
     stone_chain,
     summarize_episodes,
@@ -199,13 +199,15 @@ def _benchmark_script(name):
 
 def test_flat_agents_learn_from_the_clipped_reward(tmp_path):
     assert [clipped_reward(r) for r in (0.0, 1.0, 32.0, 1024.0, -1.0)] == [0.0, 1.0, 1.0, 1.0, -1.0]
+    signs = clipped_reward(np.array([[0.0, 2.0], [-0.5, 1024.0]]))
+    assert signs.dtype == np.float32 and signs.tolist() == [[0.0, 1.0], [-1.0, 1.0]]
     episode = Episode(
         obs=np.zeros((4, 2), np.float32), acts=np.zeros(3, np.int64), rews=np.array([0, 32, 1], np.float32), terminated=True
     )
     path = str(tmp_path / "demos.npz")
     save_demonstrations_npz([episode], path)
-    assert _flat_demonstrations(path, CrafterSettings())[0].rews.tolist() == [0.0, 1.0, 1.0]
-    assert _flat_demonstrations(path, CrafterSettings(clip_flat_reward=False)) == path  # the file, rewards untouched
+    assert flat_demonstrations(path, CrafterSettings())[0].rews.tolist() == [0.0, 1.0, 1.0]
+    assert flat_demonstrations(path, CrafterSettings(clip_flat_reward=False)) == path  # the file, rewards untouched
     with pytest.raises(ValueError, match="clip_flat_reward=1 must be True or False"):
         CrafterSettings(clip_flat_reward=1)  # type: ignore[arg-type]
     pytest.importorskip("crafter")

@@ -26,7 +26,7 @@ import json
 import os
 import time
 import warnings
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, SupportsFloat, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, SupportsFloat, Tuple, Union, overload
 
 import gymnasium as gym
 import numpy as np
@@ -60,6 +60,8 @@ __all__ = [
     "evaluate_policy_on_pool",
     "execute_crafter_run",
     "extract_kwargs",
+    "flat_demonstrations",
+    "forger_kwargs",
     "load_crafter_records",
     "missing_runs",
     "stone_chain",
@@ -635,7 +637,14 @@ def _shared_kwargs(settings: CrafterSettings) -> Dict[str, Any]:
     )
 
 
-def _forger_kwargs(settings: CrafterSettings, pretrain_steps: int) -> Dict[str, Any]:
+def forger_kwargs(settings: CrafterSettings, pretrain_steps: int) -> Dict[str, Any]:
+    """
+    The ForgERDQN keyword arguments every ForgERDQN of the benchmark shares: the subgoal models and the flat agent.
+
+    :param settings: The settings.
+    :param pretrain_steps: Gradient steps of the imitating phase.
+    :return: Keyword arguments of :class:`~sb3_forger.ForgERDQN` (without the env, policy and demonstrations).
+    """
     return dict(
         _shared_kwargs(settings),
         pretrain_steps=pretrain_steps,
@@ -671,20 +680,43 @@ def _flat_env(settings: CrafterSettings) -> gym.Env:
     return gym.wrappers.TransformReward(env, clipped_reward) if settings.clip_flat_reward else env
 
 
-def clipped_reward(reward: SupportsFloat) -> float:
-    """The sign of a reward: what the flat agents learn from with :attr:`CrafterSettings.clip_flat_reward`."""
+@overload
+def clipped_reward(reward: np.ndarray) -> np.ndarray: ...  # type: ignore[overload-overlap]  # an array is SupportsFloat too
+
+
+@overload
+def clipped_reward(reward: SupportsFloat) -> float: ...
+
+
+def clipped_reward(reward: Union[SupportsFloat, np.ndarray]) -> Union[float, np.ndarray]:
+    """
+    The sign of a reward, or of each reward of an array: what the flat agents learn from with
+    :attr:`CrafterSettings.clip_flat_reward`, in the env and in the demonstrations alike.
+
+    :param reward: One reward (the env wrapper's case) or an array of them (a demonstration's rewards).
+    :return: A float for one reward, a float32 array of the same shape for an array.
+    """
+    if isinstance(reward, np.ndarray):
+        return np.sign(reward).astype(np.float32)
     return float(np.sign(float(reward)))
 
 
-def _flat_demonstrations(demos: str, settings: CrafterSettings) -> Any:
-    """The flat ForgERDQN's demonstrations: the file, or its episodes with :func:`clipped_reward` applied."""
+def flat_demonstrations(demos: str, settings: CrafterSettings) -> Any:
+    """
+    The flat agents' demonstrations.
+
+    :param demos: Path of the demonstration file.
+    :param settings: The settings.
+    :return: ``demos`` itself, or with :attr:`CrafterSettings.clip_flat_reward` its episodes with
+        :func:`clipped_reward` applied to their rewards.
+    """
     if not settings.clip_flat_reward:
         return demos
     from sb3_forger.demonstrations import load_demonstrations
 
     episodes = load_demonstrations(demos)
     for episode in episodes:
-        episode.rews = np.sign(episode.rews).astype(np.float32)
+        episode.rews = clipped_reward(episode.rews)
     return episodes
 
 
@@ -722,7 +754,7 @@ def _hierarchy(chain: Any, demos: str, settings: CrafterSettings, seed: int, aug
         _train_env(settings),
         chain,
         demonstrations=demos,
-        model_kwargs=_forger_kwargs(settings, settings.subgoal_pretrain_steps),
+        model_kwargs=forger_kwargs(settings, settings.subgoal_pretrain_steps),
         subgoal_kwargs={i: {"pretrain_steps": 0} for i in without_demos},
         augmentation=augmentation,
         seed=seed,
@@ -759,9 +791,9 @@ def _train(spec: CrafterRunSpec, demos: str) -> Tuple[Any, Callable[[Dict[str, n
         agent = ForgERDQN(
             "MultiInputPolicy",
             _flat_env(settings),
-            demonstrations=_flat_demonstrations(demos, settings),
+            demonstrations=flat_demonstrations(demos, settings),
             seed=seed,
-            **_forger_kwargs(settings, settings.pretrain_steps),
+            **forger_kwargs(settings, settings.pretrain_steps),
         )
     elif method == "dqn":
         agent = DQN(
