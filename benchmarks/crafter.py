@@ -6,6 +6,7 @@ The Crafter evaluation of HierarchicalForgER (see ``sb3_forger/benchmark/crafter
     python benchmarks/crafter.py --seeds 0 1 2 --ablation-seeds 0 1 2 3 4   # more seeds
     python benchmarks/crafter.py --smoke                          # tiny budget, a few minutes
     python benchmarks/crafter.py --dry-run                        # what is done, what is left
+    python benchmarks/crafter.py --set budget=200000 --results benchmarks/results/crafter-200k   # other settings
 
 Every finished run is written to ``<results>/runs/<experiment>/<method>/seed<k>.json`` (default results folder
 ``benchmarks/results/crafter``, or ``benchmarks/results/crafter-smoke`` with ``--smoke``); running the same command
@@ -23,7 +24,14 @@ BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 # and in the worker processes, which inherit sys.path): drop it before anything imports crafter.
 sys.path[:] = [entry for entry in sys.path if os.path.abspath(entry or os.curdir) != BENCHMARKS_DIR]
 
-from sb3_forger.benchmark.crafter import CRAFTER_EXPERIMENTS, CRAFTER_METHODS, crafter_runs, execute_crafter_run  # noqa: E402
+from sb3_forger.benchmark.crafter import (  # noqa: E402
+    CRAFTER_EXPERIMENTS,
+    CRAFTER_METHODS,
+    SMOKE_SETTINGS,
+    STANDARD_SETTINGS,
+    crafter_runs,
+    execute_crafter_run,
+)
 from sb3_forger.benchmark.runner import grid_status, print_outcome, run_grid  # noqa: E402
 
 
@@ -39,7 +47,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--data-dir", help="demonstrations folder")
     parser.add_argument("--rerun-stale", action="store_true", help="rerun runs whose file holds another spec")
     parser.add_argument("--dry-run", action="store_true", help="print what is done and what is left, run nothing")
+    parser.add_argument(
+        "--set",
+        nargs="+",
+        default=[],
+        metavar="NAME=VALUE",
+        help="change CrafterSettings fields, e.g. --set budget=200000 buffer_size=100000 (needs --results)",
+    )
     args = parser.parse_args(argv)
+    if args.set and not args.results:
+        parser.error("--set changes the settings of every run: give them a --results folder of their own")
+    try:
+        settings = (SMOKE_SETTINGS if args.smoke else STANDARD_SETTINGS).with_assignments(args.set)
+    except ValueError as error:
+        parser.error(str(error))
 
     specs = crafter_runs(
         seeds=args.seeds,
@@ -47,6 +68,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         experiments=args.experiments,
         methods=args.methods,
         smoke=args.smoke,
+        settings=settings,
     )
     results = args.results or os.path.join(BENCHMARKS_DIR, "results", "crafter-smoke" if args.smoke else "crafter")
     data_dir = args.data_dir or os.environ.get("SB3_FORGER_DATA") or os.path.join(BENCHMARKS_DIR, "demos")

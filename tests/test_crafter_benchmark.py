@@ -1,3 +1,4 @@
+import dataclasses
 import importlib.util
 import json
 import math
@@ -172,6 +173,34 @@ def test_settings_are_checked():
     changed = CrafterRunSpec("crafter", "main", "dqn", 0, CrafterSettings(budget=10))
     assert changed.to_dict() != CrafterRunSpec("crafter", "main", "dqn", 0, STANDARD_SETTINGS).to_dict()
     assert json.loads(json.dumps(changed.to_dict()))["settings"]["budget"] == 10
+
+
+def test_settings_from_command_line_assignments(tmp_path, capsys):
+    changed = STANDARD_SETTINGS.with_assignments(["budget=200000", " learning_rate = 1e-4", "clip_flat_reward=FALSE"])
+    assert (changed.budget, changed.learning_rate, changed.clip_flat_reward) == (200_000, 1e-4, False)
+    assert dataclasses.replace(changed, budget=10_000, learning_rate=2.5e-4, clip_flat_reward=True) == STANDARD_SETTINGS
+    assert STANDARD_SETTINGS.with_assignments([]) == STANDARD_SETTINGS
+    for assignment, message in (
+        ("budget", "write it as name=value"),
+        ("=3", "write it as name=value"),
+        ("budgets=3", "unknown Crafter setting 'budgets'"),
+        ("budget=2e5", "budget takes an integer, not '2e5'"),
+        ("clip_flat_reward=1", "clip_flat_reward takes true or false"),
+        ("eval_epsilon=2", "eval_epsilon=2.0 must lie in"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            STANDARD_SETTINGS.with_assignments([assignment])
+    cli = _benchmark_script("crafter")
+    results = str(tmp_path / "results")
+    assert cli.main(["--set", "budget=20000", "--results", results, "--seeds", "0", "--experiments", "main", "--dry-run"]) == 0
+    assert "5 runs in" in capsys.readouterr().out
+    for argv, message in (
+        (["--set", "budget=20000", "--dry-run"], "a --results folder of their own"),
+        (["--set", "budget=x", "--results", results], "budget takes an integer"),
+    ):
+        with pytest.raises(SystemExit):
+            cli.main(argv)
+        assert message in capsys.readouterr().err
 
 
 def test_extractor_shapes():

@@ -340,6 +340,32 @@ class CrafterSettings:
         """The settings as JSON types."""
         return dataclasses.asdict(self)
 
+    def with_assignments(self, assignments: Sequence[str]) -> "CrafterSettings":
+        """
+        These settings with some fields replaced, from ``name=value`` strings (the command line's ``--set``).
+
+        :param assignments: For example ``["budget=200000", "buffer_size=100000", "clip_flat_reward=false"]``.
+        :return: The new settings (validated like any other).
+        """
+        names = sorted(field.name for field in dataclasses.fields(self))
+        kinds = {bool: "true or false", int: "an integer", float: "a number"}
+        changes: Dict[str, Any] = {}
+        for assignment in assignments:
+            name, separator, text = (part.strip() for part in assignment.partition("="))
+            if not separator or not name or not text:
+                raise ValueError(f"setting {assignment!r}: write it as name=value, e.g. budget=200000")
+            if name not in names:
+                raise ValueError(f"unknown Crafter setting {name!r}: choose from {names}")
+            kind = type(getattr(self, name))
+            try:
+                if kind is bool:
+                    changes[name] = {"true": True, "false": False}[text.lower()]
+                else:
+                    changes[name] = kind(text)
+            except (KeyError, ValueError):
+                raise ValueError(f"setting {assignment!r}: {name} takes {kinds[kind]}, not {text!r}") from None
+        return dataclasses.replace(self, **changes)
+
 
 STANDARD_SETTINGS = CrafterSettings()
 """The settings of the committed results (``python benchmarks/crafter.py``)."""
