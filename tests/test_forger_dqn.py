@@ -145,6 +145,33 @@ def test_pretraining_copies_target_every_interval(cartpole_demos):
     assert model.replay_buffer.size() == 0
 
 
+def _flushing_subnormals():
+    return bool((th.tensor([1e-39], dtype=th.float32) * 1.0).item() == 0.0)
+
+
+@pytest.mark.parametrize("flushing_before", [False, True])
+def test_gradient_steps_flush_subnormals_and_restore_the_flag(cartpole_demos, flushing_before):
+    # learning rate 0: Adam writes p + 0 back, which keeps a subnormal weight unless the CPU flushes it to zero
+    model = small_model(demonstrations=cartpole_demos, learning_rate=0.0, l2_coef=0.0)
+    model.learn(20)
+    flags_inside = []
+    step = model._gradient_step
+    model._gradient_step = lambda *args, **kwargs: flags_inside.append(_flushing_subnormals()) or step(*args, **kwargs)
+    first_layer = next(model.q_net.parameters())
+    th.set_flush_denormal(flushing_before)
+    try:
+        for run_steps in (lambda: model.train(gradient_steps=2, batch_size=8), lambda: model.pretrain(2)):
+            with th.no_grad():
+                first_layer[0, 0] = 1e-39
+            assert first_layer[0, 0].item() == pytest.approx(1e-39, rel=1e-3) or flushing_before
+            run_steps()
+            assert first_layer[0, 0].item() == 0.0
+            assert _flushing_subnormals() is flushing_before
+    finally:
+        th.set_flush_denormal(False)
+    assert flags_inside == [True] * 4
+
+
 def test_learn_runs_remaining_pretraining_once_and_counts_episodes(cartpole_demos):
     model = small_model(demonstrations=cartpole_demos, pretrain_steps=30, demo_ratio=LinearForgetting(10))
     model.learn(300)

@@ -1,7 +1,8 @@
+import contextlib
 import io
 import os
 import pathlib
-from typing import Any, Callable, ClassVar, Dict, Iterable, List, Optional, Sequence, Tuple, Type, TypeVar, Union
+from typing import Any, Callable, ClassVar, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Type, TypeVar, Union
 
 import numpy as np
 import torch as th
@@ -50,6 +51,12 @@ class ForgERDQN(DQN):
     The loss is DQfD's ``L = L_DQ + lambda_nstep * L_n + lambda_margin * L_E + l2_coef * L_L2``: 1-step and
     n-step double-Q TD errors, the large-margin loss ``max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E)`` on
     demonstration samples, and L2 on the online network's weights; the TD terms are importance-weighted.
+
+    Gradient steps run with float32 subnormals flushed to zero (``torch.set_flush_denormal``, restored afterwards).
+    The L2 gradient shrinks the weights of units that no data reaches geometrically towards zero. On a CPU, once
+    they are subnormal, every matrix product that touches them is several times slower: without flushing, the
+    MountainCar gradient step (``[256, 256]``, batch 64) was 5 to 7 times slower after 900 to 1,200 steps
+    (``benchmarks/subnormals.py``).
 
     :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...)
     :param env: The environment to learn from (if registered in Gym, can be str)
@@ -449,7 +456,8 @@ class ForgERDQN(DQN):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         demo_ratio = self.current_demo_ratio()
-        steps = [self._gradient_step(batch_size, demo_ratio) for _ in range(gradient_steps)]
+        with _subnormals_flushed():
+            steps = [self._gradient_step(batch_size, demo_ratio) for _ in range(gradient_steps)]
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/demo_ratio", self.replay_buffer.demo_weight(demo_ratio))
@@ -495,16 +503,17 @@ class ForgERDQN(DQN):
         self._update_learning_rate(self.policy.optimizer)
         progress = _progress(gradient_steps, progress_bar, "imitating")
         window: List[StepTerms] = []
-        for _ in range(gradient_steps):
-            window.append(self._gradient_step(self.batch_size, demo_ratio=1.0))
-            self.pretrain_steps_done += 1
-            if self.pretrain_steps_done % max(self.target_update_interval, 1) == 0:
-                self._update_target()
-            if progress is not None:
-                progress.update(1)
-            if len(window) == log_interval:
-                self._log_pretrain(window)
-                window = []
+        with _subnormals_flushed():
+            for _ in range(gradient_steps):
+                window.append(self._gradient_step(self.batch_size, demo_ratio=1.0))
+                self.pretrain_steps_done += 1
+                if self.pretrain_steps_done % max(self.target_update_interval, 1) == 0:
+                    self._update_target()
+                if progress is not None:
+                    progress.update(1)
+                if len(window) == log_interval:
+                    self._log_pretrain(window)
+                    window = []
         if window:
             self._log_pretrain(window)
         if progress is not None:
@@ -569,6 +578,18 @@ def _write_atomically(path: Union[str, pathlib.Path, io.BufferedIOBase], suffix:
     finally:
         if partial.exists():
             partial.unlink()
+
+
+@contextlib.contextmanager
+def _subnormals_flushed() -> Iterator[None]:
+    """Run the block with float32 subnormals flushed to zero on the CPU (see :class:`ForgERDQN`), then as before."""
+    # torch has no getter for the flag: a subnormal times one is zero only while flushing
+    was_flushing = bool((th.tensor([1e-39], dtype=th.float32) * 1.0).item() == 0.0)
+    th.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        th.set_flush_denormal(was_flushing)
 
 
 def _progress(total: int, enabled: bool, description: str) -> Any:
