@@ -1,0 +1,137 @@
+"""What one ForgER run of a paper-grid cell costs on this machine, from its measured parts.
+
+Usage::
+
+    python benchmarks/run_cost.py --env sb3_forger/CarRacingDiscretized-v0 [--out benchmarks/results/run_cost.json]
+
+A ForgER run of the grid (``sb3_forger/benchmark/grids.py``) has three parts, and this script times a short
+stretch of each with the env's settings from ``zoo_hyperparams/forger_dqn.yml``, ``torch.set_num_threads(1)``
+like the grid's runs:
+
+- the imitating phase: ``pretrain_steps`` gradient steps on the demonstrations (``--pretrain-steps`` of them timed);
+- the forging phase: the cell's ``budget`` env steps of ``learn`` with its gradient steps (``--env-steps`` timed);
+- the evaluations: ``budget / eval_freq + 1`` points of ``eval_episodes`` deterministic episodes run side by side,
+  as :class:`sb3_forger.benchmark.methods.EvaluationCurve` runs them (``--eval-steps`` steps of the vectorised env
+  timed). An episode lasts at most the env's time limit, so this part of the estimate is an upper bound.
+
+The estimate is the sum of each part's measured cost per unit times its count in the cell; DQfD and the
+fixed-share variants run the same loop at the same cost. The result is added to ``--out`` under the env's name.
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import Any, Dict, Optional, Sequence
+
+BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
+# run as a script, this folder would come first on sys.path; keep the installed packages in front of it
+sys.path[:] = [entry for entry in sys.path if os.path.abspath(entry or os.curdir) != BENCHMARKS_DIR]
+
+import numpy as np  # noqa: E402
+import torch as th  # noqa: E402
+
+from sb3_forger import ForgERDQN  # noqa: E402
+from sb3_forger.benchmark.grids import GRIDS  # noqa: E402
+from sb3_forger.benchmark.methods import EvaluationCurve, forger_hyperparams  # noqa: E402
+from sb3_forger.datasets import ensure_dataset  # noqa: E402
+from sb3_forger.demonstrations import library_versions, write_file_atomically  # noqa: E402
+
+
+def forger_cell(env: str) -> Any:
+    """The paper grid's ``forger`` cell on ``env``."""
+    cells = [cell for cell in GRIDS["paper"] if cell.env == env and cell.method == "forger"]
+    if not cells:
+        known = sorted({cell.env for cell in GRIDS["paper"] if cell.method == "forger"})
+        raise ValueError(f"the paper grid has no forger cell on {env!r}: choose one of {known}")
+    return cells[0]
+
+
+def measure(env: str, pretrain_steps: int, env_steps: int, eval_steps: int, data_dir: Optional[str]) -> Dict[str, Any]:
+    """Time the three parts of a run of the ``forger`` cell on ``env`` and estimate the whole run."""
+    cell = forger_cell(env)
+    settings = forger_hyperparams(env)
+    for key in ("n_timesteps", "demonstrations"):
+        settings.pop(key, None)
+    policy = settings.pop("policy")
+    cell_pretrain_steps = int(settings.pop("pretrain_steps", 0))
+    demos = ensure_dataset(cell.demos, data_dir)
+    model = ForgERDQN(policy, env, demonstrations=demos, seed=0, pretrain_steps=0, **settings)
+
+    start = time.perf_counter()
+    model.pretrain(pretrain_steps, log_interval=10**9)
+    seconds_per_pretrain_step = (time.perf_counter() - start) / pretrain_steps
+
+    start = time.perf_counter()
+    model.learn(env_steps)
+    seconds_per_env_step = (time.perf_counter() - start) / env_steps
+
+    curve = EvaluationCurve(env, cell.eval_episodes, seed=0)
+    try:
+        curve.venv.seed(0)
+        observations = curve.venv.reset()
+        start = time.perf_counter()
+        for _ in range(eval_steps):
+            actions, _ = model.predict(observations, deterministic=True)  # type: ignore[arg-type]
+            observations, _, _, _ = curve.venv.step(actions)
+        seconds_per_eval_step = (time.perf_counter() - start) / eval_steps  # one step of every env side by side
+        time_limit = curve.venv.envs[0].spec.max_episode_steps  # type: ignore[union-attr]
+    finally:
+        curve.close()
+    if time_limit is None:
+        raise ValueError(f"{env} has no time limit: the evaluation's upper bound needs one")
+
+    evaluation_points = cell.budget // cell.eval_freq + 1
+    parts = {
+        "pretrain": cell_pretrain_steps * seconds_per_pretrain_step,
+        "forging": cell.budget * seconds_per_env_step,
+        "evaluation_upper_bound": evaluation_points * time_limit * seconds_per_eval_step,
+    }
+    return {
+        "cell": {"demos": cell.demos, "budget": cell.budget, "eval_freq": cell.eval_freq, "eval_episodes": cell.eval_episodes},
+        "pretrain_steps": cell_pretrain_steps,
+        "evaluation_points": evaluation_points,
+        "time_limit": int(time_limit),
+        "timed": {"pretrain_steps": pretrain_steps, "env_steps": env_steps, "eval_steps": eval_steps},
+        "ms_per_pretrain_step": 1e3 * seconds_per_pretrain_step,
+        "ms_per_env_step_of_learn": 1e3 * seconds_per_env_step,
+        "ms_per_evaluation_step": 1e3 * seconds_per_eval_step,
+        "estimate_minutes": {name: seconds / 60 for name, seconds in parts.items()},
+        "estimate_total_minutes": float(np.sum(list(parts.values()))) / 60,
+        "load_average_at_start": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+        "versions": library_versions(),
+    }
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", required=True, help="an env of the paper grid, e.g. sb3_forger/CarRacingDiscretized-v0")
+    parser.add_argument("--pretrain-steps", type=int, default=100, help="imitating steps timed")
+    parser.add_argument("--env-steps", type=int, default=400, help="env steps of learn timed")
+    parser.add_argument("--eval-steps", type=int, default=50, help="steps of the vectorised evaluation env timed")
+    parser.add_argument("--data-dir", help="demonstration datasets folder (default $SB3_FORGER_DATA or the package's)")
+    parser.add_argument("--out", default=os.path.join(BENCHMARKS_DIR, "results", "run_cost.json"))
+    args = parser.parse_args(argv)
+    if min(args.pretrain_steps, args.env_steps, args.eval_steps) < 1:
+        parser.error("--pretrain-steps, --env-steps and --eval-steps must be >= 1")
+    try:
+        forger_cell(args.env)
+    except ValueError as error:
+        parser.error(str(error))
+    th.set_num_threads(1)
+    result = measure(args.env, args.pretrain_steps, args.env_steps, args.eval_steps, args.data_dir)
+    results: Dict[str, Any] = {}
+    if os.path.isfile(args.out):
+        with open(args.out) as file:
+            results = json.load(file)
+    results[args.env] = result
+    text = json.dumps(results, indent=2, sort_keys=True) + "\n"
+    write_file_atomically(args.out, lambda file: file.write(text.encode()))
+    parts = ", ".join(f"{name} {minutes:.1f}" for name, minutes in result["estimate_minutes"].items())
+    print(f"{args.env}: one forger run ~{result['estimate_total_minutes']:.0f} min ({parts}); written to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
