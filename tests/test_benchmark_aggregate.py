@@ -1,6 +1,5 @@
 """Aggregation of benchmark run files: IQM and bootstrap intervals, tables, claims, loading, and benchmarks/report.py."""
 
-import importlib.util
 import json
 import math
 import re
@@ -11,6 +10,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 import pytest
+from benchmark_scripts import benchmark_script_path, load_benchmark_script
 
 from sb3_forger.benchmark import aggregate
 from sb3_forger.benchmark.aggregate import (
@@ -28,7 +28,7 @@ from sb3_forger.benchmark.aggregate import (
     paper_claims,
 )
 
-REPORT_SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "report.py"
+REPORT_SCRIPT = benchmark_script_path("report")
 REPS = 500  # enough for the checks below, and fast
 
 
@@ -288,11 +288,7 @@ def _fake_grid() -> List[Dict[str, Any]]:
 
 
 def _report_module() -> Any:
-    spec = importlib.util.spec_from_file_location("benchmarks_report", REPORT_SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark_script("report")
 
 
 def test_report_end_to_end(tmp_path: Path) -> None:

@@ -1,5 +1,4 @@
 import dataclasses
-import importlib.util
 import json
 import math
 import os
@@ -7,6 +6,7 @@ import os
 import numpy as np
 import pytest
 import torch as th
+from benchmark_scripts import load_benchmark_script
 from gymnasium import spaces
 
 from sb3_forger.benchmark.crafter import (
@@ -32,8 +32,6 @@ from sb3_forger.benchmark.runner import grid_status, run_path
 from sb3_forger.demonstrations import Episode, save_demonstrations_npz
 from sb3_forger.experts.crafter import TECH_TREE
 from sb3_forger.hierarchy import CRAFTER_ITEMS, Subgoal, SubgoalChain
-
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def zero_rates():
@@ -190,7 +188,7 @@ def test_settings_from_command_line_assignments(tmp_path, capsys):
     ):
         with pytest.raises(ValueError, match=message):
             STANDARD_SETTINGS.with_assignments([assignment])
-    cli = _benchmark_script("crafter")
+    cli = load_benchmark_script("crafter")
     results = str(tmp_path / "results")
     assert cli.main(["--set", "budget=20000", "--results", results, "--seeds", "0", "--experiments", "main", "--dry-run"]) == 0
     assert "5 runs in" in capsys.readouterr().out
@@ -218,14 +216,6 @@ def test_extractor_shapes():
         CrafterExtractor(spaces.Dict({"pov": space["pov"]}))
 
 
-def _benchmark_script(name):
-    """Import ``benchmarks/<name>.py`` (the folder is not a package)."""
-    spec = importlib.util.spec_from_file_location(f"benchmark_script_{name}", os.path.join(REPO, "benchmarks", f"{name}.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_flat_agents_learn_from_the_clipped_reward(tmp_path):
     assert [clipped_reward(r) for r in (0.0, 1.0, 32.0, 1024.0, -1.0)] == [0.0, 1.0, 1.0, 1.0, -1.0]
     signs = clipped_reward(np.array([[0.0, 2.0], [-0.5, 1024.0]]))
@@ -251,7 +241,7 @@ def test_flat_agents_learn_from_the_clipped_reward(tmp_path):
 def test_smoke_runs_resume(tmp_path, capsys):
     pytest.importorskip("crafter")
     results, data = tmp_path / "results", tmp_path / "demos"
-    cli = _benchmark_script("crafter")
+    cli = load_benchmark_script("crafter")
     args = ["--smoke", "--experiments", "main", "--methods", "demonstrator", "--seeds", "0", "1", "--results", str(results)]
     args += ["--data-dir", str(data)]
     assert cli.main(args) == 0
@@ -362,7 +352,7 @@ def test_crafter_report_section(tmp_path):
         scale["measurements"].append({"reward": reward, "gradient_steps": 3000, "agreement": agreement, "losses": losses})
     (results / "crafter" / "reward_scale.json").write_text(json.dumps(scale))
 
-    report = _benchmark_script("report").main(["--results", str(results / "paper"), "--out", str(out), "--reps", "50"])
+    report = load_benchmark_script("report").main(["--results", str(results / "paper"), "--out", str(out), "--reps", "50"])
     assert report == 0
     text = (out / "REPORT.md").read_text()
     assert "## Crafter: HierarchicalForgER on ObtainDiamond" in text
@@ -398,7 +388,7 @@ def test_crafter_report_says_when_no_agent_gets_deep(tmp_path):
         os.makedirs(os.path.dirname(path), exist_ok=True)
         with open(path, "w") as file:
             json.dump(record, file)
-    text = _benchmark_script("report").crafter_section(str(results), str(tmp_path))
+    text = load_benchmark_script("report").crafter_section(str(results), str(tmp_path))
     assert "- `hier-edited`: **not decided** (no run of `dqn` yet); against `forger`: stone pickaxe 0 vs 0 (z 0.0)" in text
     assert "No learned agent obtained a deep item in any evaluation episode (none got further than the table)" in text
-    assert _benchmark_script("report").crafter_section(str(tmp_path / "empty"), str(tmp_path)) == ""
+    assert load_benchmark_script("report").crafter_section(str(tmp_path / "empty"), str(tmp_path)) == ""

@@ -5,12 +5,12 @@ import importlib.util
 import itertools
 import json
 import os
-from pathlib import Path
 from typing import Any, Dict, FrozenSet, List, Optional
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from benchmark_scripts import load_benchmark_script
 from gymnasium import spaces
 
 import sb3_forger  # noqa: F401  (registers the Crafter ids)
@@ -24,7 +24,6 @@ from sb3_forger.tiers import ENV_PRESETS, KeepInfoKeys, collect_demonstrations, 
 CRAFTER = importlib.util.find_spec("crafter") is not None
 needs_crafter = pytest.mark.skipif(not CRAFTER, reason="crafter is not installed")
 ENV_ID = "sb3_forger/CrafterObtainDiamond-v0"
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "crafter_expert.py"
 
 # The ObtainDiamond reward of each achievement, typed from the table in sb3_forger/envs/crafter.py's docstring.
 REWARD = {
@@ -247,11 +246,7 @@ def test_high_tier_reaches_the_iron_pickaxe(tmp_path):
 
 
 def _script() -> Any:
-    spec = importlib.util.spec_from_file_location("crafter_expert_script", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark_script("crafter_expert")
 
 
 def test_benchmark_summary_counts_by_hand():

@@ -1,21 +1,15 @@
 """benchmarks/run_cost.py: the estimate of a grid run from its timed parts, on a tiny CartPole measurement."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 import torch as th
-
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "run_cost.py"
+from benchmark_scripts import load_benchmark_script
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("run_cost_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark_script("run_cost")
 
 
 def test_estimate_is_the_cell_counts_times_the_timed_costs(script, tmp_path):

@@ -1,24 +1,18 @@
 """benchmarks/subnormals.py: its count of subnormal weights, and a tiny end-to-end run of its JSON report."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 import torch as th
+from benchmark_scripts import load_benchmark_script
 
 import sb3_forger.forger.forger_dqn as forger_dqn_module
 from sb3_forger import ForgERDQN
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "subnormals.py"
-
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("subnormals_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark_script("subnormals")
 
 
 def test_counts_only_nonzero_weights_below_the_smallest_normal(script):
