@@ -13,6 +13,7 @@ def script():
 
 
 def test_estimate_is_the_cell_counts_times_the_timed_costs(script, tmp_path):
+    pytest.importorskip("yaml")  # the zoo hyperparameter files
     out = tmp_path / "run_cost.json"
     out.write_text(json.dumps({"Acrobot-v1": {"kept": True}}))  # other envs' results stay
     threads = th.get_num_threads()

@@ -35,6 +35,7 @@ def test_flushing_switch_restores_the_library(script):
 
 
 def test_tiny_run_writes_paired_windows(script, tmp_path):
+    pytest.importorskip("yaml")  # the zoo hyperparameter files
     out = tmp_path / "subnormals.json"
     threads = th.get_num_threads()
     try:
