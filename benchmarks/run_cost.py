@@ -29,7 +29,6 @@ BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 # run as a script, this folder would come first on sys.path; keep the installed packages in front of it
 sys.path[:] = [entry for entry in sys.path if os.path.abspath(entry or os.curdir) != BENCHMARKS_DIR]
 
-import numpy as np  # noqa: E402
 import torch as th  # noqa: E402
 
 from sb3_forger import ForgERDQN  # noqa: E402
@@ -51,13 +50,10 @@ def forger_cell(env: str) -> Any:
 def measure(env: str, pretrain_steps: int, env_steps: int, eval_steps: int, data_dir: Optional[str]) -> Dict[str, Any]:
     """Time the three parts of a run of the ``forger`` cell on ``env`` and estimate the whole run."""
     cell = forger_cell(env)
-    settings = forger_hyperparams(env)
-    for key in ("n_timesteps", "demonstrations"):
-        settings.pop(key, None)
-    policy = settings.pop("policy")
-    cell_pretrain_steps = int(settings.pop("pretrain_steps", 0))
-    demos = ensure_dataset(cell.demos, data_dir)
-    model = ForgERDQN(policy, env, demonstrations=demos, seed=0, pretrain_steps=0, **settings)
+    # the zoo entry, policy included, with the cell's dataset; the imitating steps are timed, not run in full
+    settings = forger_hyperparams(env, {"demonstrations": ensure_dataset(cell.demos, data_dir)})
+    cell_pretrain_steps = int(settings.get("pretrain_steps", 0))
+    model = ForgERDQN(env=env, seed=0, **{**settings, "pretrain_steps": 0})
 
     start = time.perf_counter()
     model.pretrain(pretrain_steps, log_interval=10**9)
@@ -98,7 +94,7 @@ def measure(env: str, pretrain_steps: int, env_steps: int, eval_steps: int, data
         "ms_per_env_step_of_learn": 1e3 * seconds_per_env_step,
         "ms_per_evaluation_step": 1e3 * seconds_per_eval_step,
         "estimate_minutes": {name: seconds / 60 for name, seconds in parts.items()},
-        "estimate_total_minutes": float(np.sum(list(parts.values()))) / 60,
+        "estimate_total_minutes": sum(parts.values()) / 60,
         "load_average_at_start": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
         "versions": library_versions(),
     }

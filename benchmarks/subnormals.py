@@ -47,12 +47,9 @@ def subnormal_weights(model: ForgERDQN) -> int:
 
 def build(seed: int, data_dir: Optional[str]) -> ForgERDQN:
     """A ForgERDQN with the zoo's MountainCar settings, after 2,000 env steps of ``learn``."""
-    settings = forger_hyperparams(ENV_ID)
-    for key in ("n_timesteps", "demonstrations"):
-        settings.pop(key, None)
-    policy = settings.pop("policy")
-    settings["pretrain_steps"] = 0
-    model = ForgERDQN(policy, ENV_ID, demonstrations=ensure_dataset(DEMOS, data_dir), seed=seed, **settings)
+    # the zoo entry, policy included; its dataset name is replaced by the file in data_dir
+    settings = forger_hyperparams(ENV_ID, {"pretrain_steps": 0, "demonstrations": ensure_dataset(DEMOS, data_dir)})
+    model = ForgERDQN(env=ENV_ID, seed=seed, **settings)
     model.learn(2000)
     return model
 
