@@ -25,30 +25,28 @@ import sys
 import time
 from typing import Any, Dict, List, Optional, Sequence
 
-BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
-# this script's folder is first on sys.path, where crafter.py would shadow the crafter package
-sys.path[:] = [entry for entry in sys.path if os.path.abspath(entry or os.curdir) != BENCHMARKS_DIR]
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.logger import KVWriter, Logger
 
-import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
-import torch as th  # noqa: E402
-from stable_baselines3.common.logger import KVWriter, Logger  # noqa: E402
-
-from sb3_forger import ForgERDQN  # noqa: E402
-from sb3_forger.benchmark.crafter import (  # noqa: E402
+from sb3_forger import ForgERDQN
+from sb3_forger.benchmark.crafter import (
     ENV_ID,
     STANDARD_SETTINGS,
     ensure_crafter_demonstrations,
     flat_demonstrations,
     forger_kwargs,
 )
-from sb3_forger.demonstrations import (  # noqa: E402
+from sb3_forger.demonstrations import (
     Episode,
     library_versions,
     load_demonstrations,
     match_image_layout,
     write_file_atomically,
 )
+
+BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 
 REWARDS = ("obtain_diamond", "sign")
 

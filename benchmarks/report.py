@@ -14,7 +14,7 @@ Reads every run file under ``<results>/runs`` (see :func:`sb3_forger.benchmark.a
 - ``<results>/plots/*.png``: the learning curves, one per group;
 - ``<out>/REPORT.md``: intro, per experiment its tables, plots and claim sentences, and the seeds of every cell;
   then, when ``--crafter-results`` (default: the ``crafter`` folder beside ``--results``) holds Crafter runs (see
-  ``benchmarks/crafter.py``), the Crafter section: per-item success table, Crafter score, augmentation ablation,
+  ``benchmarks/crafter_hierarchy.py``), the Crafter section: per-item success table, Crafter score, augmentation ablation,
   the verdict on the target, the missing runs, and ``<crafter-results>/plots/crafter_items.png``.
 
 ``REPORT.md`` is regenerated from scratch every time, so each number in it comes from the run files; the one
@@ -304,7 +304,7 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
     if not records:
         return ""
     tables = aggregate_crafter(records)
-    lines = ["## Crafter: HierarchicalForgER on ObtainDiamond (`benchmarks/crafter.py`)", ""]
+    lines = ["## Crafter: HierarchicalForgER on ObtainDiamond (`benchmarks/crafter_hierarchy.py`)", ""]
     for settings in tables["settings"]:
         lines += [
             f"Protocol (from the run files): every method of the main table trains for **{settings['budget']:,} env steps** "
@@ -433,11 +433,12 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
     if missing:
         lines += [
             f"**Missing runs** ({len(missing)} of the plan): " + ", ".join(f"`{m}`" for m in missing) + ". "
-            "`python benchmarks/crafter.py` runs them (finished runs are skipped), then `python benchmarks/report.py`.",
+            "`python benchmarks/crafter_hierarchy.py` runs them (finished runs are skipped), "
+            "then `python benchmarks/report.py`.",
             "",
         ]
     else:
-        lines += ["Every run of the plan (`python benchmarks/crafter.py`) has finished.", ""]
+        lines += ["Every run of the plan (`python benchmarks/crafter_hierarchy.py`) has finished.", ""]
     hours = sum(r["wall_seconds"]["train"] + r["wall_seconds"]["eval"] for r in records) / 3600.0
     lines += [f"Compute: {len(records)} run files, {hours:.1f} h of training and evaluation in all.", ""]
     return "\n".join(lines)

@@ -22,17 +22,15 @@ import sys
 import time
 from typing import Any, Dict, Iterator, List, Optional, Sequence
 
+import torch as th
+
+import sb3_forger.forger.forger_dqn as forger_dqn_module
+from sb3_forger import ForgERDQN
+from sb3_forger.benchmark.methods import forger_hyperparams
+from sb3_forger.datasets import ensure_dataset
+from sb3_forger.demonstrations import library_versions, write_file_atomically
+
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
-# run as a script, this folder would come first on sys.path; keep the installed packages in front of it
-sys.path[:] = [entry for entry in sys.path if os.path.abspath(entry or os.curdir) != BENCHMARKS_DIR]
-
-import torch as th  # noqa: E402
-
-import sb3_forger.forger.forger_dqn as forger_dqn_module  # noqa: E402
-from sb3_forger import ForgERDQN  # noqa: E402
-from sb3_forger.benchmark.methods import forger_hyperparams  # noqa: E402
-from sb3_forger.datasets import ensure_dataset  # noqa: E402
-from sb3_forger.demonstrations import library_versions, write_file_atomically  # noqa: E402
 
 ENV_ID = "MountainCar-v0"
 DEMOS = "mountaincar-high"

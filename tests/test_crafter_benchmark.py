@@ -188,7 +188,7 @@ def test_settings_from_command_line_assignments(tmp_path, capsys):
     ):
         with pytest.raises(ValueError, match=message):
             STANDARD_SETTINGS.with_assignments([assignment])
-    cli = load_benchmark_script("crafter")
+    cli = load_benchmark_script("crafter_hierarchy")
     results = str(tmp_path / "results")
     assert cli.main(["--set", "budget=20000", "--results", results, "--seeds", "0", "--experiments", "main", "--dry-run"]) == 0
     assert "5 runs in" in capsys.readouterr().out
@@ -241,7 +241,7 @@ def test_flat_agents_learn_from_the_clipped_reward(tmp_path):
 def test_smoke_runs_resume(tmp_path, capsys):
     pytest.importorskip("crafter")
     results, data = tmp_path / "results", tmp_path / "demos"
-    cli = load_benchmark_script("crafter")
+    cli = load_benchmark_script("crafter_hierarchy")
     args = ["--smoke", "--experiments", "main", "--methods", "demonstrator", "--seeds", "0", "1", "--results", str(results)]
     args += ["--data-dir", str(data)]
     assert cli.main(args) == 0

@@ -368,7 +368,7 @@ class CrafterSettings:
 
 
 STANDARD_SETTINGS = CrafterSettings()
-"""The settings of the committed results (``python benchmarks/crafter.py``)."""
+"""The settings of the committed results (``python benchmarks/crafter_hierarchy.py``)."""
 
 SMOKE_SETTINGS = CrafterSettings(
     budget=120,
@@ -1051,8 +1051,8 @@ def aggregate_crafter(records: Sequence[Mapping[str, Any]], z_threshold: float =
 
 def missing_runs(records: Sequence[Mapping[str, Any]]) -> List[str]:
     """
-    The runs of the committed plan (``python benchmarks/crafter.py``: :func:`crafter_runs` with its defaults; the smoke
-    plan when every record is a smoke run) that have no record yet.
+    The runs of the committed plan (``python benchmarks/crafter_hierarchy.py``: :func:`crafter_runs` with its defaults;
+    the smoke plan when every record is a smoke run) that have no record yet.
 
     :param records: The records.
     :return: Their run ids, in run order.

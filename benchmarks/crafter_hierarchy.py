@@ -1,12 +1,12 @@
 """
 The Crafter evaluation of HierarchicalForgER (see ``sb3_forger/benchmark/crafter.py``), resuming where it stopped.
 
-    python benchmarks/crafter.py --workers 2                      # every run of the committed results, two at a time
-    python benchmarks/crafter.py --experiments main --methods hier-extract forger
-    python benchmarks/crafter.py --seeds 0 1 2 --ablation-seeds 0 1 2 3 4   # more seeds
-    python benchmarks/crafter.py --smoke                          # tiny budget, a few minutes
-    python benchmarks/crafter.py --dry-run                        # what is done, what is left
-    python benchmarks/crafter.py --set budget=200000 --results benchmarks/results/crafter-200k   # other settings
+    python benchmarks/crafter_hierarchy.py --workers 2                      # every run of the committed results, two at a time
+    python benchmarks/crafter_hierarchy.py --experiments main --methods hier-extract forger
+    python benchmarks/crafter_hierarchy.py --seeds 0 1 2 --ablation-seeds 0 1 2 3 4   # more seeds
+    python benchmarks/crafter_hierarchy.py --smoke                          # tiny budget, a few minutes
+    python benchmarks/crafter_hierarchy.py --dry-run                        # what is done, what is left
+    python benchmarks/crafter_hierarchy.py --set budget=200000 --results benchmarks/results/crafter-200k   # other settings
 
 Every finished run is written to ``<results>/runs/<experiment>/<method>/seed<k>.json`` (default results folder
 ``benchmarks/results/crafter``, or ``benchmarks/results/crafter-smoke`` with ``--smoke``); running the same command
@@ -19,12 +19,7 @@ import os
 import sys
 from typing import Optional, Sequence
 
-BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
-# Python puts this script's folder first on sys.path, where this file would shadow the crafter package (in this process
-# and in the worker processes, which inherit sys.path): drop it before anything imports crafter.
-sys.path[:] = [entry for entry in sys.path if os.path.abspath(entry or os.curdir) != BENCHMARKS_DIR]
-
-from sb3_forger.benchmark.crafter import (  # noqa: E402
+from sb3_forger.benchmark.crafter import (
     CRAFTER_EXPERIMENTS,
     CRAFTER_METHODS,
     SMOKE_SETTINGS,
@@ -32,7 +27,9 @@ from sb3_forger.benchmark.crafter import (  # noqa: E402
     crafter_runs,
     execute_crafter_run,
 )
-from sb3_forger.benchmark.runner import grid_status, print_outcome, run_grid  # noqa: E402
+from sb3_forger.benchmark.runner import grid_status, print_outcome, run_grid
+
+BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
