@@ -55,6 +55,7 @@ from sb3_forger.benchmark.aggregate import (
 from sb3_forger.benchmark.crafter import (
     DEEP_ITEMS,
     EDITED_CHAIN_PATH,
+    EVALUATION_ONLY,
     ITEM_LABELS,
     aggregate_crafter,
     load_crafter_records,
@@ -345,7 +346,7 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
     for row in tables["main"]:
         n = row["n_episodes"]
         cells = " | ".join(_share(row["success"][item], n) for item in TECH_TREE)
-        seeds = ", ".join(str(s) for s in row["seeds"]) if row["method"] != "demonstrator" else "—"
+        seeds = ", ".join(str(s) for s in row["seeds"]) if row["method"] not in EVALUATION_ONLY else "—"
         lines.append(
             f"| {row['label']} (`{row['method']}`) | {seeds} | {cells} | {row['crafter_score']:.2f} | "
             f"{row['return_mean']:.1f} | {row['length_mean']:.0f} | {row['deaths']}/{n} | "
@@ -383,13 +384,24 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
         extra = f" (no run of {', '.join(f'`{m}`' for m in missing)} yet)" if missing else ""
         lines.append(f"- `{verdict['hier']}`: {status}{extra}; " + "; ".join(parts) + ".")
     lines += [""]
-    learned = [row for row in tables["main"] if row["method"] != "demonstrator"]
+    learned = [row for row in tables["main"] if row["method"] not in EVALUATION_ONLY]
     if learned and not any(row["success"][item] for row in learned for item in DEEP_ITEMS):
         deepest = max((TECH_TREE.index(item) for row in learned for item in TECH_TREE if row["success"][item]), default=-1)
         reached = f"none got further than the {ITEM_LABELS[TECH_TREE[deepest]]}" if deepest >= 0 else "none got any item"
         lines += [
             f"No learned agent obtained a deep item in any evaluation episode ({reached}): at this budget the target "
             "fails because no agent, hierarchical or flat, gets that far, not because the flat agents do better.",
+            "",
+        ]
+
+    random_row = next((row for row in tables["main"] if row["method"] == "random"), None)
+    if learned and random_row:
+        lengths = [row["length_mean"] for row in learned]
+        death_shares = [row["deaths"] / row["n_episodes"] for row in learned]
+        lines += [
+            f"Survival: the learned agents' episodes last {min(lengths):.0f} to {max(lengths):.0f} steps on average and "
+            f"end in death in {min(death_shares):.0%} to {max(death_shares):.0%} of them; uniformly random actions last "
+            f"{random_row['length_mean']:.0f} steps and die in {random_row['deaths']}/{random_row['n_episodes']}.",
             "",
         ]
 

@@ -139,9 +139,10 @@ def test_stone_chain_is_the_prefix_up_to_stone():
 def test_runs_order_and_filters():
     specs = crafter_runs(seeds=[0, 1], ablation_seeds=[0, 1, 2])
     ids = [spec.run_id for spec in specs]
-    # main first, methods by importance, the demonstrator once; then the ablation, on/off per seed
-    assert ids[:5] == [f"main/{m}/seed0" for m in CRAFTER_EXPERIMENTS["main"]]
-    assert "main/demonstrator/seed1" not in ids and "main/hier-extract/seed1" in ids
+    # main first, methods by importance, the untrained rows once; then the ablation, on/off per seed
+    assert ids[:6] == [f"main/{m}/seed0" for m in CRAFTER_EXPERIMENTS["main"]]
+    assert ids[:6][-2:] == ["main/demonstrator/seed0", "main/random/seed0"]
+    assert "main/demonstrator/seed1" not in ids and "main/random/seed1" not in ids and "main/hier-extract/seed1" in ids
     assert ids[-6:] == [f"ablation/stone-aug-{arm}/seed{s}" for s in (0, 1, 2) for arm in ("on", "off")]
     assert all(spec.settings == STANDARD_SETTINGS for spec in specs)
     smoke = crafter_runs(experiments=["ablation"], smoke=True)
@@ -191,7 +192,7 @@ def test_settings_from_command_line_assignments(tmp_path, capsys):
     cli = load_benchmark_script("crafter_hierarchy")
     results = str(tmp_path / "results")
     assert cli.main(["--set", "budget=20000", "--results", results, "--seeds", "0", "--experiments", "main", "--dry-run"]) == 0
-    assert "5 runs in" in capsys.readouterr().out
+    assert "6 runs in" in capsys.readouterr().out
     for argv, message in (
         (["--set", "budget=20000", "--dry-run"], "a --results folder of their own"),
         (["--set", "budget=x", "--results", results], "budget takes an integer"),
@@ -276,6 +277,29 @@ def test_smoke_runs_resume(tmp_path, capsys):
         cli.main(args)
     os.remove(paths[0])
     assert [s.run_id for s in grid_status(specs, str(results)).todo] == ["main/demonstrator/seed0"]
+
+
+def test_random_row_replays_seeded_uniform_actions(tmp_path):
+    pytest.importorskip("crafter")
+    import gymnasium as gym
+
+    from sb3_forger.benchmark.crafter import ENV_ID, execute_crafter_run
+
+    spec = CrafterRunSpec("crafter-smoke", "main", "random", 1, SMOKE_SETTINGS)
+    record = execute_crafter_run(spec, data_dir=str(tmp_path))
+    assert record["budget"] == 0 and record["method_label"] == "Uniformly random actions"
+    # replayed by hand: one generator seeded with the pool's first seed + the run's seed, drawn once per step
+    rng = np.random.default_rng(SMOKE_SETTINGS.eval_first_seed + 1)
+    env = gym.make(ENV_ID, max_episode_steps=SMOKE_SETTINGS.eval_max_steps)
+    for episode, seed in zip(record["episodes"], SMOKE_SETTINGS.eval_seeds, strict=True):
+        env.reset(seed=seed)
+        length, done = 0, False
+        while not done:
+            _obs, _reward, terminated, truncated, info = env.step(int(rng.integers(17)))
+            length, done = length + 1, terminated or truncated
+        assert episode["seed"] == seed and episode["length"] == length
+        assert episode["achievements"] == {name: int(count) for name, count in info["achievements"].items()}
+    env.close()
 
 
 def test_two_proportion_z_hand_computed():
@@ -367,12 +391,12 @@ def test_crafter_report_section(tmp_path):
     assert "4/20 (seed 0), 6/20 (seed 1) | 10/40 |" in text
     # the plan has 11 runs, 6 are done
     # the plan: main on seeds 0 and 1 (the demonstrator once), the ablation on seeds 0-2
-    missing = "`main/demonstrator/seed0`, " + ", ".join(
+    missing = "`main/demonstrator/seed0`, `main/random/seed0`, " + ", ".join(
         f"`main/{m}/seed1`" for m in ("hier-extract", "forger", "dqn", "hier-edited")
     )
     missing += ", `ablation/stone-aug-off/seed0`, `ablation/stone-aug-off/seed1`, `ablation/stone-aug-on/seed2`, "
     missing += "`ablation/stone-aug-off/seed2`."
-    assert f"**Missing runs** (9 of the plan): {missing}" in text
+    assert f"**Missing runs** (10 of the plan): {missing}" in text
     assert "1. wood x 5" in text
     plot = results / "crafter" / "plots" / "crafter_items.png"
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -389,6 +413,19 @@ def test_crafter_report_says_when_no_agent_gets_deep(tmp_path):
         with open(path, "w") as file:
             json.dump(record, file)
     text = load_benchmark_script("report").crafter_section(str(results), str(tmp_path))
+    assert "Survival:" not in text  # no random row to compare with
+    random_row = {**fake_record("random", 0, {"collect_wood": 9}), "length_mean": 155.4, "deaths": 100, "budget": 0}
+    path = run_path(str(results), CrafterRunSpec("crafter", "main", "random", 0, STANDARD_SETTINGS))
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as file:
+        json.dump(random_row, file)
+    text = load_benchmark_script("report").crafter_section(str(results), str(tmp_path))
+    # both learned rows: 150 steps, 99 deaths in 100 episodes
+    assert (
+        "Survival: the learned agents' episodes last 150 to 150 steps on average and end in death in 99% to 99% of them; "
+        "uniformly random actions last 155 steps and die in 100/100." in text
+    )
+    assert "| Uniformly random actions (`random`) | — | 9/100 |" in text
     assert "- `hier-edited`: **not decided** (no run of `dqn` yet); against `forger`: stone pickaxe 0 vs 0 (z 0.0)" in text
     assert "No learned agent obtained a deep item in any evaluation episode (none got further than the table)" in text
     assert load_benchmark_script("report").crafter_section(str(tmp_path / "empty"), str(tmp_path)) == ""

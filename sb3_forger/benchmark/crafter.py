@@ -11,7 +11,8 @@ each item of :data:`~sb3_forger.experts.crafter.TECH_TREE` was obtained:
 - ``hier-edited``: the same with a hand-edited chain (the paper's ForgER++), ``benchmarks/crafter_chain_edited.json``;
 - ``forger``: one flat :class:`~sb3_forger.ForgERDQN` on the environment's reward, with the same demonstrations;
 - ``dqn``: Stable-Baselines3's DQN from scratch, same network and budget;
-- ``demonstrator``: the noisy expert that recorded the demonstrations (not trained).
+- ``demonstrator``: the noisy expert that recorded the demonstrations (not trained);
+- ``random``: uniformly random actions (not trained), the floor a learned agent has to clear.
 
 Experiment ``ablation`` is the task-specific augmentation ablation on the stone subgoal: a hierarchy whose chain is
 the edited chain up to its first ``stone`` subgoal, with ``augmentation`` on and off, over several seeds; it counts the
@@ -45,6 +46,7 @@ __all__ = [
     "CRAFTER_METHODS",
     "DEEP_ITEMS",
     "EDITED_CHAIN_PATH",
+    "EVALUATION_ONLY",
     "ITEM_LABELS",
     "SMOKE_SETTINGS",
     "STANDARD_SETTINGS",
@@ -118,17 +120,21 @@ CRAFTER_METHODS: Dict[str, str] = {
     "forger": "ForgERDQN (flat)",
     "dqn": "DQN (flat, no demonstrations)",
     "demonstrator": "Demonstrator (noisy expert)",
+    "random": "Uniformly random actions",
     "stone-aug-on": "stone subgoal, augmentation on",
     "stone-aug-off": "stone subgoal, augmentation off",
 }
 """Method name -> label, for the runs and the report."""
 
 CRAFTER_EXPERIMENTS: Dict[str, Tuple[str, ...]] = {
-    # in order of importance: hierarchy against both flat agents first, then ForgER++, the demonstrator (evaluation only)
-    "main": ("hier-extract", "forger", "dqn", "hier-edited", "demonstrator"),
+    # in order of importance: hierarchy against both flat agents first, then ForgER++, the evaluation-only rows
+    "main": ("hier-extract", "forger", "dqn", "hier-edited", "demonstrator", "random"),
     "ablation": ("stone-aug-on", "stone-aug-off"),
 }
 """Experiment -> its methods, in the order they run."""
+
+EVALUATION_ONLY: Tuple[str, ...] = ("demonstrator", "random")
+"""Methods that are not trained: one evaluation on the pool, on the first seed asked for, is the whole row."""
 
 EDITED_CHAIN_PATH = os.path.join(
     os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "benchmarks", "crafter_chain_edited.json"
@@ -473,8 +479,8 @@ def crafter_runs(
             for method in CRAFTER_EXPERIMENTS[experiment]:
                 if methods is not None and method not in methods:
                     continue
-                if method == "demonstrator" and seed != experiment_seeds[0]:
-                    continue  # not trained: one evaluation on the pool is the whole row
+                if method in EVALUATION_ONLY and seed != experiment_seeds[0]:
+                    continue
                 specs.append(CrafterRunSpec(grid, experiment, method, int(seed), chosen))
     return specs
 
@@ -869,6 +875,11 @@ def execute_crafter_run(spec: CrafterRunSpec, data_dir: Optional[str] = None) ->
             lambda obs, _start: int(demonstrator(obs)), seeds, max_steps, lambda _env: demonstrator.start_episode(), env=env
         )
         env.close()
+    elif spec.method == "random":
+        rng = np.random.default_rng(settings.eval_first_seed + spec.seed)
+        train_seconds = 0.0
+        eval_start = time.time()
+        episodes = evaluate_policy_on_pool(lambda _obs, _start: int(rng.integers(17)), seeds, max_steps)
     else:
         _agent, greedy, info = _train(spec, demos)
         train_seconds = time.time() - train_start
@@ -886,7 +897,7 @@ def execute_crafter_run(spec: CrafterRunSpec, data_dir: Optional[str] = None) ->
         "method": spec.method,
         "method_label": CRAFTER_METHODS[spec.method],
         "seed": spec.seed,
-        "budget": 0 if spec.method == "demonstrator" else (settings.ablation_budget if ablation else settings.budget),
+        "budget": 0 if spec.method in EVALUATION_ONLY else (settings.ablation_budget if ablation else settings.budget),
         "eval_seeds": [int(s) for s in seeds],
         "eval_max_steps": max_steps,
         **summary,
