@@ -293,6 +293,12 @@ def _reward_scale_lines(crafter_results: str) -> List[str]:
     return lines + [""]
 
 
+def _span(values: Sequence[str]) -> str:
+    """``"a to b"`` from the first and last of the sorted formatted values, or the one value when they are all the same."""
+    ordered = sorted(set(values), key=lambda value: float(value.rstrip("%")))
+    return ordered[0] if len(ordered) == 1 else f"{ordered[0]} to {ordered[-1]}"
+
+
 def crafter_section(crafter_results: str, report_dir: str) -> str:
     """
     The Crafter section of REPORT.md, from the run files of ``crafter_results`` (empty string when there are none).
@@ -396,12 +402,12 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
 
     random_row = next((row for row in tables["main"] if row["method"] == "random"), None)
     if learned and random_row:
-        lengths = [row["length_mean"] for row in learned]
-        death_shares = [row["deaths"] / row["n_episodes"] for row in learned]
+        lengths = _span([f"{row['length_mean']:.0f}" for row in learned])
+        death_shares = _span([f"{row['deaths'] / row['n_episodes']:.0%}" for row in learned])
         lines += [
-            f"Survival: the learned agents' episodes last {min(lengths):.0f} to {max(lengths):.0f} steps on average and "
-            f"end in death in {min(death_shares):.0%} to {max(death_shares):.0%} of them; uniformly random actions last "
-            f"{random_row['length_mean']:.0f} steps and die in {random_row['deaths']}/{random_row['n_episodes']}.",
+            f"Survival: the learned agents' episodes last {lengths} steps on average and end in death in {death_shares} "
+            f"of them; uniformly random actions last {random_row['length_mean']:.0f} steps and die in "
+            f"{random_row['deaths']}/{random_row['n_episodes']}.",
             "",
         ]
 

@@ -20,6 +20,6 @@ def test_no_benchmark_script_shadows_an_importable_module(name: str) -> None:
     # every script of the folder and by the worker processes they start.
     elsewhere = [entry for entry in sys.path if os.path.abspath(entry or os.curdir) != str(BENCHMARKS_DIR)]
     spec = PathFinder.find_spec(name, elsewhere)
-    assert name not in sys.builtin_module_names and spec is None, (
-        f"benchmarks/{name}.py has the name of an importable module ({spec.origin if spec else 'built in'}): rename it"
-    )
+    assert (
+        name not in sys.builtin_module_names and spec is None
+    ), f"benchmarks/{name}.py has the name of an importable module ({spec.origin if spec else 'built in'}): rename it"

@@ -406,26 +406,30 @@ def test_crafter_report_section(tmp_path):
 def test_crafter_report_says_when_no_agent_gets_deep(tmp_path):
     pytest.importorskip("matplotlib")
     results = tmp_path / "crafter"
-    for method, success in [("hier-edited", {"collect_wood": 30, "place_table": 3}), ("forger", {"collect_wood": 20})]:
-        record = fake_record(method, 0, success)
-        path = run_path(str(results), CrafterRunSpec("crafter", "main", method, 0, STANDARD_SETTINGS))
+
+    def write(record):
+        path = run_path(str(results), CrafterRunSpec("crafter", "main", record["method"], 0, STANDARD_SETTINGS))
         os.makedirs(os.path.dirname(path), exist_ok=True)
         with open(path, "w") as file:
             json.dump(record, file)
-    text = load_benchmark_script("report").crafter_section(str(results), str(tmp_path))
-    assert "Survival:" not in text  # no random row to compare with
-    random_row = {**fake_record("random", 0, {"collect_wood": 9}), "length_mean": 155.4, "deaths": 100, "budget": 0}
-    path = run_path(str(results), CrafterRunSpec("crafter", "main", "random", 0, STANDARD_SETTINGS))
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    with open(path, "w") as file:
-        json.dump(random_row, file)
-    text = load_benchmark_script("report").crafter_section(str(results), str(tmp_path))
-    # both learned rows: 150 steps, 99 deaths in 100 episodes
-    assert (
-        "Survival: the learned agents' episodes last 150 to 150 steps on average and end in death in 99% to 99% of them; "
-        "uniformly random actions last 155 steps and die in 100/100." in text
-    )
-    assert "| Uniformly random actions (`random`) | — | 9/100 |" in text
+
+    write(fake_record("hier-edited", 0, {"collect_wood": 30, "place_table": 3}))
+    write(fake_record("forger", 0, {"collect_wood": 20}))
+    section = load_benchmark_script("report").crafter_section
+    text = section(str(results), str(tmp_path))
     assert "- `hier-edited`: **not decided** (no run of `dqn` yet); against `forger`: stone pickaxe 0 vs 0 (z 0.0)" in text
     assert "No learned agent obtained a deep item in any evaluation episode (none got further than the table)" in text
+    assert "Survival:" not in text  # no random row to compare with
+    write({**fake_record("random", 0, {"collect_wood": 9}), "length_mean": 155.4, "deaths": 100, "budget": 0})
+    text = section(str(results), str(tmp_path))
+    assert "| Uniformly random actions (`random`) | — | 9/100 |" in text
+    # both learned rows: 150 steps, 99 deaths in 100 episodes
+    assert (
+        "Survival: the learned agents' episodes last 150 steps on average and end in death in 99% of them; "
+        "uniformly random actions last 155 steps and die in 100/100." in text
+    )
+    write({**fake_record("forger", 0, {"collect_wood": 20}), "length_mean": 171.6, "deaths": 97})
+    assert "episodes last 150 to 172 steps on average and end in death in 97% to 99% of them;" in section(
+        str(results), str(tmp_path)
+    )
     assert load_benchmark_script("report").crafter_section(str(tmp_path / "empty"), str(tmp_path)) == ""
