@@ -411,6 +411,21 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
             "",
         ]
 
+    for first in tables["first_subgoals"]:
+        collected = ", ".join(f"`{method}` {c['episodes']}/{c['n']}" for method, c in first["collected"].items())
+        training = (
+            f" In the last {first['train_episodes']} training episodes of its runs it got past that subgoal in "
+            f"{first['train_past_first']}."
+            if first["train_episodes"]
+            else ""
+        )
+        lines += [
+            f"First subgoal of `{first['hier']}` (`{first['item']} x {first['count']}`): evaluation episodes that "
+            f"collected {first['item']} at least {first['count']} times: {collected}.{training} Its later subgoal models "
+            "act only in episodes that get past it.",
+            "",
+        ]
+
     extracted = next((row["chain"] for row in tables["main"] if row["method"] == "hier-extract" and row["chain"]), None)
     edited = next((row["chain"] for row in tables["main"] if row["method"] == "hier-edited" and row["chain"]), None)
     if extracted:

@@ -403,6 +403,44 @@ def test_crafter_report_section(tmp_path):
     assert "](../results/crafter/plots/crafter_items.png)" in text
 
 
+def test_first_subgoal_counts_episodes_that_collected_its_item_that_often():
+    from sb3_forger.benchmark.crafter import aggregate_crafter
+
+    def episodes(*wood):
+        return [{"achievements": {"collect_wood": n, "collect_stone": 0}} for n in wood]
+
+    train = {"chain_subgoals": [{"item": "wood", "count": 5}, {"item": "wood_pickaxe", "count": 1}]}
+    records = [
+        {
+            **fake_record("hier-edited", 0, {}),
+            "episodes": episodes(5, 4, 9),
+            "train": {**train, "train_subgoals_reached_last_episodes": [0, 2, 0]},
+        },
+        {
+            **fake_record("hier-edited", 1, {}),
+            "episodes": episodes(0, 6),
+            "train": {**train, "train_subgoals_reached_last_episodes": [1]},
+        },
+        {**fake_record("forger", 0, {}), "episodes": episodes(4, 4, 5, 12)},
+        {**fake_record("dqn", 0, {})},  # no episodes recorded: left out
+        # the extracted chain starts with a crafted item: no collect count to compare
+        {
+            **fake_record("hier-extract", 0, {}),
+            "episodes": episodes(9),
+            "train": {"chain_subgoals": [{"item": "table", "count": 1}]},
+        },
+    ]
+    [first] = aggregate_crafter(records)["first_subgoals"]
+    assert (first["hier"], first["item"], first["count"]) == ("hier-edited", "wood", 5)
+    # wood >= 5: 5 and 9 of (5, 4, 9), 6 of (0, 6); 5 and 12 of (4, 4, 5, 12); the other hierarchy's 9
+    assert first["collected"] == {
+        "hier-extract": {"episodes": 1, "n": 1},
+        "hier-edited": {"episodes": 3, "n": 5},
+        "forger": {"episodes": 2, "n": 4},
+    }
+    assert (first["train_past_first"], first["train_episodes"]) == (2, 4)
+
+
 def test_crafter_report_says_when_no_agent_gets_deep(tmp_path):
     pytest.importorskip("matplotlib")
     results = tmp_path / "crafter"

@@ -971,7 +971,10 @@ def aggregate_crafter(records: Sequence[Mapping[str, Any]], z_threshold: float =
         ``success`` summed over seeds, ``crafter_score`` (mean over seeds), ``return_mean``, ``length_mean``,
         ``deaths``, ``budget``, ``train_seconds``, ``eval_seconds``), ``ablation`` (per arm: ``seeds``, per seed
         ``stone`` / ``n``, totals), ``verdicts`` (per hierarchical method against each flat one: per deep item the
-        counts, the z statistic and whether it is clearly more) and ``settings`` (those of the records).
+        counts, the z statistic and whether it is clearly more), ``first_subgoals`` (per hierarchy whose chain starts
+        with a collected item: ``item``, ``count``, per method ``collected`` = the evaluation episodes that collected
+        the item at least ``count`` times and ``n``, and ``train_past_first`` of the ``train_episodes`` recorded at the
+        end of its training) and ``settings`` (those of the records).
     """
     by_method: Dict[str, List[Mapping[str, Any]]] = {}
     for record in records:
@@ -1055,9 +1058,47 @@ def aggregate_crafter(records: Sequence[Mapping[str, Any]], z_threshold: float =
         "main": main,
         "ablation": ablation,
         "verdicts": verdicts,
+        "first_subgoals": _first_subgoals(by_method, [row["method"] for row in main]),
         "z_threshold": z_threshold,
         "settings": [json.loads(s) for s in settings],
     }
+
+
+def _first_subgoals(by_method: Mapping[str, Sequence[Mapping[str, Any]]], methods: Sequence[str]) -> List[Dict[str, Any]]:
+    """
+    Per hierarchical method whose chain starts with a collected item (``item x count``): for every method, the
+    evaluation episodes that collected that item at least ``count`` times (an upper bound on the episodes whose
+    inventory reached the subgoal, since crafting spends items), and the hierarchy's last training episodes that got
+    past its first subgoal.
+    """
+    rows = []
+    for hier in HIERARCHICAL_METHODS:
+        runs = by_method.get(hier, [])
+        subgoals = runs[0].get("train", {}).get("chain_subgoals") if runs else None
+        if not subgoals:
+            continue
+        item, count = str(subgoals[0]["item"]), int(subgoals[0]["count"])
+        achievement = f"collect_{item}"
+        collected = {}
+        for method in methods:
+            episodes = [episode for run in by_method[method] for episode in run.get("episodes", [])]
+            if episodes and achievement in episodes[0]["achievements"]:
+                hits = sum(episode["achievements"][achievement] >= count for episode in episodes)
+                collected[method] = {"episodes": int(hits), "n": len(episodes)}
+        if not collected:
+            continue
+        reached = [int(n) for run in runs for n in run.get("train", {}).get("train_subgoals_reached_last_episodes", [])]
+        rows.append(
+            {
+                "hier": hier,
+                "item": item,
+                "count": count,
+                "collected": collected,
+                "train_past_first": sum(n >= 1 for n in reached),
+                "train_episodes": len(reached),
+            }
+        )
+    return rows
 
 
 def missing_runs(records: Sequence[Mapping[str, Any]]) -> List[str]:
