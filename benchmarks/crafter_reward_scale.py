@@ -19,14 +19,12 @@ The JSON is rewritten atomically after every measurement.
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
 from typing import Any, Dict, List, Optional, Sequence
 
 import gymnasium as gym
-import numpy as np
 import torch as th
 from stable_baselines3.common.logger import KVWriter, Logger
 
@@ -37,13 +35,13 @@ from sb3_forger.benchmark.crafter import (
     ensure_crafter_demonstrations,
     flat_demonstrations,
     forger_kwargs,
+    greedy_agreement,
 )
+from sb3_forger.benchmark.runner import MeasurementFile
 from sb3_forger.demonstrations import (
     Episode,
     library_versions,
     load_demonstrations,
-    match_image_layout,
-    write_file_atomically,
 )
 
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
@@ -59,21 +57,6 @@ class LastValues(KVWriter):
 
     def write(self, key_values: Dict[str, Any], key_excluded: Dict[str, Any], step: int = 0) -> None:
         self.values = dict(key_values)
-
-
-def greedy_agreement(model: ForgERDQN, episodes: Sequence[Episode], chunk: int = 2048) -> float:
-    """The share of the episodes' steps at which the model's greedy action is the recorded one."""
-    episodes = match_image_layout(episodes, model.observation_space)
-    keys = list(episodes[0].obs)
-    observations = {key: np.concatenate([episode.obs[key][:-1] for episode in episodes]) for key in keys}
-    actions = np.concatenate([episode.acts for episode in episodes])
-    hits = 0
-    for start in range(0, len(actions), chunk):
-        part = {key: value[start : start + chunk] for key, value in observations.items()}
-        with th.no_grad():
-            q_values = model.policy.q_net(model.policy.obs_to_tensor(part)[0])
-        hits += int((q_values.argmax(dim=1).cpu().numpy() == actions[start : start + chunk]).sum())
-    return hits / len(actions)
 
 
 def measure(reward: str, path: str, steps: int, every: int, seed: int, report: Any) -> None:
@@ -115,17 +98,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.error(f"--steps ({args.steps}) must be a positive multiple of --every ({args.every})")
     th.set_num_threads(1)
     path = ensure_crafter_demonstrations(STANDARD_SETTINGS, args.data_dir)
-    result: Dict[str, Any] = {
-        "demonstrations": os.path.basename(path),
-        "settings": STANDARD_SETTINGS.to_dict(),
-        "seed": args.seed,
-        "versions": library_versions(),
-        "measurements": [],
-    }
+    results = MeasurementFile(
+        args.out,
+        {
+            "demonstrations": os.path.basename(path),
+            "settings": STANDARD_SETTINGS.to_dict(),
+            "seed": args.seed,
+            "versions": library_versions(),
+        },
+    )
 
     def report(row: Dict[str, Any]) -> None:
-        result["measurements"].append(row)
-        write_file_atomically(args.out, lambda file: file.write(json.dumps(result, indent=1).encode()))
+        results.add(row)
         print(f"{row['reward']:>15} after {row['gradient_steps']:>5} steps: agreement {row['agreement']:.3f}, "
               f"losses {', '.join(f'{k} {v:.3g}' for k, v in row['losses'].items())}", flush=True)  # fmt: skip
 

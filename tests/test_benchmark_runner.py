@@ -204,3 +204,20 @@ def test_ray_runs_a_tiny_grid(tmp_path, monkeypatch):
     )
     assert failed == [] and len(written) == 2
     assert grid_status(specs, str(tmp_path)).done == specs
+
+
+def test_measurement_file_holds_the_header_and_every_measurement_so_far(tmp_path):
+    from sb3_forger.benchmark.runner import MeasurementFile
+
+    path = tmp_path / "deep" / "measurements.json"
+    results = MeasurementFile(str(path), {"seed": 3, "settings": {"budget": 10}})
+    assert not path.exists()  # nothing measured, nothing written
+    results.add({"steps": 1000, "agreement": 0.25})
+    assert json.loads(path.read_text()) == {
+        "seed": 3,
+        "settings": {"budget": 10},
+        "measurements": [{"steps": 1000, "agreement": 0.25}],
+    }
+    results.add({"steps": 2000, "agreement": 0.5})
+    assert [row["steps"] for row in json.loads(path.read_text())["measurements"]] == [1000, 2000]
+    assert sorted(p.name for p in path.parent.iterdir()) == ["measurements.json"]  # no temporary file left

@@ -302,6 +302,29 @@ def test_random_row_replays_seeded_uniform_actions(tmp_path):
     env.close()
 
 
+def test_greedy_agreement_counts_steps_whose_argmax_is_the_recorded_action():
+    from types import SimpleNamespace
+
+    from sb3_forger.benchmark.crafter import greedy_agreement
+
+    space = spaces.Dict({"inventory": spaces.Box(0, 16, (2,), np.float32)})
+
+    def q_net(obs):  # Q peaks at the action written in the first inventory entry
+        return th.nn.functional.one_hot(obs["inventory"][:, 0].long(), 17).float()
+
+    policy = SimpleNamespace(q_net=q_net, obs_to_tensor=lambda obs: ({k: th.as_tensor(v) for k, v in obs.items()}, True))
+    model = SimpleNamespace(observation_space=space, policy=policy)
+
+    def episode(greedy, recorded):
+        inventory = np.zeros((len(greedy) + 1, 2), np.float32)
+        inventory[:-1, 0] = greedy
+        return Episode({"inventory": inventory}, np.array(recorded), np.zeros(len(recorded), np.float32), False)
+
+    # 2 of 3 and 1 of 2 steps agree; chunks of 2 cut across the episodes
+    episodes = [episode([5, 1, 3], [5, 2, 3]), episode([0, 16], [4, 16])]
+    assert greedy_agreement(model, episodes, chunk=2) == pytest.approx(3 / 5)
+
+
 def test_two_proportion_z_hand_computed():
     from sb3_forger.benchmark.crafter import two_proportion_z
 

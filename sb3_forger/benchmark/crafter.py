@@ -54,18 +54,22 @@ __all__ = [
     "CrafterRunSpec",
     "CrafterSettings",
     "aggregate_crafter",
+    "build_hierarchy",
     "clipped_reward",
     "count_items",
     "crafter_runs",
     "crafter_score",
     "ensure_crafter_demonstrations",
+    "epsilon_greedy",
     "evaluate_policy_on_pool",
     "execute_crafter_run",
     "extract_kwargs",
     "flat_demonstrations",
     "forger_kwargs",
+    "greedy_agreement",
     "load_crafter_records",
     "missing_runs",
+    "model_actor",
     "stone_chain",
     "summarize_episodes",
     "two_proportion_z",
@@ -613,9 +617,19 @@ def evaluate_policy_on_pool(
     return records
 
 
-def _epsilon_greedy(
+def epsilon_greedy(
     greedy: Callable[[Dict[str, np.ndarray], bool], int], epsilon: float, n_actions: int, seed: int
 ) -> Callable[[Dict[str, np.ndarray], bool], int]:
+    """
+    An actor that takes ``greedy``'s action, or with probability ``epsilon`` a uniformly random one (the evaluation
+    protocol's exploration).
+
+    :param greedy: ``greedy(obs, episode_start) -> action``; asked at every step, so a routing state stays up to date.
+    :param epsilon: Probability of a random action.
+    :param n_actions: Number of discrete actions.
+    :param seed: Seed of the random draws.
+    :return: ``act(obs, episode_start) -> action``.
+    """
     rng = np.random.default_rng(seed)
 
     def act(obs: Dict[str, np.ndarray], episode_start: bool) -> int:
@@ -627,12 +641,38 @@ def _epsilon_greedy(
     return act
 
 
-def _model_actor(model: Any) -> Callable[[Dict[str, np.ndarray], bool], int]:
+def model_actor(model: Any) -> Callable[[Dict[str, np.ndarray], bool], int]:
+    """The greedy actor of an SB3 model: ``act(obs, episode_start)`` is ``model.predict(obs, deterministic=True)``."""
+
     def act(obs: Dict[str, np.ndarray], episode_start: bool) -> int:
         action, _ = model.predict(obs, deterministic=True)
         return int(action)
 
     return act
+
+
+def greedy_agreement(model: Any, episodes: Sequence[Any], chunk: int = 2048) -> float:
+    """
+    The share of the episodes' steps at which the model's greedy action is the recorded one.
+
+    :param model: An SB3 DQN-family model with a Dict observation space.
+    :param episodes: :class:`~sb3_forger.demonstrations.Episode` s (their images are matched to the model's layout).
+    :param chunk: Observations per forward pass.
+    :return: The share, in [0, 1].
+    """
+    from sb3_forger.demonstrations import match_image_layout
+
+    episodes = match_image_layout(episodes, model.observation_space)
+    keys = list(episodes[0].obs)
+    observations = {key: np.concatenate([episode.obs[key][:-1] for episode in episodes]) for key in keys}
+    actions = np.concatenate([episode.acts for episode in episodes])
+    hits = 0
+    for start in range(0, len(actions), chunk):
+        part = {key: value[start : start + chunk] for key, value in observations.items()}
+        with th.no_grad():
+            q_values = model.policy.q_net(model.policy.obs_to_tensor(part)[0])
+        hits += int((q_values.argmax(dim=1).cpu().numpy() == actions[start : start + chunk]).sum())
+    return hits / len(actions)
 
 
 def _hierarchy_actor(hierarchy: Any) -> Callable[[Dict[str, np.ndarray], bool], int]:
@@ -777,7 +817,17 @@ def _resolve_chain(chain: Any, demos: str, settings: CrafterSettings) -> Tuple[A
     return chain, [i for i, parts in enumerate(segments) if not parts]
 
 
-def _hierarchy(chain: Any, demos: str, settings: CrafterSettings, seed: int, augmentation: bool = True) -> Any:
+def build_hierarchy(chain: Any, demos: str, settings: CrafterSettings, seed: int, augmentation: bool = True) -> Any:
+    """
+    The benchmark's :class:`~sb3_forger.hierarchy.HierarchicalForgER` (not trained yet).
+
+    :param chain: A :class:`~sb3_forger.hierarchy.SubgoalChain`, or ``"extract"`` for the chain extracted from ``demos``.
+    :param demos: Path of the demonstration file.
+    :param settings: The settings.
+    :param seed: Seed of the hierarchy and its models.
+    :param augmentation: Task-specific augmentation in the subgoals' imitating phases.
+    :return: The hierarchy, its demonstration stores filled.
+    """
     from sb3_forger.hierarchy import HierarchicalForgER
 
     # a subgoal without demonstration segments has nothing to imitate: it learns from its own experience only
@@ -809,7 +859,7 @@ def _train(spec: CrafterRunSpec, demos: str) -> Tuple[Any, Callable[[Dict[str, n
             chain = SubgoalChain.load(EDITED_CHAIN_PATH)
             if method.startswith("stone-"):
                 chain = stone_chain(chain)
-        agent = _hierarchy(chain, demos, settings, seed, augmentation=method != "stone-aug-off")
+        agent = build_hierarchy(chain, demos, settings, seed, augmentation=method != "stone-aug-off")
         info["chain"] = str(agent.chain)
         info["chain_subgoals"] = [{"item": g.item, "count": g.count} for g in agent.chain]
         info["subgoal_segments"] = [len(segments) for segments in agent.subgoal_demonstrations]
@@ -841,7 +891,7 @@ def _train(spec: CrafterRunSpec, demos: str) -> Tuple[Any, Callable[[Dict[str, n
         raise ValueError(f"method {method!r} is not trained")
     agent.learn(settings.budget, log_interval=None)
     info["train_episodes"] = int(agent._episode_num)
-    return agent, _model_actor(agent), info
+    return agent, model_actor(agent), info
 
 
 def execute_crafter_run(spec: CrafterRunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]:
@@ -884,7 +934,7 @@ def execute_crafter_run(spec: CrafterRunSpec, data_dir: Optional[str] = None) ->
         _agent, greedy, info = _train(spec, demos)
         train_seconds = time.time() - train_start
         eval_start = time.time()
-        act = _epsilon_greedy(greedy, settings.eval_epsilon, 17, settings.eval_first_seed + spec.seed)
+        act = epsilon_greedy(greedy, settings.eval_epsilon, 17, settings.eval_first_seed + spec.seed)
         episodes = evaluate_policy_on_pool(act, seeds, max_steps)
     eval_seconds = time.time() - eval_start
     summary = summarize_episodes(episodes)

@@ -25,9 +25,29 @@ from sb3_forger.benchmark.grids import RunSpec
 from sb3_forger.benchmark.methods import METHODS, train_and_evaluate
 from sb3_forger.demonstrations import library_versions, to_jsonable, write_file_atomically
 
-__all__ = ["RUN_FORMAT", "GridStatus", "execute_run", "grid_status", "run_grid", "run_path"]
+__all__ = ["RUN_FORMAT", "GridStatus", "MeasurementFile", "execute_run", "grid_status", "run_grid", "run_path"]
 
 RUN_FORMAT = "sb3_forger.benchmark.run/1"
+
+
+class MeasurementFile:
+    """
+    The JSON results file of a measurement script (``benchmarks/crafter_*.py``): a header and the list of
+    ``measurements`` so far, rewritten atomically after each one, so that a stopped script keeps what it measured.
+
+    :param path: The file.
+    :param header: What the measurements share (settings, seed, library versions).
+    """
+
+    def __init__(self, path: str, header: Dict[str, Any]) -> None:
+        self.path = path
+        self.result: Dict[str, Any] = {**header, "measurements": []}
+
+    def add(self, measurement: Dict[str, Any]) -> None:
+        """Append one measurement and rewrite the file."""
+        self.result["measurements"].append(measurement)
+        text = json.dumps(self.result, indent=1)
+        write_file_atomically(self.path, lambda file: file.write(text.encode()))
 
 
 def run_path(results_dir: str, spec: RunSpec) -> str:
