@@ -293,6 +293,38 @@ def _reward_scale_lines(crafter_results: str) -> List[str]:
     return lines + [""]
 
 
+def _first_subgoal_lines(crafter_results: str) -> List[str]:
+    """The table of ``benchmarks/crafter_first_subgoal.py`` (``first_subgoal.json``), if it ran."""
+    path = os.path.join(crafter_results, "first_subgoal.json")
+    if not os.path.isfile(path):
+        return []
+    with open(path) as file:
+        measured = json.load(file)
+    rows = measured["measurements"]
+    if not rows:
+        return []
+    settings = measured["settings"]
+    lines = [
+        "### Imitation alone on the first subgoal (`benchmarks/crafter_first_subgoal.py`)",
+        "",
+        f"The first subgoal model (`{rows[0]['subgoal']}`) of a hierarchy on the {measured['chain']} chain, trained "
+        "by its imitating phase only (its own segments plus the augmentation data, no env step), measured after each "
+        f"stage: *agreement* on its own demonstration steps, and over the first {rows[0]['episodes']} worlds of the "
+        f"evaluation pool (greedy with {settings['eval_epsilon']:.0%} random actions) the episodes that collected "
+        "its item that many times, which is where the hierarchy hands over to the next subgoal. The committed plan "
+        f"gives each subgoal model {settings['subgoal_pretrain_steps']:,} imitating steps.",
+        "",
+        "| imitating steps | agreement | episodes that reached the subgoal | item collected per episode | episode length |",
+        "|---:|---:|---:|---:|---:|",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row['gradient_steps']:,} | {row['agreement']:.1%} | {_share(row['reached'], row['episodes'])} | "
+            f"{row['collected_mean']:.2f} | {row['length_mean']:.0f} |"
+        )
+    return lines + [""]
+
+
 def _span(values: Sequence[str]) -> str:
     """``"a to b"`` from the first and last of the sorted formatted values, or the one value when they are all the same."""
     ordered = sorted(set(values), key=lambda value: float(value.rstrip("%")))
@@ -439,6 +471,7 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
     lines += [f"{i}. {text}" for i, text in enumerate(CRAFTER_CHAIN_EDITS, 1)] + [""]
 
     lines += _reward_scale_lines(crafter_results)
+    lines += _first_subgoal_lines(crafter_results)
     lines += ["### Augmentation ablation on the stone subgoal", ""]
     if tables["ablation"]:
         first = tables["ablation"][0]

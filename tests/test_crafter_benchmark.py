@@ -398,6 +398,11 @@ def test_crafter_report_section(tmp_path):
         losses = {"td_loss": td, "nstep_loss": nstep, "margin_loss": margin, "l2_loss": 1.0}
         scale["measurements"].append({"reward": reward, "gradient_steps": 3000, "agreement": agreement, "losses": losses})
     (results / "crafter" / "reward_scale.json").write_text(json.dumps(scale))
+    first = {"chain": "edited", "settings": STANDARD_SETTINGS.to_dict(), "measurements": []}
+    for steps, agreement, reached, collected, length in ((1500, 0.287, 0, 1.4, 157.2), (12000, 0.5125, 3, 2.85, 181.6)):
+        row = {"gradient_steps": steps, "subgoal": "wood x 5", "agreement": agreement, "reached": reached, "episodes": 20}
+        first["measurements"].append({**row, "collected_mean": collected, "length_mean": length})
+    (results / "crafter" / "first_subgoal.json").write_text(json.dumps(first))
 
     report = load_benchmark_script("report").main(["--results", str(results / "paper"), "--out", str(out), "--reps", "50"])
     assert report == 0
@@ -405,6 +410,8 @@ def test_crafter_report_section(tmp_path):
     assert "## Crafter: HierarchicalForgER on ObtainDiamond" in text
     assert "| obtain_diamond | 3,000 | 7.5% | 20.6 | 837 | 1.74 |" in text
     assert "| sign | 3,000 | 49.8% | 0.053 | 0.133 | 0.297 |" in text
+    assert "The first subgoal model (`wood x 5`) of a hierarchy on the edited chain" in text
+    assert "| 1,500 | 28.7% | 0/20 | 1.40 | 157 |" in text and "| 12,000 | 51.2% | 3/20 | 2.85 | 182 |" in text
     row = next(line for line in text.splitlines() if "(`hier-edited`) |" in line)
     assert row.startswith("| HierarchicalForgER, hand-edited chain (ForgER++) (`hier-edited`) | 0 | 90/100 | 0/100 |")
     assert "| 30/100 | 0/100 | 20/100 | 10/100 | 0/100 | 2.50 | 10.0 | 150 | 99/100 | 30 + 30 min |" in row
