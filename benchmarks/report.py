@@ -4,7 +4,7 @@ Turn the benchmark's run files into tables, plots, a JSON summary and ``REPORT.m
 Usage::
 
     python benchmarks/report.py [--results benchmarks/results/paper] [--out benchmarks] [--reps 2000] [--seed 0]
-        [--crafter-results benchmarks/results/crafter]
+        [--crafter-results benchmarks/results/crafter [benchmarks/results/crafter-200k ...]]
 
 Reads every run file under ``<results>/runs`` (see :func:`sb3_forger.benchmark.aggregate.load_runs`) and writes
 
@@ -13,9 +13,10 @@ Reads every run file under ``<results>/runs`` (see :func:`sb3_forger.benchmark.a
   with their bands, the claims and their verdicts, the protocol read from the runs);
 - ``<results>/plots/*.png``: the learning curves, one per group;
 - ``<out>/REPORT.md``: intro, per experiment its tables, plots and claim sentences, and the seeds of every cell;
-  then, when ``--crafter-results`` (default: the ``crafter`` folder beside ``--results``) holds Crafter runs (see
-  ``benchmarks/crafter_hierarchy.py``), the Crafter section: per-item success table, Crafter score, augmentation ablation,
-  the verdict on the target, the missing runs, and ``<crafter-results>/plots/crafter_items.png``.
+  then, for each folder of ``--crafter-results`` that holds Crafter runs (see ``benchmarks/crafter_hierarchy.py``;
+  default: the ``crafter`` folder beside ``--results``, then the other ``crafter-*`` folders there, plans run with
+  other settings, but ``crafter-smoke``), a Crafter section: per-item success table, Crafter score, augmentation
+  ablation, the verdict on the target, the missing runs, and ``<folder>/plots/crafter_items.png``.
 
 ``REPORT.md`` is regenerated from scratch every time, so each number in it comes from the run files; the one
 hand-written part is the block between ``<!-- notes:start -->`` and ``<!-- notes:end -->``, which is carried over
@@ -343,7 +344,11 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
     if not records:
         return ""
     tables = aggregate_crafter(records)
-    lines = ["## Crafter: HierarchicalForgER on ObtainDiamond (`benchmarks/crafter_hierarchy.py`)", ""]
+    folder = os.path.basename(os.path.normpath(crafter_results))
+    if folder == DEFAULT_CRAFTER_FOLDER:
+        lines = ["## Crafter: HierarchicalForgER on ObtainDiamond (`benchmarks/crafter_hierarchy.py`)", ""]
+    else:  # a plan run with other settings (``--set ... --results <folder>``): its protocol paragraph says which
+        lines = [f"## Crafter with other settings (`{folder}`)", ""]
     for settings in tables["settings"]:
         lines += [
             f"Protocol (from the run files): every method of the main table trains for **{settings['budget']:,} env steps** "
@@ -510,13 +515,37 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
     return "\n".join(lines)
 
 
+DEFAULT_CRAFTER_FOLDER = "crafter"
+"""The folder of the committed Crafter plan (``benchmarks/results/crafter``); its section has the report's main heading."""
+
+
+def default_crafter_results(results: str) -> List[str]:
+    """
+    The Crafter results folders beside a grid's results folder: ``crafter`` first, then the other ``crafter-*``
+    folders (plans run with ``--set``) in name order; ``crafter-smoke`` (the smoke plan) is left out.
+
+    :param results: The grid's results folder (``benchmarks/results/paper``).
+    :return: The folders that exist.
+    """
+    parent = os.path.dirname(os.path.abspath(results))
+    others = sorted(
+        name
+        for name in os.listdir(parent)
+        if name.startswith(DEFAULT_CRAFTER_FOLDER + "-")
+        and name != "crafter-smoke"
+        and os.path.isdir(os.path.join(parent, name))
+    )
+    names = ([DEFAULT_CRAFTER_FOLDER] if os.path.isdir(os.path.join(parent, DEFAULT_CRAFTER_FOLDER)) else []) + others
+    return [os.path.join(parent, name) for name in names]
+
+
 def build_report(
     results: str,
     out: str,
     reps: int = DEFAULT_REPS,
     seed: int = DEFAULT_SEED,
     backend: str = "auto",
-    crafter_results: Optional[str] = None,
+    crafter_results: Sequence[str] = (),
 ) -> Dict[str, Any]:
     """
     Load the runs of ``results`` and write its tables, summary and plots, and ``<out>/REPORT.md``.
@@ -526,7 +555,7 @@ def build_report(
     :param reps: Bootstrap resamples.
     :param seed: Seed of the resampling.
     :param backend: Bootstrap implementation, see :func:`sb3_forger.benchmark.aggregate.interval_estimate`.
-    :param crafter_results: The Crafter results folder whose section REPORT.md gets (None: no Crafter section).
+    :param crafter_results: The Crafter results folders, one section of REPORT.md each (none: no Crafter section).
     :return: The summary written to ``summary.json``.
     """
     runs = load_runs(results)
@@ -593,7 +622,7 @@ def build_report(
             "",
             *sections,
             _seed_table(tables["final_return"]),
-            *([crafter_section(crafter_results, out)] if crafter_results else []),
+            *[crafter_section(folder, out) for folder in crafter_results],
         ]
     )
     summary = {
@@ -645,10 +674,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the bootstrap (default %(default)s)")
     parser.add_argument("--backend", choices=("auto", "rliable", "numpy"), default="auto", help="bootstrap implementation")
     parser.add_argument(
-        "--crafter-results", help="Crafter results folder (default: the 'crafter' folder beside --results; absent: none)"
+        "--crafter-results",
+        nargs="+",
+        help="Crafter results folders, one section each (default: the 'crafter' folder beside --results, then the other "
+        "'crafter-*' folders there but 'crafter-smoke'; folders without runs get no section)",
     )
     args = parser.parse_args(argv)
-    crafter_results = args.crafter_results or os.path.join(os.path.dirname(os.path.abspath(args.results)), "crafter")
+    crafter_results = args.crafter_results or default_crafter_results(args.results)
     summary = build_report(
         args.results, args.out, reps=args.reps, seed=args.seed, backend=args.backend, crafter_results=crafter_results
     )

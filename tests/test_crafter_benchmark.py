@@ -501,3 +501,23 @@ def test_crafter_report_says_when_no_agent_gets_deep(tmp_path):
         str(results), str(tmp_path)
     )
     assert load_benchmark_script("report").crafter_section(str(tmp_path / "empty"), str(tmp_path)) == ""
+
+
+def test_report_has_a_section_per_crafter_plan_folder(tmp_path):
+    pytest.importorskip("matplotlib")
+    report = load_benchmark_script("report")
+    results = tmp_path / "results"
+    (results / "paper").mkdir(parents=True)
+    assert report.default_crafter_results(str(results / "paper")) == []
+    for folder in ("crafter-smoke", "crafter-imitation12k", "crafter", "crafter-200k"):
+        path = run_path(str(results / folder), CrafterRunSpec("crafter", "main", "forger", 0, STANDARD_SETTINGS))
+        os.makedirs(os.path.dirname(path))
+        with open(path, "w") as file:
+            json.dump(fake_record("forger", 0, {"collect_wood": 20}), file)
+    (results / "crafter-notes.txt").write_text("not a folder")
+    folders = report.default_crafter_results(str(results / "paper"))
+    # the committed plan first, then the other plans by name; never the smoke plan
+    assert folders == [str(results / name) for name in ("crafter", "crafter-200k", "crafter-imitation12k")]
+    first, other = (report.crafter_section(folder, str(tmp_path)) for folder in folders[::2])
+    assert first.startswith("## Crafter: HierarchicalForgER on ObtainDiamond (`benchmarks/crafter_hierarchy.py`)\n")
+    assert other.startswith("## Crafter with other settings (`crafter-imitation12k`)\n")
