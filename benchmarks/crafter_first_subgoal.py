@@ -35,6 +35,7 @@ import torch as th
 from stable_baselines3.common.logger import Logger
 
 from sb3_forger.benchmark.crafter import (
+    CRAFTER_ACHIEVEMENTS,
     EDITED_CHAIN_PATH,
     SMOKE_SETTINGS,
     STANDARD_SETTINGS,
@@ -70,6 +71,11 @@ def measure(
     model.set_logger(Logger(None, []))
     own_segments = hierarchy.subgoal_demonstrations[0]
     achievement = f"collect_{first.item}"
+    if achievement not in CRAFTER_ACHIEVEMENTS:
+        raise ValueError(
+            f"the chain's first subgoal {first.item!r} is not collected but made or placed: this script counts "
+            "collections; give a chain that starts with a material (wood, stone, ...)"
+        )
     done = 0
     for checkpoint in checkpoints:
         start = time.time()

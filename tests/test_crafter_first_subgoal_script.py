@@ -53,3 +53,16 @@ def test_bad_arguments_are_refused_before_any_work(script, tmp_path, capsys, arg
         script.main(argv + ["--data-dir", str(tmp_path / "demos"), "--out", str(tmp_path / "out.json")])
     assert re.search(message, capsys.readouterr().err)
     assert not (tmp_path / "demos").exists() and not (tmp_path / "out.json").exists()
+
+
+def test_a_chain_that_starts_with_a_made_item_is_refused(script, tmp_path, monkeypatch):
+    pytest.importorskip("crafter")
+    from sb3_forger.hierarchy import Subgoal, SubgoalChain
+
+    chain_path = tmp_path / "chain.json"
+    SubgoalChain([Subgoal("wood_pickaxe", 1), Subgoal("stone", 1)]).save(str(chain_path))
+    monkeypatch.setattr(script, "EDITED_CHAIN_PATH", str(chain_path))
+    argv = ["--smoke", "--checkpoints", "2", "--episodes", "1", "--data-dir", str(tmp_path / "demos")]
+    with pytest.raises(ValueError, match="'wood_pickaxe' is not collected but made or placed"):
+        script.main(argv + ["--out", str(tmp_path / "out.json")])
+    assert not (tmp_path / "out.json").exists()
