@@ -268,13 +268,21 @@ def _reset_share(records: Sequence[Mapping[str, Any]]) -> str:
     )
 
 
-def _reward_scale_lines(crafter_results: str) -> List[str]:
-    """The table of ``benchmarks/crafter_reward_scale.py`` (``reward_scale.json``), if it ran."""
-    path = os.path.join(crafter_results, "reward_scale.json")
+def _measured(crafter_results: str, name: str) -> Optional[Dict[str, Any]]:
+    """The file ``name`` of a measurement script in ``crafter_results``, or None if the script did not measure there."""
+    path = os.path.join(crafter_results, name)
     if not os.path.isfile(path):
-        return []
+        return None
     with open(path) as file:
         measured = json.load(file)
+    return measured if measured["measurements"] else None
+
+
+def _reward_scale_lines(crafter_results: str) -> List[str]:
+    """The table of ``benchmarks/crafter_reward_scale.py`` (``reward_scale.json``), if it ran."""
+    measured = _measured(crafter_results, "reward_scale.json")
+    if measured is None:
+        return []
     lines = [
         "### Reward scale of the flat agents (`benchmarks/crafter_reward_scale.py`)",
         "",
@@ -296,14 +304,10 @@ def _reward_scale_lines(crafter_results: str) -> List[str]:
 
 def _first_subgoal_lines(crafter_results: str) -> List[str]:
     """The table of ``benchmarks/crafter_first_subgoal.py`` (``first_subgoal.json``), if it ran."""
-    path = os.path.join(crafter_results, "first_subgoal.json")
-    if not os.path.isfile(path):
+    measured = _measured(crafter_results, "first_subgoal.json")
+    if measured is None:
         return []
-    with open(path) as file:
-        measured = json.load(file)
     rows = measured["measurements"]
-    if not rows:
-        return []
     settings = measured["settings"]
     lines = [
         "### Imitation alone on the first subgoal (`benchmarks/crafter_first_subgoal.py`)",
@@ -531,8 +535,8 @@ def default_crafter_results(results: str) -> List[str]:
     others = sorted(
         name
         for name in os.listdir(parent)
-        if name.startswith(DEFAULT_CRAFTER_FOLDER + "-")
-        and name != "crafter-smoke"
+        if name.startswith(f"{DEFAULT_CRAFTER_FOLDER}-")
+        and name != f"{DEFAULT_CRAFTER_FOLDER}-smoke"
         and os.path.isdir(os.path.join(parent, name))
     )
     names = ([DEFAULT_CRAFTER_FOLDER] if os.path.isdir(os.path.join(parent, DEFAULT_CRAFTER_FOLDER)) else []) + others

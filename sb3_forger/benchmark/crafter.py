@@ -916,26 +916,26 @@ def execute_crafter_run(spec: CrafterRunSpec, data_dir: Optional[str] = None) ->
     max_steps = settings.ablation_eval_max_steps if ablation else settings.eval_max_steps
     train_start = time.time()
     info: Dict[str, Any] = {}
+    act: Callable[[Dict[str, np.ndarray], bool], int]
+    start_episode: Optional[Callable[[gym.Env], None]] = None
+    env: Optional[gym.Env] = None  # None: evaluate_policy_on_pool makes (and closes) its own
+    train_seconds = 0.0
     if spec.method == "demonstrator":
         env = gym.make(ENV_ID, max_episode_steps=max_steps)
         demonstrator = _demonstrator(env, settings, settings.eval_first_seed + spec.seed)
-        train_seconds = 0.0
-        eval_start = time.time()
-        episodes = evaluate_policy_on_pool(
-            lambda obs, _start: int(demonstrator(obs)), seeds, max_steps, lambda _env: demonstrator.start_episode(), env=env
-        )
-        env.close()
+        act = lambda obs, _start: int(demonstrator(obs))  # noqa: E731
+        start_episode = lambda _env: demonstrator.start_episode()  # noqa: E731
     elif spec.method == "random":
         rng = np.random.default_rng(settings.eval_first_seed + spec.seed)
-        train_seconds = 0.0
-        eval_start = time.time()
-        episodes = evaluate_policy_on_pool(lambda _obs, _start: int(rng.integers(17)), seeds, max_steps)
+        act = lambda _obs, _start: int(rng.integers(17))  # noqa: E731
     else:
         _agent, greedy, info = _train(spec, demos)
         train_seconds = time.time() - train_start
-        eval_start = time.time()
         act = epsilon_greedy(greedy, settings.eval_epsilon, 17, settings.eval_first_seed + spec.seed)
-        episodes = evaluate_policy_on_pool(act, seeds, max_steps)
+    eval_start = time.time()
+    episodes = evaluate_policy_on_pool(act, seeds, max_steps, start_episode, env=env)
+    if env is not None:
+        env.close()
     eval_seconds = time.time() - eval_start
     summary = summarize_episodes(episodes)
     return {
