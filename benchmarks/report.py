@@ -336,6 +336,37 @@ def _span(values: Sequence[str]) -> str:
     return ordered[0] if len(ordered) == 1 else f"{ordered[0]} to {ordered[-1]}"
 
 
+DEATH_CAUSE_LABELS = {
+    "attack": "hits (zombies, arrows)",
+    "attack_asleep": "hits while asleep",
+    "needs": "food, drink or energy at 0",
+    "lava": "lava",
+}
+"""Column headings of the death-cause table, per cause of :data:`~sb3_forger.envs.crafter.HEALTH_LOSS_CAUSES`."""
+
+
+def _death_cause_lines(main_rows: Sequence[Mapping[str, Any]]) -> List[str]:
+    """What took the last health point in the evaluation episodes, for the methods whose run files recorded it."""
+    rows = [row for row in main_rows if row["death_causes"] is not None]
+    if not rows:
+        return []
+    lines = [
+        "What took the last health point (evaluation episodes of the runs that recorded it):",
+        "",
+        "| method | episodes | " + " | ".join(DEATH_CAUSE_LABELS.values()) + " | alive at the end |",
+        "|---|---:|" + "---:|" * (len(DEATH_CAUSE_LABELS) + 1),
+    ]
+    for row in rows:
+        n, causes = row["death_cause_episodes"], row["death_causes"]
+        cells = " | ".join(_share(causes[cause], n) for cause in DEATH_CAUSE_LABELS)
+        lines.append(f"| {row['label']} (`{row['method']}`) | {n} | {cells} | {_share(n - sum(causes.values()), n)} |")
+    missing = [row["method"] for row in main_rows if row["death_cause_episodes"] < row["n_episodes"]]
+    if missing:
+        lines += ["", "Run files written before the env reported causes have none: " + ", ".join(f"`{m}`" for m in missing)
+                  + " (all or some of their seeds)."]  # fmt: skip
+    return lines + [""]
+
+
 def crafter_section(crafter_results: str, report_dir: str) -> str:
     """
     The Crafter section of REPORT.md, from the run files of ``crafter_results`` (empty string when there are none).
@@ -451,6 +482,8 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
             f"{random_row['deaths']}/{random_row['n_episodes']}.",
             "",
         ]
+
+    lines += _death_cause_lines(tables["main"])
 
     for first in tables["first_subgoals"]:
         collected = ", ".join(f"`{method}` {c['episodes']}/{c['n']}" for method, c in first["collected"].items())

@@ -106,6 +106,29 @@ def test_summary_of_hand_made_episodes():
         summarize_episodes([])
 
 
+def test_death_cause_is_what_came_last_in_the_step():
+    from sb3_forger.benchmark.crafter import death_cause
+
+    none = {"attack": 0, "attack_asleep": 0, "needs": 0, "lava": 0}
+    assert death_cause({**none, "needs": 1}) == "needs"
+    assert death_cause({**none, "needs": 1, "attack": 2}) == "attack"  # hits come after the needs tick
+    assert death_cause({**none, "attack_asleep": 7}) == "attack_asleep"
+    assert death_cause({**none, "lava": 4}) == "lava"
+    with pytest.raises(ValueError, match="lost no health"):
+        death_cause(none)
+
+
+def test_summary_counts_death_causes_when_recorded():
+    lost = [{"attack": 8, "attack_asleep": 0, "needs": 1, "lava": 0}, {"attack": 2, "attack_asleep": 0, "needs": 0, "lava": 0},
+            {"attack": 0, "attack_asleep": 7, "needs": 2, "lava": 0}]  # fmt: skip
+    causes = ["attack", None, "attack_asleep"]
+    episodes = [{**e, "health_lost": h, "death_cause": c} for e, h, c in zip(hand_episodes(), lost, causes, strict=True)]
+    summary = summarize_episodes(episodes)
+    assert summary["death_causes"] == {"attack": 1, "attack_asleep": 1, "needs": 0, "lava": 0}
+    assert summary["health_lost_mean"] == pytest.approx({"attack": 10 / 3, "attack_asleep": 7 / 3, "needs": 1.0, "lava": 0})
+    assert "death_causes" not in summarize_episodes(hand_episodes())  # older records: nothing made up
+
+
 def test_edited_chain_loads_and_validates():
     assert os.path.isfile(EDITED_CHAIN_PATH)
     chain = SubgoalChain.load(EDITED_CHAIN_PATH, known_items=CRAFTER_ITEMS)
@@ -299,6 +322,10 @@ def test_random_row_replays_seeded_uniform_actions(tmp_path):
             length, done = length + 1, terminated or truncated
         assert episode["seed"] == seed and episode["length"] == length
         assert episode["achievements"] == {name: int(count) for name, count in info["achievements"].items()}
+        assert episode["died"] == (info["inventory"]["health"] == 0)
+        # the player starts with 9 health: a death lost at least that much (more if it regained some on the way)
+        assert sum(episode["health_lost"].values()) >= (9 if episode["died"] else 9 - info["inventory"]["health"])
+        assert (episode["death_cause"] is None) == (not episode["died"])
     env.close()
 
 
@@ -368,7 +395,10 @@ def test_crafter_report_section(tmp_path):
     (results / "paper" / "runs").mkdir(parents=True)
     deep = {"make_stone_pickaxe": 30, "collect_iron": 20, "make_iron_pickaxe": 10}
     records = [
-        fake_record("hier-edited", 0, {"collect_wood": 90, **deep}, chain="1. wood x 5"),
+        {
+            **fake_record("hier-edited", 0, {"collect_wood": 90, **deep}, chain="1. wood x 5"),
+            "death_causes": {"attack": 60, "attack_asleep": 9, "needs": 20, "lava": 10},
+        },
         fake_record("hier-extract", 0, {"collect_wood": 80, "make_stone_pickaxe": 6}),
         fake_record("forger", 0, {"collect_wood": 70, "make_stone_pickaxe": 5}),
         fake_record("dqn", 0, {"collect_wood": 10}),
@@ -388,6 +418,10 @@ def test_crafter_report_section(tmp_path):
     assert not verdicts["hier-extract"]["held"]
     [on] = tables["ablation"]
     assert on["stone"] == 10 and on["n_episodes"] == 40 and on["seeds"] == [0, 1]
+    rows = {row["method"]: row for row in tables["main"]}
+    assert rows["hier-edited"]["death_causes"] == {"attack": 60, "attack_asleep": 9, "needs": 20, "lava": 10}
+    assert rows["hier-edited"]["death_cause_episodes"] == 100
+    assert rows["dqn"]["death_causes"] is None and rows["dqn"]["death_cause_episodes"] == 0
     assert missing_runs(load_crafter_records(str(results / "crafter")))[:1] == ["main/demonstrator/seed0"]
 
     scale = {"settings": {"n_demos": 100}, "measurements": []}
@@ -417,6 +451,9 @@ def test_crafter_report_section(tmp_path):
     assert "| 30/100 | 0/100 | 20/100 | 10/100 | 0/100 | 2.50 | 10.0 | 150 | 99/100 | 30 + 30 min |" in row
     assert "- `hier-edited`: **held**" in text and "stone pickaxe 30 vs 5 (z 4.7)" in text
     assert "- `hier-extract`: **did not hold**" in text
+    causes_row = "| 100 | 60/100 | 9/100 | 20/100 | 10/100 | 1/100 |"
+    assert f"| HierarchicalForgER, hand-edited chain (ForgER++) (`hier-edited`) {causes_row}" in text
+    assert "have none: `hier-extract`, `forger`, `dqn` (all or some of their seeds)." in text
     assert "No learned agent obtained a deep item" not in text  # hier-edited did
     assert "4/20 (seed 0), 6/20 (seed 1) | 10/40 |" in text
     # the plan has 11 runs, 6 are done

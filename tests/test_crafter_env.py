@@ -15,6 +15,7 @@ from sb3_forger.envs.crafter import (  # noqa: E402
     ACTION_NAMES,
     CRAFTER_ENV_IDS,
     CRAFTER_MAX_EPISODE_STEPS,
+    HEALTH_LOSS_CAUSES,
     INVENTORY_KEYS,
     OBTAIN_DIAMOND_REWARDS,
     CrafterEnv,
@@ -192,6 +193,73 @@ def test_registration_death_and_time_limit():
     env.unwrapped.crafter_env._player.health = 0
     _, _, terminated, truncated, info = env.step(A["noop"])
     assert terminated and not truncated and info["discount"] == 0.0 and info["inventory"]["health"] == 0
+
+
+def quiet_world(env: CrafterEnv) -> Any:
+    """Remove every creature but the player (new ones spawn at least 6 cells away, out of reach for a step)."""
+    world, player = env.crafter_env._world, env.crafter_env._player
+    for obj in list(world.objects):
+        if obj is not player:
+            world.remove(obj)
+    return player
+
+
+def shoot_at_player(env: CrafterEnv) -> None:
+    """An arrow on the cell left of the player, flying right: crafter's arrows hit whatever is next, for 2 health."""
+    world, player = env.crafter_env._world, env.crafter_env._player
+    cell = (int(player.pos[0]) - 1, int(player.pos[1]))
+    _, obj = world[cell]
+    if obj is not None:
+        world.remove(obj)
+    world[cell] = "grass"
+    world.add(crafter.objects.Arrow(world, np.array(cell), (1, 0)))
+
+
+def test_health_lost_by_cause():
+    env = make_env()
+    _, info = env.reset(seed=0)
+    assert info["sleeping"] is False
+    player = quiet_world(env)
+    _, _, _, _, info = env.step(A["noop"])
+    assert info["health_lost"] == dict.fromkeys(HEALTH_LOSS_CAUSES, 0) and info["inventory"]["health"] == 9
+
+    # An arrow hits: 2 points to "attack".
+    shoot_at_player(env)
+    _, _, _, _, info = env.step(A["noop"])
+    assert info["inventory"]["health"] == 7
+    assert info["health_lost"] == {"attack": 2, "attack_asleep": 0, "needs": 0, "lava": 0}
+
+    # Drink at 0 with the recovery counter at -15: this step's needs tick takes 1 point.
+    player.inventory["drink"], player._recover = 0, -15
+    _, _, _, _, info = env.step(A["noop"])
+    assert info["inventory"]["health"] == 6
+    assert info["health_lost"] == {"attack": 0, "attack_asleep": 0, "needs": 1, "lava": 0}
+
+    # A regained point and a hit in the same step: 6 + 1 - 2 = 5, and the hit is still counted as 2.
+    player.inventory["drink"], player._recover = 9, 25
+    shoot_at_player(env)
+    _, _, _, _, info = env.step(A["noop"])
+    assert info["inventory"]["health"] == 5
+    assert info["health_lost"] == {"attack": 2, "attack_asleep": 0, "needs": 0, "lava": 0}
+
+    # Hit while asleep: the same arrow, counted as "attack_asleep"; the player wakes at its next update.
+    player.inventory["energy"] = 3
+    env.step(A["noop"])  # crafter wakes a player hurt since its last update, so the last hit must be a step old
+    _, _, _, _, info = env.step(A["sleep"])
+    assert info["sleeping"] is True
+    shoot_at_player(env)
+    _, _, _, _, info = env.step(A["noop"])
+    assert info["inventory"]["health"] == 3
+    assert info["health_lost"] == {"attack": 0, "attack_asleep": 2, "needs": 0, "lava": 0}
+    _, _, _, _, info = env.step(A["noop"])
+    assert info["sleeping"] is False
+
+    # Walking into lava takes what is left.
+    player.facing = (0, 1)
+    face(env, "lava")
+    _, _, terminated, _, info = env.step(A["move_down"])
+    assert terminated and info["inventory"]["health"] == 0
+    assert info["health_lost"] == {"attack": 0, "attack_asleep": 0, "needs": 0, "lava": 3}
 
 
 def test_missing_crafter_gives_install_hint(monkeypatch: pytest.MonkeyPatch):

@@ -37,6 +37,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from sb3_forger.benchmark.runner import RUN_FORMAT
 from sb3_forger.demonstrations import library_versions, to_jsonable
+from sb3_forger.envs.crafter import HEALTH_LOSS_CAUSES
 from sb3_forger.experts.crafter import TECH_TREE
 
 __all__ = [
@@ -59,6 +60,7 @@ __all__ = [
     "count_items",
     "crafter_runs",
     "crafter_score",
+    "death_cause",
     "ensure_crafter_demonstrations",
     "epsilon_greedy",
     "evaluate_policy_on_pool",
@@ -198,14 +200,15 @@ def summarize_episodes(episodes: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
 
     :param episodes: Episode records (see :func:`evaluate_policy_on_pool`).
     :return: ``n_episodes``, ``success`` (tech tree achievement -> episodes), ``achievement_rates`` (achievement ->
-        percent), ``crafter_score``, ``return_mean``, ``length_mean``, ``deaths``.
+        percent), ``crafter_score``, ``return_mean``, ``length_mean``, ``deaths``, and, when the episodes recorded
+        them, ``death_causes`` (cause -> deaths) and ``health_lost_mean`` (cause -> health points lost per episode).
     """
     n = len(episodes)
     if n == 0:
         raise ValueError("no evaluation episodes to summarize")
     all_counts = count_items(episodes, CRAFTER_ACHIEVEMENTS)
     rates = {name: 100.0 * count / n for name, count in all_counts.items()}
-    return {
+    summary: Dict[str, Any] = {
         "n_episodes": n,
         "success": count_items(episodes, TECH_TREE),
         "achievement_rates": rates,
@@ -214,6 +217,13 @@ def summarize_episodes(episodes: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
         "length_mean": float(np.mean([e["length"] for e in episodes])),
         "deaths": int(sum(bool(e["died"]) for e in episodes)),
     }
+    if all("health_lost" in e for e in episodes):  # run files from before the env reported causes have none
+        causes = [e["death_cause"] for e in episodes if e["died"]]
+        summary["death_causes"] = {cause: causes.count(cause) for cause in HEALTH_LOSS_CAUSES}
+        summary["health_lost_mean"] = {
+            cause: float(np.mean([e["health_lost"][cause] for e in episodes])) for cause in HEALTH_LOSS_CAUSES
+        }
+    return summary
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -574,9 +584,10 @@ def evaluate_policy_on_pool(
     :param max_episode_steps: Time limit of each episode.
     :param start_episode: Called with the env before each episode (e.g. to reset a noisy expert).
     :param env: The env to play in (default ``gym.make(ENV_ID, max_episode_steps=max_episode_steps)``, closed after).
-    :return: Per episode: ``seed``, ``length``, ``return``, ``died``, ``achievements`` (the counts at its end) and
-        ``first_step`` (tech tree achievement -> step it first happened), ``reset_seconds`` (the time the world took
-        to build).
+    :return: Per episode: ``seed``, ``length``, ``return``, ``died``, ``achievements`` (the counts at its end),
+        ``first_step`` (tech tree achievement -> step it first happened), ``health_lost`` (cause -> health points it
+        took over the episode, the env's ``info["health_lost"]`` summed), ``death_cause`` (see :func:`death_cause`;
+        ``None`` when the player lived) and ``reset_seconds`` (the time the world took to build).
     """
     own_env = env is None
     if env is None:
@@ -590,6 +601,7 @@ def evaluate_policy_on_pool(
             if start_episode is not None:
                 start_episode(env)
             first_step: Dict[str, int] = {}
+            health_lost = dict.fromkeys(HEALTH_LOSS_CAUSES, 0)
             total, length, done, episode_start = 0.0, 0, False, True
             while not done:
                 obs, reward, terminated, truncated, info = env.step(act(obs, episode_start))
@@ -600,14 +612,19 @@ def evaluate_policy_on_pool(
                 for name in TECH_TREE:
                     if name not in first_step and info["achievements"][name] > 0:
                         first_step[name] = length
+                for cause, points in info["health_lost"].items():
+                    health_lost[cause] += int(points)
+            died = bool(info["inventory"]["health"] <= 0)
             records.append(
                 {
                     "seed": int(seed),
                     "length": length,
                     "return": total,
-                    "died": bool(info["inventory"]["health"] <= 0),
+                    "died": died,
                     "achievements": {k: int(v) for k, v in info["achievements"].items()},
                     "first_step": first_step,
+                    "health_lost": health_lost,
+                    "death_cause": death_cause(info["health_lost"]) if died else None,
                     "reset_seconds": reset_seconds,
                 }
             )
@@ -615,6 +632,23 @@ def evaluate_policy_on_pool(
         if own_env:
             env.close()
     return records
+
+
+def death_cause(last_step_lost: Mapping[str, int]) -> str:
+    """
+    What took the player's last health point, from the ``info["health_lost"]`` of the step it died in.
+
+    Within a crafter step the player's own update comes first (its move, so lava, then the needs tick), the hits of
+    zombies and arrows after it: a death step with lava is a lava death, one with hits a death by hits (they came
+    last), and one with neither a death by needs.
+
+    :param last_step_lost: Cause (:data:`~sb3_forger.envs.crafter.HEALTH_LOSS_CAUSES`) -> points lost in that step.
+    :return: One of the causes.
+    """
+    for cause in ("lava", "attack_asleep", "attack", "needs"):
+        if last_step_lost.get(cause, 0) > 0:
+            return cause
+    raise ValueError(f"the player died in a step that lost no health ({dict(last_step_lost)}): pass that step's info")
 
 
 def epsilon_greedy(
@@ -1019,7 +1053,8 @@ def aggregate_crafter(records: Sequence[Mapping[str, Any]], z_threshold: float =
         5% test).
     :return: ``main`` (one row per method of ``main`` with runs: ``seeds``, ``n_episodes`` summed over its seeds,
         ``success`` summed over seeds, ``crafter_score`` (mean over seeds), ``return_mean``, ``length_mean``,
-        ``deaths``, ``budget``, ``train_seconds``, ``eval_seconds``), ``ablation`` (per arm: ``seeds``, per seed
+        ``deaths``, ``death_causes`` and ``death_cause_episodes`` (see :func:`_death_causes`), ``budget``,
+        ``train_seconds``, ``eval_seconds``), ``ablation`` (per arm: ``seeds``, per seed
         ``stone`` / ``n``, totals), ``verdicts`` (per hierarchical method against each flat one: per deep item the
         counts, the z statistic and whether it is clearly more), ``first_subgoals`` (per hierarchy whose chain starts
         with a collected item: ``item``, ``count``, per method ``collected`` = the evaluation episodes that collected
@@ -1046,6 +1081,7 @@ def aggregate_crafter(records: Sequence[Mapping[str, Any]], z_threshold: float =
                 "return_mean": float(np.mean([r["return_mean"] for r in runs])),
                 "length_mean": float(np.mean([r["length_mean"] for r in runs])),
                 "deaths": int(sum(r["deaths"] for r in runs)),
+                **_death_causes(runs),
                 "budget": int(runs[0]["budget"]),
                 "train_seconds": float(sum(r["wall_seconds"]["train"] for r in runs)),
                 "eval_seconds": float(sum(r["wall_seconds"]["eval"] for r in runs)),
@@ -1111,6 +1147,20 @@ def aggregate_crafter(records: Sequence[Mapping[str, Any]], z_threshold: float =
         "first_subgoals": _first_subgoals(by_method, [row["method"] for row in main]),
         "z_threshold": z_threshold,
         "settings": [json.loads(s) for s in settings],
+    }
+
+
+def _death_causes(runs: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
+    """
+    ``death_causes`` (cause -> deaths, summed over the runs whose episodes recorded causes, ``None`` when none did)
+    and ``death_cause_episodes`` (the evaluation episodes of those runs).
+    """
+    recorded = [r for r in runs if "death_causes" in r]
+    if not recorded:
+        return {"death_causes": None, "death_cause_episodes": 0}
+    return {
+        "death_causes": {cause: int(sum(r["death_causes"][cause] for r in recorded)) for cause in HEALTH_LOSS_CAUSES},
+        "death_cause_episodes": int(sum(r["n_episodes"] for r in recorded)),
     }
 
 

@@ -57,6 +57,11 @@ ACTION_NAMES: Tuple[str, ...] = (
 )
 """Action index -> crafter action name (crafter's ``data.yaml`` order, checked against ``crafter.constants``)."""
 
+HEALTH_LOSS_CAUSES: Tuple[str, ...] = ("attack", "attack_asleep", "needs", "lava")
+"""What can take the player's health in crafter 1.8.3, the keys of ``info["health_lost"]``: ``attack`` (a zombie's
+hit or a skeleton's arrow, 2 points), ``attack_asleep`` (the same while the player slept: a zombie then deals 7),
+``needs`` (a point lost because food, drink or energy is at 0) and ``lava`` (walking into lava takes all of it)."""
+
 INVENTORY_KEYS: Tuple[str, ...] = (
     "health",
     "food",
@@ -189,8 +194,13 @@ class CrafterEnv(gym.Env):
 
     ``info`` (``reset`` and ``step``): ``inventory`` (plain ``dict`` item -> ``int``, a copy), ``achievements``
     (achievement -> count so far this episode, a copy), and crafter's other entries: ``discount`` (0.0 once dead),
-    ``semantic`` (the world's material/object id map), ``player_pos``; ``step`` also has ``reward``, crafter's own
-    reward whatever the reward mode.
+    ``semantic`` (the world's material/object id map), ``player_pos``, ``sleeping`` (whether the player is asleep);
+    ``step`` also has ``reward``, crafter's own reward whatever the reward mode, and ``health_lost``: cause (each of
+    :data:`HEALTH_LOSS_CAUSES`) -> health points it took in this step. Crafter changes health in three places per
+    step: the needs tick of the player's own update (+1 when food, drink and energy have been above 0 for long
+    enough, -1 when one of them has been at 0 for long enough), lava (all of it), then the hits of zombies and arrows.
+    The needs tick is read from crafter's recovery counter (it returns to 0 exactly when a tick happens); what the
+    step lost beyond it, away from lava, was hits.
 
     ``terminated`` when the player dies (health 0) or, with ``terminate_on_diamond``, when the diamond is collected.
     The env never truncates: the time limit is gymnasium's ``TimeLimit`` (see the module docstring).
@@ -230,6 +240,7 @@ class CrafterEnv(gym.Env):
         if tuple(crafter.constants.actions) != ACTION_NAMES or tuple(crafter.constants.items) != INVENTORY_KEYS:
             raise RuntimeError(f"Unexpected crafter actions/items: this wrapper is written for crafter 1.8.3, {_INSTALL_HINT}")
         self.reward_mode = reward
+        self._max_health = int(crafter.constants.items["health"]["max"])
         self.terminate_on_diamond = terminate_on_diamond
         self.render_mode = render_mode
         self.size = (int(size[0]), int(size[1]))
@@ -274,6 +285,7 @@ class CrafterEnv(gym.Env):
             "discount": 1.0 - float(player.health <= 0),
             "semantic": self._env._sem_view(),
             "player_pos": np.array(player.pos),
+            "sleeping": bool(player.sleeping),
         }
 
     def reset(
@@ -303,14 +315,18 @@ class CrafterEnv(gym.Env):
         :param action: Index into :data:`ACTION_NAMES`.
         :return: observation, reward, terminated, truncated (always ``False``, see the module docstring), info.
         """
+        player = self._env._player
+        health_before, recover_before, asleep_before = int(player.health), float(player._recover), bool(player.sleeping)
         pov, crafter_reward, _, crafter_info = self._env.step(int(action))
         info: Dict[str, Any] = {
             **crafter_info,
             "inventory": {k: int(crafter_info["inventory"][k]) for k in INVENTORY_KEYS},
             "achievements": {k: int(v) for k, v in crafter_info["achievements"].items()},
             "player_pos": np.array(crafter_info["player_pos"]),
+            "sleeping": bool(player.sleeping),
             "reward": float(crafter_reward),
         }
+        info["health_lost"] = self._health_lost(health_before, recover_before, asleep_before, info["inventory"]["health"])
         if self.reward_mode == "crafter":
             reward = float(crafter_reward)
         elif self.reward_mode == "obtain_diamond":
@@ -321,6 +337,22 @@ class CrafterEnv(gym.Env):
         if self.terminate_on_diamond and info["achievements"]["collect_diamond"] > 0:
             terminated = True
         return self._observation(pov, info["inventory"]), reward, bool(terminated), False, info
+
+    def _health_lost(
+        self, health_before: int, recover_before: float, asleep_before: bool, health_after: int
+    ) -> Dict[str, int]:
+        lost = dict.fromkeys(HEALTH_LOSS_CAUSES, 0)
+        player = self._env._player
+        if self._env._world[player.pos][0] == "lava":
+            lost["lava"] = health_before
+            return lost
+        # The counter moves by at most 2 a step and ticks past +25 or -15, so a reset to 0 from far away is a tick.
+        ticked = player._recover == 0 and abs(recover_before) > 10
+        needs = int(ticked and recover_before < 0 and health_before > 0)
+        regained = int(ticked and recover_before > 0 and health_before < self._max_health)
+        lost["needs"] = needs
+        lost["attack_asleep" if asleep_before else "attack"] = max(0, health_before + regained - needs - health_after)
+        return lost
 
     def _obtain_diamond_reward(self, achievements: Dict[str, int]) -> float:
         new: List[str] = [k for k in OBTAIN_DIAMOND_REWARDS if achievements[k] > 0 and k not in self._obtained]
