@@ -451,6 +451,9 @@ def test_crafter_report_section(tmp_path):
     assert "| 30/100 | 0/100 | 20/100 | 10/100 | 0/100 | 2.50 | 10.0 | 150 | 99/100 | 30 + 30 min |" in row
     assert "- `hier-edited`: **held**" in text and "stone pickaxe 30 vs 5 (z 4.7)" in text
     assert "- `hier-extract`: **did not hold**" in text
+    from sb3_forger.envs.crafter import HEALTH_LOSS_CAUSES
+
+    assert tuple(load_benchmark_script("report").DEATH_CAUSE_LABELS) == HEALTH_LOSS_CAUSES  # a column per cause
     causes_row = "| 100 | 60/100 | 9/100 | 20/100 | 10/100 | 1/100 |"
     assert f"| HierarchicalForgER, hand-edited chain (ForgER++) (`hier-edited`) {causes_row}" in text
     assert "have none: `hier-extract`, `forger`, `dqn` (all or some of their seeds)." in text
