@@ -6,12 +6,12 @@ Usage::
         [--episodes 20] [--out benchmarks/results/crafter/first_subgoal.json]
     python benchmarks/crafter_first_subgoal.py --smoke --checkpoints 2 4 --episodes 2 --out /tmp/first_subgoal.json
 
-The Crafter benchmark's hierarchies hardly ever get past their first subgoal (``wood x 5`` in the hand-edited chain,
-``wood x 9`` in the extracted one; see the Crafter section of ``benchmarks/REPORT.md``), so their later subgoal
-models never act. This script builds the benchmark's :class:`~sb3_forger.hierarchy.HierarchicalForgER`
+With 1,500 imitating steps per subgoal model (an earlier plan of the Crafter benchmark), the hierarchies hardly ever
+got past their first subgoal (``wood x 5`` in the hand-edited chain, ``wood x 9`` in the extracted one), so their
+later subgoal models never acted. This script builds the benchmark's :class:`~sb3_forger.hierarchy.HierarchicalForgER`
 (:data:`sb3_forger.benchmark.crafter.STANDARD_SETTINGS`, the same demonstrations and models, task-specific
 augmentation on) and runs only the imitating phase of its first subgoal model, in stages up to each checkpoint
-(gradient steps in all; the committed plan gives every subgoal model 1,500). After each stage it measures:
+(gradient steps in all). After each stage it measures:
 
 - ``agreement``: the share of the subgoal's own demonstration steps whose greedy action is the demonstrator's;
 - in play, on the first ``--episodes`` worlds of the benchmark's evaluation pool, with its protocol (greedy with 5%

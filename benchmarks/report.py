@@ -316,8 +316,8 @@ def _first_subgoal_lines(crafter_results: str) -> List[str]:
         "by its imitating phase only (its own segments plus the augmentation data, no env step), measured after each "
         f"stage: *agreement* on its own demonstration steps, and over the first {rows[0]['episodes']} worlds of the "
         f"evaluation pool (greedy with {settings['eval_epsilon']:.0%} random actions) the episodes that collected "
-        "its item that many times, which is where the hierarchy hands over to the next subgoal. The committed plan "
-        f"gives each subgoal model {settings['subgoal_pretrain_steps']:,} imitating steps.",
+        "its item that many times, which is where the hierarchy hands over to the next subgoal. When this was "
+        f"measured, the plan gave each subgoal model {settings['subgoal_pretrain_steps']:,} imitating steps.",
         "",
         "| imitating steps | agreement | episodes that reached the subgoal | item collected per episode | episode length |",
         "|---:|---:|---:|---:|---:|",
@@ -538,15 +538,19 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
         lines += ["No ablation run yet.", ""]
 
     missing = missing_runs(records)
+    command = "`python benchmarks/crafter_hierarchy.py`" + (
+        ""
+        if folder == DEFAULT_CRAFTER_FOLDER
+        else f" with this plan's `--set` values and `--results {os.path.relpath(crafter_results)}`"
+    )
     if missing:
         lines += [
             f"**Missing runs** ({len(missing)} of the plan): " + ", ".join(f"`{m}`" for m in missing) + ". "
-            "`python benchmarks/crafter_hierarchy.py` runs them (finished runs are skipped), "
-            "then `python benchmarks/report.py`.",
+            f"{command} runs them (finished runs are skipped), then `python benchmarks/report.py`.",
             "",
         ]
     else:
-        lines += ["Every run of the plan (`python benchmarks/crafter_hierarchy.py`) has finished.", ""]
+        lines += [f"Every run of the plan ({command}) has finished.", ""]
     hours = sum(r["wall_seconds"]["train"] + r["wall_seconds"]["eval"] for r in records) / 3600.0
     lines += [f"Compute: {len(records)} run files, {hours:.1f} h of training and evaluation in all.", ""]
     return "\n".join(lines)

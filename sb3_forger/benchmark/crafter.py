@@ -317,8 +317,8 @@ class CrafterSettings:
     demo_first_seed: int = 10_000
     demo_noise: float = 0.1
     demo_max_steps: int = 1000
-    pretrain_steps: int = 13_500  # the hand-edited hierarchy's total: 9 subgoals x subgoal_pretrain_steps
-    subgoal_pretrain_steps: int = 1500
+    pretrain_steps: int = 108_000  # the hand-edited hierarchy's total: 9 subgoals x subgoal_pretrain_steps
+    subgoal_pretrain_steps: int = 12_000
     demo_ratio_episodes: int = 30
     buffer_size: int = 20_000
     learning_starts: int = 200
