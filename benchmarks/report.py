@@ -534,6 +534,7 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
                 f"{_share(row['wood_pickaxe'], n)} | {_share(row['wood'], n)} |"
             )
         lines.append("")
+        lines += _death_cause_lines(tables["ablation"])
     else:
         lines += ["No ablation run yet.", ""]
 

@@ -402,7 +402,10 @@ def test_crafter_report_section(tmp_path):
         fake_record("hier-extract", 0, {"collect_wood": 80, "make_stone_pickaxe": 6}),
         fake_record("forger", 0, {"collect_wood": 70, "make_stone_pickaxe": 5}),
         fake_record("dqn", 0, {"collect_wood": 10}),
-        fake_record("stone-aug-on", 0, {"collect_stone": 4}, n=20, experiment="ablation"),
+        {
+            **fake_record("stone-aug-on", 0, {"collect_stone": 4}, n=20, experiment="ablation"),
+            "death_causes": {"attack": 15, "attack_asleep": 1, "needs": 2, "lava": 1},
+        },
         fake_record("stone-aug-on", 1, {"collect_stone": 6}, n=20, experiment="ablation"),
     ]
     for record in records:
@@ -418,6 +421,8 @@ def test_crafter_report_section(tmp_path):
     assert not verdicts["hier-extract"]["held"]
     [on] = tables["ablation"]
     assert on["stone"] == 10 and on["n_episodes"] == 40 and on["seeds"] == [0, 1]
+    # only seed 0 recorded its causes: 19 of its 20 episodes ended in death
+    assert on["death_causes"] == {"attack": 15, "attack_asleep": 1, "needs": 2, "lava": 1} and on["death_cause_episodes"] == 20
     rows = {row["method"]: row for row in tables["main"]}
     assert rows["hier-edited"]["death_causes"] == {"attack": 60, "attack_asleep": 9, "needs": 20, "lava": 10}
     assert rows["hier-edited"]["death_cause_episodes"] == 100
@@ -459,6 +464,7 @@ def test_crafter_report_section(tmp_path):
     assert "have none: `hier-extract`, `forger`, `dqn` (all or some of their seeds)." in text
     assert "No learned agent obtained a deep item" not in text  # hier-edited did
     assert "4/20 (seed 0), 6/20 (seed 1) | 10/40 |" in text
+    assert "| stone subgoal, augmentation on (`stone-aug-on`) | 20 | 15/20 | 1/20 | 2/20 | 1/20 | 1/20 |" in text
     # the plan has 11 runs, 6 are done
     # the plan: main on seeds 0 and 1 (the demonstrator once), the ablation on seeds 0-2
     missing = "`main/demonstrator/seed0`, `main/random/seed0`, " + ", ".join(

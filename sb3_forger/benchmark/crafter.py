@@ -1054,8 +1054,8 @@ def aggregate_crafter(records: Sequence[Mapping[str, Any]], z_threshold: float =
     :return: ``main`` (one row per method of ``main`` with runs: ``seeds``, ``n_episodes`` summed over its seeds,
         ``success`` summed over seeds, ``crafter_score`` (mean over seeds), ``return_mean``, ``length_mean``,
         ``deaths``, ``death_causes`` and ``death_cause_episodes`` (see :func:`_death_causes`), ``budget``,
-        ``train_seconds``, ``eval_seconds``), ``ablation`` (per arm: ``seeds``, per seed
-        ``stone`` / ``n``, totals), ``verdicts`` (per hierarchical method against each flat one: per deep item the
+        ``train_seconds``, ``eval_seconds``), ``ablation`` (per arm: ``seeds``, per seed ``stone`` / ``n``, totals,
+        death causes as in ``main``), ``verdicts`` (per hierarchical method against each flat one: per deep item the
         counts, the z statistic and whether it is clearly more), ``first_subgoals`` (per hierarchy whose chain starts
         with a collected item: ``item``, ``count``, per method ``collected`` = the evaluation episodes that collected
         the item at least ``count`` times and ``n``, and ``train_past_first`` of the ``train_episodes`` recorded at the
@@ -1106,6 +1106,7 @@ def aggregate_crafter(records: Sequence[Mapping[str, Any]], z_threshold: float =
                 "n_episodes": int(sum(row["n"] for row in per_seed)),
                 "wood": int(sum(r["success"]["collect_wood"] for r in runs)),
                 "wood_pickaxe": int(sum(r["success"]["make_wood_pickaxe"] for r in runs)),
+                **_death_causes(runs),
                 "budget": int(runs[0]["budget"]),
             }
         )
