@@ -345,9 +345,13 @@ DEATH_CAUSE_LABELS = {
 """Column headings of the death-cause table, per cause of :data:`~sb3_forger.envs.crafter.HEALTH_LOSS_CAUSES`."""
 
 
-def _death_cause_lines(main_rows: Sequence[Mapping[str, Any]]) -> List[str]:
-    """What took the last health point in the evaluation episodes, for the methods whose run files recorded it."""
-    rows = [row for row in main_rows if row["death_causes"] is not None]
+def _death_cause_lines(table_rows: Sequence[Mapping[str, Any]]) -> List[str]:
+    """
+    What took the last health point in the evaluation episodes, for the methods (or ablation arms) of ``table_rows``
+    (rows of :func:`~sb3_forger.benchmark.crafter.aggregate_crafter`'s ``main`` or ``ablation``) whose run files
+    recorded it.
+    """
+    rows = [row for row in table_rows if row["death_causes"] is not None]
     if not rows:
         return []
     lines = [
@@ -360,7 +364,7 @@ def _death_cause_lines(main_rows: Sequence[Mapping[str, Any]]) -> List[str]:
         n, causes = row["death_cause_episodes"], row["death_causes"]
         cells = " | ".join(_share(causes[cause], n) for cause in DEATH_CAUSE_LABELS)
         lines.append(f"| {row['label']} (`{row['method']}`) | {n} | {cells} | {_share(n - sum(causes.values()), n)} |")
-    missing = [row["method"] for row in main_rows if row["death_cause_episodes"] < row["n_episodes"]]
+    missing = [row["method"] for row in table_rows if row["death_cause_episodes"] < row["n_episodes"]]
     if missing:
         lines += ["", "Run files written before the env reported causes have none: " + ", ".join(f"`{m}`" for m in missing)
                   + " (all or some of their seeds)."]  # fmt: skip
