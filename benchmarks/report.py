@@ -57,10 +57,12 @@ from sb3_forger.benchmark.crafter import (
     DEEP_ITEMS,
     EDITED_CHAIN_PATH,
     EVALUATION_ONLY,
+    HEALTH_PENALTY,
     ITEM_LABELS,
     aggregate_crafter,
     load_crafter_records,
     missing_runs,
+    two_proportion_z,
 )
 from sb3_forger.benchmark.plots import plot_all, plot_item_success
 from sb3_forger.demonstrations import write_file_atomically
@@ -371,6 +373,34 @@ def _death_cause_lines(table_rows: Sequence[Mapping[str, Any]]) -> List[str]:
     return lines + [""]
 
 
+def _health_penalty_lines(main_rows: Sequence[Mapping[str, Any]]) -> List[str]:
+    """What ``hier-extract-health`` is, and how it compares with ``hier-extract`` (the same hierarchy without the penalty)."""
+    rows = {row["method"]: row for row in main_rows}
+    penalised, plain = rows.get("hier-extract-health"), rows.get("hier-extract")
+    if penalised is None:
+        return []
+    text = (
+        f"`hier-extract-health` is `hier-extract` whose subgoal models lose {HEALTH_PENALTY:g} of pseudo-reward per "
+        f"health point lost (`decrease_penalty={{'health': {HEALTH_PENALTY:g}}}`), in their own steps and in all their "
+        "demonstrations, the augmentation data included: a survival signal that the paper's item rewards do not give."
+    )
+    if plain is not None:
+        n, m = penalised["n_episodes"], plain["n_episodes"]
+        items = ", ".join(
+            f"{ITEM_LABELS[item]} {penalised['success'][item]} vs {plain['success'][item]} "
+            f"(z {two_proportion_z(penalised['success'][item], n, plain['success'][item], m):.1f})"
+            for item in ("collect_stone", *DEEP_ITEMS)
+        )
+        text += (
+            f" Against `hier-extract` (seeds {', '.join(map(str, penalised['seeds']))} vs "
+            f"{', '.join(map(str, plain['seeds']))}): episodes last {penalised['length_mean']:.0f} vs "
+            f"{plain['length_mean']:.0f} steps on average and end in death in {penalised['deaths']}/{n} vs "
+            f"{plain['deaths']}/{m}; {items}; Crafter score {penalised['crafter_score']:.2f} vs "
+            f"{plain['crafter_score']:.2f}."
+        )
+    return [text, ""]
+
+
 def crafter_section(crafter_results: str, report_dir: str) -> str:
     """
     The Crafter section of REPORT.md, from the run files of ``crafter_results`` (empty string when there are none).
@@ -488,6 +518,7 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
         ]
 
     lines += _death_cause_lines(tables["main"])
+    lines += _health_penalty_lines(tables["main"])
 
     for first in tables["first_subgoals"]:
         collected = ", ".join(f"`{method}` {c['episodes']}/{c['n']}" for method, c in first["collected"].items())

@@ -163,8 +163,9 @@ def test_runs_order_and_filters():
     specs = crafter_runs(seeds=[0, 1], ablation_seeds=[0, 1, 2])
     ids = [spec.run_id for spec in specs]
     # main first, methods by importance, the untrained rows once; then the ablation, on/off per seed
-    assert ids[:6] == [f"main/{m}/seed0" for m in CRAFTER_EXPERIMENTS["main"]]
-    assert ids[:6][-2:] == ["main/demonstrator/seed0", "main/random/seed0"]
+    n_main = len(CRAFTER_EXPERIMENTS["main"])
+    assert ids[:n_main] == [f"main/{m}/seed0" for m in CRAFTER_EXPERIMENTS["main"]]
+    assert ids[:n_main][-2:] == ["main/demonstrator/seed0", "main/random/seed0"]
     assert "main/demonstrator/seed1" not in ids and "main/random/seed1" not in ids and "main/hier-extract/seed1" in ids
     assert ids[-6:] == [f"ablation/stone-aug-{arm}/seed{s}" for s in (0, 1, 2) for arm in ("on", "off")]
     assert all(spec.settings == STANDARD_SETTINGS for spec in specs)
@@ -215,7 +216,7 @@ def test_settings_from_command_line_assignments(tmp_path, capsys):
     cli = load_benchmark_script("crafter_hierarchy")
     results = str(tmp_path / "results")
     assert cli.main(["--set", "budget=20000", "--results", results, "--seeds", "0", "--experiments", "main", "--dry-run"]) == 0
-    assert "6 runs in" in capsys.readouterr().out
+    assert f"{len(CRAFTER_EXPERIMENTS['main'])} runs in" in capsys.readouterr().out
     for argv, message in (
         (["--set", "budget=20000", "--dry-run"], "a --results folder of their own"),
         (["--set", "budget=x", "--results", results], "budget takes an integer"),
@@ -427,7 +428,10 @@ def test_crafter_report_section(tmp_path):
     assert rows["hier-edited"]["death_causes"] == {"attack": 60, "attack_asleep": 9, "needs": 20, "lava": 10}
     assert rows["hier-edited"]["death_cause_episodes"] == 100
     assert rows["dqn"]["death_causes"] is None and rows["dqn"]["death_cause_episodes"] == 0
-    assert missing_runs(load_crafter_records(str(results / "crafter")))[:1] == ["main/demonstrator/seed0"]
+    assert missing_runs(load_crafter_records(str(results / "crafter")))[:2] == [
+        "main/hier-extract-health/seed0",
+        "main/demonstrator/seed0",
+    ]
 
     scale = {"settings": {"n_demos": 100}, "measurements": []}
     for reward, agreement, td, nstep, margin in (
@@ -465,18 +469,38 @@ def test_crafter_report_section(tmp_path):
     assert "No learned agent obtained a deep item" not in text  # hier-edited did
     assert "4/20 (seed 0), 6/20 (seed 1) | 10/40 |" in text
     assert "| stone subgoal, augmentation on (`stone-aug-on`) | 20 | 15/20 | 1/20 | 2/20 | 1/20 | 1/20 |" in text
-    # the plan has 11 runs, 6 are done
     # the plan: main on seeds 0 and 1 (the demonstrator once), the ablation on seeds 0-2
-    missing = "`main/demonstrator/seed0`, `main/random/seed0`, " + ", ".join(
-        f"`main/{m}/seed1`" for m in ("hier-extract", "forger", "dqn", "hier-edited")
+    missing = "`main/hier-extract-health/seed0`, `main/demonstrator/seed0`, `main/random/seed0`, " + ", ".join(
+        f"`main/{m}/seed1`" for m in ("hier-extract", "forger", "dqn", "hier-edited", "hier-extract-health")
     )
     missing += ", `ablation/stone-aug-off/seed0`, `ablation/stone-aug-off/seed1`, `ablation/stone-aug-on/seed2`, "
     missing += "`ablation/stone-aug-off/seed2`."
-    assert f"**Missing runs** (10 of the plan): {missing}" in text
+    assert f"**Missing runs** (12 of the plan): {missing}" in text
     assert "1. wood x 5" in text
     plot = results / "crafter" / "plots" / "crafter_items.png"
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "](../results/crafter/plots/crafter_items.png)" in text
+
+
+def test_report_compares_the_health_penalty_with_the_same_hierarchy_without_it():
+    report = load_benchmark_script("report")
+
+    def row(method, success, length, deaths):
+        success = {**dict.fromkeys(TECH_TREE, 0), **success}
+        return dict(method=method, seeds=[0], n_episodes=100, success=success, length_mean=length, deaths=deaths)
+
+    plain = {**row("hier-extract", {"collect_stone": 10, "make_stone_pickaxe": 6}, 180.0, 100), "crafter_score": 6.0}
+    penalised = row("hier-extract-health", {"collect_stone": 30, "make_stone_pickaxe": 6, "collect_iron": 1}, 250.4, 90)
+    penalised["crafter_score"] = 7.25
+    assert report._health_penalty_lines([plain]) == []
+    [text, blank] = report._health_penalty_lines([plain, penalised])
+    assert blank == "" and "lose 0.1 of pseudo-reward per health point lost" in text
+    # stone 30 vs 10 of 100: pooled 0.2, z = 0.2 / sqrt(0.2 * 0.8 * 0.02) = 3.54; iron 1 vs 0: z = 0.01 / 0.009975 = 1.0
+    assert "episodes last 250 vs 180 steps on average and end in death in 90/100 vs 100/100" in text
+    assert "stone 30 vs 10 (z 3.5), stone pickaxe 6 vs 6 (z 0.0), iron 1 vs 0 (z 1.0), iron pickaxe 0 vs 0 (z 0.0)" in text
+    assert text.endswith("Crafter score 7.25 vs 6.00.")
+    [alone, _] = report._health_penalty_lines([penalised])
+    assert "Against" not in alone
 
 
 def test_first_subgoal_counts_episodes_that_collected_its_item_that_often():

@@ -248,6 +248,21 @@ def test_env_episode_end_flags_and_sub_episodes_feed_each_demo_ratio():
     assert list(hier.models[0].ep_success_buffer) == [True, False, False]
 
 
+def test_decrease_penalty_is_subtracted_from_the_active_subgoals_pseudo_reward():
+    # crafting a plank consumes a wood: with 0.5 per wood lost, each plank pays 1 - 0.5
+    hier = small_hier(chain=CONSUMING_CHAIN, decrease_penalty={"wood": 0.5})
+    walk, back = [RIGHT] * (LENGTH - 2), [LEFT] * (LENGTH - 2)
+    actions = walk + [CHOP, CHOP] + back + [CRAFT, CRAFT] + [NOOP]
+    script(hier, actions)
+    recorder = Recorder()
+    hier.learn(len(actions), callback=recorder)
+    first, second = (agent_arrays(model) for model in hier.models)
+    np.testing.assert_array_equal(first["rewards"], [0.0] * len(walk) + [1.0, 1.0])
+    np.testing.assert_array_equal(second["rewards"], [0.0] * len(back) + [0.5, 0.5])
+    assert [step["pseudo_reward"] for step in recorder.steps][-3:] == [0.5, 0.5, 0.0]  # chain complete: no subgoal
+    assert [info["r"] for info in hier.models[1].ep_info_buffer] == [1.0]
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # Demonstrations and task-specific augmentation
 # ---------------------------------------------------------------------------------------------------------------
@@ -286,6 +301,25 @@ def test_augmentation_really_zeroes_reward_and_margin(demos):
         assert np.all(store.margin_weight[: own[i], 0] == 1.0)
         priorities = store.priorities(np.arange(own[i]))
         assert priorities.min() < priorities.max()
+
+
+def test_augmentation_keeps_the_decrease_penalty_of_the_other_subgoals_data(demos):
+    hier = small_hier(demonstrations=demos, decrease_penalty={"wood": 0.5}, model_kwargs=dict(pretrain_steps=20))
+    chop_segments, craft_segments = hier.subgoal_demonstrations
+    # the expert's plank segment: walk back, then one CRAFT that turns a wood into the plank (+1 - 0.5)
+    for segment in craft_segments:
+        assert segment.acts[-1] == CRAFT
+        np.testing.assert_array_equal(segment.rews, [0.0] * (len(segment) - 1) + [0.5])
+    n_chop = sum(len(segment) for segment in chop_segments)
+    store = hier.models[0].replay_buffer.demo
+    extra = store.rewards[n_chop : store.num_transitions(), 0]
+    # subgoal 0 sees the plank segments without their item reward, but with the wood they consume
+    np.testing.assert_array_equal(extra, np.concatenate([[0.0] * (len(s) - 1) + [-0.5] for s in craft_segments]))
+    assert np.all(store.margin_weight[n_chop : store.num_transitions(), 0] == 0.0)
+    # chopping loses nothing: subgoal 1's extra data is all zeros
+    store = hier.models[1].replay_buffer.demo
+    n_craft = sum(len(segment) for segment in craft_segments)
+    assert np.all(store.rewards[n_craft : store.num_transitions(), 0] == 0.0)
 
 
 @pytest.mark.parametrize("augmentation, pretrain_steps", [(False, 20), (True, 0)])
@@ -331,6 +365,8 @@ BAD_INPUTS = {
     "pretrain without demos": (dict(model_kwargs=dict(pretrain_steps=5)), "no demonstration segment"),
     "not off-policy": (dict(model_class=dict), "not a Stable-Baselines3 off-policy"),
     "bad given model": (dict(subgoal_kwargs={0: {"model": "no_such_model.zip"}}), "no saved model"),
+    "unknown penalised entry": (dict(decrease_penalty={"health": 0.1}), "'health', which is not an inventory entry"),
+    "negative penalty": (dict(decrease_penalty={"wood": -1}), "must be a finite number >= 0"),
 }
 
 
@@ -481,6 +517,17 @@ def test_save_load_round_trip(tmp_path, demos):
     np.testing.assert_array_equal(no_env.predict(observations, deterministic=True)[0], expected)
     with pytest.raises(ValueError, match="no environment"):
         no_env.learn(5)
+
+
+def test_save_load_keeps_the_decrease_penalty(tmp_path, demos):
+    hier = small_hier(demonstrations=demos, decrease_penalty={"wood": 0.5}, model_kwargs=dict(pretrain_steps=20))
+    hier.save(tmp_path / "hier")
+    loaded = HierarchicalForgER.load(tmp_path / "hier", env=make_env())
+    assert loaded.decrease_penalty == {"wood": 0.5}
+    # the reloaded demonstrations are sliced with it again, and the augmentation data keeps it
+    for before, after in zip(hier.subgoal_demonstrations, loaded.subgoal_demonstrations):
+        np.testing.assert_array_equal(np.concatenate([s.rews for s in after]), np.concatenate([s.rews for s in before]))
+    assert min(np.concatenate([s.rews for s in loaded._extra_demonstrations(0)])) == -0.5
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -20,6 +20,8 @@ from sb3_forger.hierarchy import (
     SubgoalChain,
     build_subgoal_graph,
     collected_counts,
+    decrease_penalties,
+    decrease_weights,
     extract_chain,
     gain_events,
     inventories,
@@ -412,3 +414,51 @@ def test_slice_checks_the_chain_against_the_demonstrations():
         slice_demonstrations([episode], SubgoalChain([Subgoal("diamond", 1)]))
     with pytest.raises(ValueError, match="empty"):
         slice_demonstrations([episode], SubgoalChain([]))
+
+
+def test_decrease_penalties_weigh_each_entry_by_what_it_lost():
+    # columns: health, wood; health 9 -> 7 (hit) -> 7 -> 8 (regen) -> 0 (death); wood 0 -> 2 -> 1 (crafted) -> 1 -> 1
+    counts = np.array([[9, 0], [7, 2], [7, 1], [8, 1], [0, 1]])
+    weights = decrease_weights({"health": 0.1, "wood": 0.5}, ["health", "wood"])
+    np.testing.assert_array_equal(weights, [0.1, 0.5])
+    penalties = decrease_penalties(counts, weights)
+    assert penalties.dtype == np.float32
+    # gains (wood +2, health +1) are never negative penalties
+    np.testing.assert_allclose(penalties, [0.2, 0.5, 0.0, 0.8], rtol=1e-6)
+    np.testing.assert_array_equal(decrease_penalties(counts, decrease_weights(None, ["health", "wood"])), [0, 0, 0, 0])
+
+
+@pytest.mark.parametrize(
+    "penalty, match",
+    [
+        ({"mana": 0.1}, "'mana', which is not an inventory entry"),
+        ({"health": -0.1}, r"decrease_penalty\['health'\]=-0.1 must be a finite number >= 0"),
+        ({"health": float("nan")}, "must be a finite number"),
+        ({"health": True}, "must be a finite number"),
+        (0.1, "must map inventory entries to penalties"),
+    ],
+)
+def test_decrease_weights_reject_bad_penalties(penalty, match):
+    with pytest.raises(ValueError, match=match):
+        decrease_weights(penalty, ["health", "wood"])
+
+
+def test_slice_subtracts_the_decrease_penalty_from_every_segment():
+    chain = SubgoalChain([Subgoal("wood", 1), Subgoal("stone", 1)])
+    rows = [  # health, wood, stone
+        [9, 0, 0],  # obs 0
+        [7, 0, 0],  # step 0: hit, -2 health
+        [7, 1, 0],  # step 1: wood -> subgoal 1 ends here
+        [4, 1, 0],  # step 2: hit, -3 health
+        [5, 1, 1],  # step 3: stone (and +1 health) -> subgoal 2 ends here
+    ]
+    episode = obs_episode(rows, acts=[0, 1, 2, 3])
+    first, second = (s[0] for s in slice_demonstrations([episode], chain, keys=["health", "wood", "stone"]))
+    np.testing.assert_array_equal(first.rews, [0, 1])
+    np.testing.assert_array_equal(second.rews, [0, 1])
+    penalised = slice_demonstrations([episode], chain, keys=["health", "wood", "stone"], decrease_penalty={"health": 0.1})
+    first, second = (s[0] for s in penalised)
+    np.testing.assert_allclose(first.rews, [-0.2, 1.0], rtol=1e-6)
+    np.testing.assert_allclose(second.rews, [-0.3, 1.0], rtol=1e-6)
+    with pytest.raises(ValueError, match="'mana', which is not an inventory entry"):
+        slice_demonstrations([episode], chain, keys=["health", "wood", "stone"], decrease_penalty={"mana": 1.0})

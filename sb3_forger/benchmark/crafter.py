@@ -9,6 +9,8 @@ each item of :data:`~sb3_forger.experts.crafter.TECH_TREE` was obtained:
 - ``hier-extract``: :class:`~sb3_forger.hierarchy.HierarchicalForgER` with the chain extracted from the
   demonstrations by :func:`~sb3_forger.hierarchy.extract_chain` (with :func:`extract_kwargs`);
 - ``hier-edited``: the same with a hand-edited chain (the paper's ForgER++), ``benchmarks/crafter_chain_edited.json``;
+- ``hier-extract-health``: ``hier-extract`` whose subgoal models also lose :data:`HEALTH_PENALTY` of pseudo-reward per
+  health point lost (``decrease_penalty``), since nothing in the item rewards teaches them to survive;
 - ``forger``: one flat :class:`~sb3_forger.ForgERDQN` on the environment's reward, with the same demonstrations;
 - ``dqn``: Stable-Baselines3's DQN from scratch, same network and budget;
 - ``demonstrator``: the noisy expert that recorded the demonstrations (not trained);
@@ -48,6 +50,7 @@ __all__ = [
     "DEEP_ITEMS",
     "EDITED_CHAIN_PATH",
     "EVALUATION_ONLY",
+    "HEALTH_PENALTY",
     "ITEM_LABELS",
     "SMOKE_SETTINGS",
     "STANDARD_SETTINGS",
@@ -123,6 +126,7 @@ ABLATION_ITEM = "collect_stone"
 CRAFTER_METHODS: Dict[str, str] = {
     "hier-extract": "HierarchicalForgER, extracted chain",
     "hier-edited": "HierarchicalForgER, hand-edited chain (ForgER++)",
+    "hier-extract-health": "HierarchicalForgER, extracted chain, health-loss penalty",
     "forger": "ForgERDQN (flat)",
     "dqn": "DQN (flat, no demonstrations)",
     "demonstrator": "Demonstrator (noisy expert)",
@@ -132,15 +136,24 @@ CRAFTER_METHODS: Dict[str, str] = {
 }
 """Method name -> label, for the runs and the report."""
 
+HEALTH_PENALTY = 0.1
+"""Pseudo-reward the subgoal models of ``hier-extract-health`` lose per health point lost (a zombie's hit costs 0.2,
+against +1 for the subgoal's item): the ``decrease_penalty={"health": HEALTH_PENALTY}`` of the hierarchy."""
+
 CRAFTER_EXPERIMENTS: Dict[str, Tuple[str, ...]] = {
     # in order of importance: hierarchy against both flat agents first, then ForgER++, the evaluation-only rows
-    "main": ("hier-extract", "forger", "dqn", "hier-edited", "demonstrator", "random"),
+    "main": ("hier-extract", "forger", "dqn", "hier-edited", "hier-extract-health", "demonstrator", "random"),
     "ablation": ("stone-aug-on", "stone-aug-off"),
 }
 """Experiment -> its methods, in the order they run."""
 
 EVALUATION_ONLY: Tuple[str, ...] = ("demonstrator", "random")
 """Methods that are not trained: one evaluation on the pool, on the first seed asked for, is the whole row."""
+
+HIERARCHICAL_METHODS: Tuple[str, ...] = ("hier-extract", "hier-edited", "hier-extract-health")
+"""The hierarchies of ``main``, each compared with every flat agent on the deep items."""
+FLAT_METHODS: Tuple[str, ...] = ("forger", "dqn")
+"""The flat agents of ``main``."""
 
 EDITED_CHAIN_PATH = os.path.join(
     os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "benchmarks", "crafter_chain_edited.json"
@@ -851,7 +864,14 @@ def _resolve_chain(chain: Any, demos: str, settings: CrafterSettings) -> Tuple[A
     return chain, [i for i, parts in enumerate(segments) if not parts]
 
 
-def build_hierarchy(chain: Any, demos: str, settings: CrafterSettings, seed: int, augmentation: bool = True) -> Any:
+def build_hierarchy(
+    chain: Any,
+    demos: str,
+    settings: CrafterSettings,
+    seed: int,
+    augmentation: bool = True,
+    decrease_penalty: Optional[Mapping[str, float]] = None,
+) -> Any:
     """
     The benchmark's :class:`~sb3_forger.hierarchy.HierarchicalForgER` (not trained yet).
 
@@ -860,6 +880,7 @@ def build_hierarchy(chain: Any, demos: str, settings: CrafterSettings, seed: int
     :param settings: The settings.
     :param seed: Seed of the hierarchy and its models.
     :param augmentation: Task-specific augmentation in the subgoals' imitating phases.
+    :param decrease_penalty: The hierarchy's ``decrease_penalty`` (None: the paper's pseudo-rewards).
     :return: The hierarchy, its demonstration stores filled.
     """
     from sb3_forger.hierarchy import HierarchicalForgER
@@ -873,6 +894,7 @@ def build_hierarchy(chain: Any, demos: str, settings: CrafterSettings, seed: int
         model_kwargs=forger_kwargs(settings, settings.subgoal_pretrain_steps),
         subgoal_kwargs={i: {"pretrain_steps": 0} for i in without_demos},
         augmentation=augmentation,
+        decrease_penalty=decrease_penalty,
         seed=seed,
     )
 
@@ -886,14 +908,16 @@ def _train(spec: CrafterRunSpec, demos: str) -> Tuple[Any, Callable[[Dict[str, n
 
     settings, method, seed = spec.settings, spec.method, spec.seed
     info: Dict[str, Any] = {}
-    if method in ("hier-extract", "hier-edited", "stone-aug-on", "stone-aug-off"):
-        if method == "hier-extract":
+    if method in HIERARCHICAL_METHODS or method in CRAFTER_EXPERIMENTS["ablation"]:
+        if method.startswith("hier-extract"):
             chain: Any = "extract"
         else:
             chain = SubgoalChain.load(EDITED_CHAIN_PATH)
             if method.startswith("stone-"):
                 chain = stone_chain(chain)
-        agent = build_hierarchy(chain, demos, settings, seed, augmentation=method != "stone-aug-off")
+        penalty = {"health": HEALTH_PENALTY} if method.endswith("-health") else None
+        agent = build_hierarchy(chain, demos, settings, seed, augmentation=method != "stone-aug-off", decrease_penalty=penalty)
+        info["decrease_penalty"] = agent.decrease_penalty
         info["chain"] = str(agent.chain)
         info["chain_subgoals"] = [{"item": g.item, "count": g.count} for g in agent.chain]
         info["subgoal_segments"] = [len(segments) for segments in agent.subgoal_demonstrations]
@@ -1020,9 +1044,6 @@ def load_crafter_records(results_dir: str) -> List[Dict[str, Any]]:
 
 DEEP_ITEMS: Tuple[str, ...] = ("make_stone_pickaxe", "collect_iron", "make_iron_pickaxe")
 """The deep items of the target: the hierarchy should obtain them in clearly more episodes than the flat agents."""
-
-HIERARCHICAL_METHODS: Tuple[str, ...] = ("hier-extract", "hier-edited")
-FLAT_METHODS: Tuple[str, ...] = ("forger", "dqn")
 
 
 def two_proportion_z(k1: int, n1: int, k2: int, n2: int) -> float:

@@ -56,7 +56,15 @@ from sb3_forger.demonstrations import (
     validate_demonstrations,
 )
 from sb3_forger.forger.forger_dqn import ForgERDQN
-from sb3_forger.hierarchy.subgoals import CRAFTER_ITEMS, CRAFTER_VITALS, SubgoalChain, extract_chain, slice_demonstrations
+from sb3_forger.hierarchy.subgoals import (
+    CRAFTER_ITEMS,
+    CRAFTER_VITALS,
+    SubgoalChain,
+    decrease_penalties,
+    decrease_weights,
+    extract_chain,
+    slice_demonstrations,
+)
 
 __all__ = ["HIERARCHY_FORMAT", "HierarchicalForgER", "SubgoalVecEnv"]
 
@@ -210,7 +218,8 @@ class HierarchicalForgER:
       episode's first inventory plus every gain since (consumption not subtracted). After the whole chain is met, the
       last subgoal's model keeps acting until the episode ends; those steps are stored in no buffer.
     - **Pseudo-rewards and sub-episodes**: a subgoal's model is trained on its own steps only, with a reward of +1 per
-      unit of its item gained in the step (the environment's reward is not used). Its sub-episode ends as
+      unit of its item gained in the step (the environment's reward is not used), minus the ``decrease_penalty`` of
+      the inventory entries that went down in the step (none by default, as in the paper). Its sub-episode ends as
       *terminated* at the step that meets its target; when the environment's episode ends first, as the environment
       says (terminated on death, truncated on a time limit, so the n-step targets bootstrap). Each sub-episode counts
       as one episode of that model: for ForgER's forgetting schedule ``demo_ratio``, the per-episode exploration
@@ -219,7 +228,8 @@ class HierarchicalForgER:
       pseudo-rewards, segments terminated where the target is met). A :class:`~sb3_forger.ForgERDQN` subgoal model
       runs its ``pretrain_steps`` (imitating phase) on its set at the first :meth:`learn` and forges with it.
     - **Task-specific augmentation** (``augmentation=True``): during the imitating phase a subgoal also samples the
-      other subgoals' segments with reward 0 and margin loss off (margin weight 0), ending as cuts (not terminal).
+      other subgoals' segments with their item reward zeroed (the ``decrease_penalty``, which concerns every subgoal,
+      is kept) and margin loss off (margin weight 0), ending as cuts (not terminal).
       After its imitating phase only its own segments stay in its demonstration buffer, with their priorities.
 
     Only one environment is supported (``n_envs = 1``): the subgoal models take turns on one stream of experience.
@@ -239,8 +249,11 @@ class HierarchicalForgER:
         name, an item name applies to every subgoal of that item). Besides constructor arguments an entry may hold
         ``"model_class"`` and ``"model"``: a model instance or the path of a saved model, used as it is (see
         :meth:`set_subgoal_model`).
-    :param augmentation: Add the other subgoals' demonstrations, with reward 0 and margin loss off, to each subgoal's
-        imitating phase.
+    :param augmentation: Add the other subgoals' demonstrations, with their item reward 0 and margin loss off, to each
+        subgoal's imitating phase.
+    :param decrease_penalty: ``{inventory entry: reward subtracted per unit it goes down}``, in every subgoal's
+        pseudo-reward, its own steps and its demonstrations alike: e.g. ``{"health": 0.1}`` so that each subgoal
+        model learns that losing health is bad, which the item rewards alone never tell it. None: no penalty.
     :param inventory_keys: The item of each entry of the inventory vector (default: Crafter's items).
     :param inventory_obs_key: The key of the inventory vector in the observations.
     :param ignore: Items that are not subgoals (default: Crafter's vitals): for ``chain="extract"`` and the checks.
@@ -263,6 +276,7 @@ class HierarchicalForgER:
         model_kwargs: Optional[Dict[str, Any]] = None,
         subgoal_kwargs: Optional[Mapping[Union[int, str], Dict[str, Any]]] = None,
         augmentation: bool = True,
+        decrease_penalty: Optional[Mapping[str, float]] = None,
         inventory_keys: Sequence[str] = CRAFTER_ITEMS,
         inventory_obs_key: str = "inventory",
         ignore: Iterable[str] = CRAFTER_VITALS,
@@ -275,7 +289,16 @@ class HierarchicalForgER:
         device: Union[th.device, str] = "auto",
     ) -> None:
         self._init_settings(
-            inventory_keys, inventory_obs_key, ignore, augmentation, policy, stats_window_size, seed, verbose, tensorboard_log
+            inventory_keys,
+            inventory_obs_key,
+            ignore,
+            augmentation,
+            decrease_penalty,
+            policy,
+            stats_window_size,
+            seed,
+            verbose,
+            tensorboard_log,
         )
         self.model_class = model_class
         # ---- every check runs before any model is built
@@ -289,9 +312,7 @@ class HierarchicalForgER:
         self.chain = self._resolve_chain(chain, episodes, extract_kwargs)
         self.demonstrations = self._demonstration_source(demonstrations, episodes)
         self.subgoal_demonstrations: List[List[Episode]] = (
-            slice_demonstrations(episodes, self.chain, keys=self.inventory_keys, obs_key=self.inventory_obs_key)
-            if episodes is not None
-            else [[] for _ in self.chain]
+            self._slice(episodes) if episodes is not None else [[] for _ in self.chain]
         )
         specs = self._subgoal_specs(model_kwargs, subgoal_kwargs, device)
         # ---- build
@@ -324,6 +345,7 @@ class HierarchicalForgER:
         inventory_obs_key: str,
         ignore: Iterable[str],
         augmentation: bool,
+        decrease_penalty: Optional[Mapping[str, float]],
         policy: Union[str, type],
         stats_window_size: int,
         seed: Optional[int],
@@ -336,6 +358,8 @@ class HierarchicalForgER:
         self.inventory_obs_key = str(inventory_obs_key)
         self.ignore: List[str] = sorted({str(item) for item in ignore})
         self.augmentation = bool(augmentation)
+        self._decrease_weights = decrease_weights(decrease_penalty, self.inventory_keys)
+        self.decrease_penalty: Dict[str, float] = {str(k): float(v) for k, v in (decrease_penalty or {}).items()}
         self.policy = policy
         self.seed = seed
         self.verbose = verbose
@@ -544,10 +568,31 @@ class HierarchicalForgER:
     # ------------------------------------------------------------------------------------------------------------
     # Demonstration stores
     # ------------------------------------------------------------------------------------------------------------
+    def _slice(self, episodes: Sequence[Any]) -> List[List[Episode]]:
+        return slice_demonstrations(
+            episodes,
+            self.chain,
+            keys=self.inventory_keys,
+            obs_key=self.inventory_obs_key,
+            decrease_penalty=self.decrease_penalty,
+        )
+
+    def _penalties(self, inventories: np.ndarray) -> np.ndarray:
+        """The ``decrease_penalty`` of each step between consecutive rows of an inventory table."""
+        return decrease_penalties(inventories, self._decrease_weights)
+
     def _extra_demonstrations(self, index: int) -> List[Episode]:
-        """The other subgoals' segments with reward 0, ending as cuts: their end is no terminal of this subgoal."""
+        """
+        The other subgoals' segments with their item reward zeroed (only the ``decrease_penalty`` left), ending as
+        cuts: their end is no terminal of this subgoal.
+        """
         return [
-            Episode(obs=segment.obs, acts=segment.acts, rews=np.zeros(len(segment), dtype=np.float32), terminated=False)
+            Episode(
+                obs=segment.obs,
+                acts=segment.acts,
+                rews=-self._penalties(self._counts(segment.obs[self.inventory_obs_key])),
+                terminated=False,
+            )
             for j, segments in enumerate(self.subgoal_demonstrations)
             if j != index
             for segment in segments
@@ -894,6 +939,7 @@ class HierarchicalForgER:
         # collected counts: gains only, so crafting (which consumes items) never undoes a subgoal
         inventory = self._read_inventory(final_obs)
         gains = np.maximum(inventory - self._inventory, 0)
+        penalty = float(self._penalties(np.stack([self._inventory, inventory]))[0])
         self._collected += gains
         self._inventory = inventory
         next_subgoal = self._route(self._collected)
@@ -901,7 +947,7 @@ class HierarchicalForgER:
         pseudo_reward = 0.0
         if active_subgoal < n_subgoals:
             column = self.inventory_keys.index(self.chain[active_subgoal].item)
-            pseudo_reward = float(gains[column])
+            pseudo_reward = float(gains[column]) - penalty
             reached = next_subgoal != active_subgoal  # the first unmet subgoal moved on: its target is met
             self._store(active_subgoal, buffer_actions, new_obs, final_obs, pseudo_reward, reached, done, truncated)
 
@@ -1069,6 +1115,7 @@ class HierarchicalForgER:
                 "settings": {
                     "model_class": _class_path(self.model_class),
                     "augmentation": self.augmentation,
+                    "decrease_penalty": self.decrease_penalty,
                     "inventory_keys": self.inventory_keys,
                     "inventory_obs_key": self.inventory_obs_key,
                     "ignore": self.ignore,
@@ -1138,6 +1185,7 @@ class HierarchicalForgER:
             settings["inventory_obs_key"],
             settings["ignore"],
             settings["augmentation"],
+            settings.get("decrease_penalty"),  # absent from hierarchies saved before it existed
             _import_class(policy) if ":" in policy else policy,
             settings["stats_window_size"],
             settings["seed"],
@@ -1174,9 +1222,7 @@ class HierarchicalForgER:
             source = folder / demonstrations if demonstrations == _DEMOS_FILE else demonstrations
             episodes = self._prepare_demonstrations(source, observation_space, action_space)
             self.demonstrations = episodes if demonstrations == _DEMOS_FILE else demonstrations
-            self.subgoal_demonstrations = slice_demonstrations(
-                episodes, self.chain, keys=self.inventory_keys, obs_key=self.inventory_obs_key
-            )
+            self.subgoal_demonstrations = self._slice(episodes)
 
         self.models, self._given, self._demo_has_extra = [], [], [False] * len(self.chain)
         for i, (entry, model) in enumerate(zip(entries, models)):

@@ -36,6 +36,8 @@ __all__ = [
     "SubgoalRun",
     "build_subgoal_graph",
     "collected_counts",
+    "decrease_penalties",
+    "decrease_weights",
     "extract_chain",
     "gain_events",
     "inventories",
@@ -176,6 +178,43 @@ def collected_counts(counts: np.ndarray) -> np.ndarray:
     np.cumsum(gains, axis=0, out=collected[1:])
     collected[1:] += counts[0]
     return collected
+
+
+def decrease_weights(decrease_penalty: Optional[Mapping], names: Sequence[str]) -> np.ndarray:
+    """
+    A ``decrease_penalty`` mapping as one weight per inventory entry, checked.
+
+    :param decrease_penalty: ``{inventory entry: reward subtracted per unit it decreases}``, e.g. ``{"health": 0.1}``
+        so that losing health costs every subgoal reward; None or empty for none.
+    :param names: The name of each inventory entry.
+    :return: Shape ``(len(names),)``, float64, 0 for the entries not named.
+    """
+    weights = np.zeros(len(names), dtype=np.float64)
+    if not decrease_penalty:
+        return weights
+    if not isinstance(decrease_penalty, Mapping):
+        raise ValueError(
+            f"decrease_penalty={decrease_penalty!r} must map inventory entries to penalties, e.g. {{'health': 0.1}}"
+        )
+    for name, value in decrease_penalty.items():
+        if name not in names:
+            raise ValueError(f"decrease_penalty names {name!r}, which is not an inventory entry: choose from {list(names)}")
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(float(value)) or value < 0:
+            raise ValueError(f"decrease_penalty[{name!r}]={value!r} must be a finite number >= 0 (reward per unit lost)")
+        weights[list(names).index(name)] = float(value)
+    return weights
+
+
+def decrease_penalties(counts: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """
+    The penalty of each step of an inventory table: the sum over entries of weight x units the entry went down by.
+
+    :param counts: Inventories, shape ``(T+1, n_items)`` (row ``t``: before step ``t``).
+    :param weights: Per entry, from :func:`decrease_weights`.
+    :return: Shape ``(T,)``, float32, non-negative.
+    """
+    counts = np.asarray(counts, dtype=np.float64)
+    return (np.maximum(counts[:-1] - counts[1:], 0.0) @ weights).astype(np.float32)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -918,6 +957,7 @@ def slice_demonstrations(
     keys: Optional[Sequence[str]] = None,
     obs_key: Optional[str] = "inventory",
     initial: Optional[Mapping] = None,
+    decrease_penalty: Optional[Mapping] = None,
 ) -> List[List[Episode]]:
     """
     Cut every demonstration into one segment per subgoal, to train each subgoal's policy on.
@@ -935,13 +975,17 @@ def slice_demonstrations(
     - if the target is never met, this subgoal and all later ones get nothing from the demonstration: the steps
       from ``start`` on are not used (which later subgoal they served is unknown).
 
-    Steps after the last subgoal is reached are not used either. The environment rewards are replaced.
+    Steps after the last subgoal is reached are not used either. The environment rewards are replaced. With a
+    ``decrease_penalty``, each step's pseudo-reward also loses :func:`decrease_penalties` (e.g. 0.1 per health point
+    lost), in every subgoal's segments.
 
     :param episodes: The demonstrations.
     :param chain: The chain (validated against the demonstrations' items).
     :param keys: Item names, see :func:`inventories`.
     :param obs_key: Inventory key of a dict observation, see :func:`inventories`.
     :param initial: Inventory before the first step when it comes from infos, see :func:`inventories`.
+    :param decrease_penalty: ``{inventory entry: reward subtracted per unit it decreases}`` (see
+        :func:`decrease_weights`), or None.
     :return: ``segments[k]``: the list of :class:`~sb3_forger.demonstrations.Episode` of subgoal ``k``.
     """
     episodes = _episodes(episodes)
@@ -955,11 +999,14 @@ def slice_demonstrations(
         tables.append((counts, names))
         known |= set(names)
     chain.validate(known)
+    decrease_weights(decrease_penalty, sorted(known))  # unknown entries and bad values fail before any slicing
 
     segments: List[List[Episode]] = [[] for _ in chain]
     for episode, (counts, names) in zip(episodes, tables):
         collected = collected_counts(counts)
         gains = np.maximum(np.diff(counts, axis=0), 0)
+        known_here = {name: value for name, value in (decrease_penalty or {}).items() if name in names}
+        penalties = decrease_penalties(counts, decrease_weights(known_here, names))
         cols, targets = chain._targets(names)
         n_steps = len(episode)
         start = 0
@@ -978,7 +1025,7 @@ def slice_demonstrations(
                 Episode(
                     obs=_slice_obs(episode.obs, start, stop + 1),
                     acts=episode.acts[start:stop],
-                    rews=gains[start:stop, col].astype(np.float32),
+                    rews=(gains[start:stop, col] - penalties[start:stop]).astype(np.float32),
                     terminated=True,
                     infos=None if episode.infos is None else list(episode.infos[start:stop]),
                 )
