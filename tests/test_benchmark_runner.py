@@ -6,6 +6,7 @@ import sys
 import textwrap
 import time
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from benchmark_fakes import dying_execute, fake_execute, sleeping_execute
@@ -75,6 +76,44 @@ def test_methods_read_the_zoo_entry_and_apply_their_overrides():
     assert forger_hyperparams("LunarLander-v2", METHODS["forger-d2500"].overrides)["demo_ratio"] == "linear(2500)"
     with pytest.raises(ValueError, match="no entry for 'Pong-v5'"):
         forger_hyperparams("Pong-v5")
+
+
+class ChannelLastImages(gym.Env):
+    """The spaces of a channel-last image env like CarRacing (40x40 RGB frames), for the BC policy to be built on."""
+
+    observation_space = gym.spaces.Box(0, 255, (40, 40, 3), np.uint8)
+    action_space = gym.spaces.Discrete(2)
+
+
+def test_bc_trains_on_channel_last_images_as_sb3_models_see_them(tmp_path):
+    pytest.importorskip("imitation")
+    from imitation.algorithms.bc import BC
+    from imitation.data import rollout
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_forger.benchmark.methods import _bc_policy, _trajectories
+    from sb3_forger.demonstrations import Episode, save_demonstrations_npz
+
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (9, 40, 40, 3), dtype=np.uint8)
+    actions = (frames[:-1, 0, 0, 0] > 127).astype(np.int64)
+    save_demonstrations_npz([Episode(obs=frames, acts=actions, rews=np.zeros(8), terminated=True)], tmp_path / "d.npz")
+    policy = _bc_policy(DummyVecEnv([ChannelLastImages]), {"policy": "CnnPolicy"})
+    assert policy.observation_space.shape == (3, 40, 40)  # SB3's VecTransposeImage layout
+    transitions = rollout.flatten_trajectories(_trajectories(str(tmp_path / "d.npz"), policy.observation_space))
+    np.testing.assert_array_equal(transitions.obs, np.transpose(frames[:-1], (0, 3, 1, 2)))
+    bc = BC(
+        observation_space=policy.observation_space,
+        action_space=ChannelLastImages.action_space,
+        rng=np.random.default_rng(0),
+        policy=policy,
+        demonstrations=transitions,
+        batch_size=8,
+    )
+    bc.train(n_batches=2)
+    # the evaluation env's channel-last frames go through SB3's predict, which transposes them
+    predicted, _ = bc.policy.predict(frames[:4], deterministic=True)
+    assert predicted.shape == (4,) and set(predicted.tolist()) <= {0, 1}
 
 
 def test_evaluation_replays_the_same_seeded_episodes():

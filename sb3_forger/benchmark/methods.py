@@ -242,19 +242,33 @@ class _EvalEvery(BaseCallback):
 # ----------------------------------------------------------------------------------------------------------------
 
 
-def _trajectories(demos_path: str) -> List[Any]:
-    from sb3_forger.demonstrations import load_demonstrations
+def _trajectories(demos_path: str, observation_space: Optional[gym.Space] = None) -> List[Any]:
+    """The demonstrations as imitation trajectories, their images in the layout of ``observation_space`` if given."""
+    from sb3_forger.demonstrations import load_demonstrations, match_image_layout
     from sb3_forger.tiers import episodes_to_trajectories
 
-    return episodes_to_trajectories(load_demonstrations(demos_path))
+    episodes = load_demonstrations(demos_path)
+    if observation_space is not None:
+        episodes = match_image_layout(episodes, observation_space)
+    return episodes_to_trajectories(episodes)
 
 
 def _bc_policy(venv: Any, settings: Mapping[str, Any]) -> Any:
+    """
+    BC's policy. SB3's algorithms see image observations channel-first (they wrap the env in ``VecTransposeImage``);
+    BC has no env to wrap, so its policy is built on the transposed space, and SB3's ``predict`` transposes the
+    channel-last observations of the evaluation env the same way.
+    """
     from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy
+    from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
+    from stable_baselines3.common.vec_env import VecTransposeImage
 
     policy_class = ActorCriticCnnPolicy if settings.get("policy") == "CnnPolicy" else ActorCriticPolicy
     net_arch = dict(settings.get("policy_kwargs") or {}).get("net_arch", [256, 256])
-    return policy_class(venv.observation_space, venv.action_space, lambda _: 1e-3, net_arch=net_arch)
+    observation_space = venv.observation_space
+    if is_image_space(observation_space) and not is_image_space_channels_first(observation_space):
+        observation_space = VecTransposeImage.transpose_space(observation_space)
+    return policy_class(observation_space, venv.action_space, lambda _: 1e-3, net_arch=net_arch)
 
 
 def train_and_evaluate(
@@ -337,6 +351,25 @@ def _train(
 
     quiet = imitation_logger.configure(format_strs=[])
     assert demos_path is not None
+    if method.family == "bc":
+        from imitation.algorithms.bc import BC
+        from imitation.data import rollout
+
+        base = forger_hyperparams(env)
+        settings = {"batch_size": 64, "n_batches": 5_000, "policy": base["policy"], "net_arch": [256, 256]}
+        policy = _bc_policy(venv, base)
+        bc = BC(
+            observation_space=policy.observation_space,
+            action_space=venv.action_space,
+            rng=np.random.default_rng(seed),
+            policy=policy,
+            demonstrations=rollout.flatten_trajectories(_trajectories(demos_path, policy.observation_space)),
+            batch_size=settings["batch_size"],
+            custom_logger=quiet,
+        )
+        bc.train(n_batches=settings["n_batches"], progress_bar=False, log_interval=10**9)
+        curve.evaluate(bc.policy, 0)
+        return settings, bc
     trajectories = _trajectories(demos_path)
     if method.family == "sqil":
         from imitation.algorithms.sqil import SQIL
@@ -348,24 +381,6 @@ def _train(
         )
         sqil.train(total_timesteps=budget, callback=callback)
         return settings, sqil
-    if method.family == "bc":
-        from imitation.algorithms.bc import BC
-        from imitation.data import rollout
-
-        base = forger_hyperparams(env)
-        settings = {"batch_size": 64, "n_batches": 5_000, "policy": base["policy"], "net_arch": [256, 256]}
-        bc = BC(
-            observation_space=venv.observation_space,
-            action_space=venv.action_space,
-            rng=np.random.default_rng(seed),
-            policy=_bc_policy(venv, base),
-            demonstrations=rollout.flatten_trajectories(trajectories),
-            batch_size=settings["batch_size"],
-            custom_logger=quiet,
-        )
-        bc.train(n_batches=settings["n_batches"], progress_bar=False, log_interval=10**9)
-        curve.evaluate(bc.policy, 0)
-        return settings, bc
     if method.family == "gail":
         from imitation.algorithms.adversarial.gail import GAIL
         from imitation.rewards.reward_nets import BasicRewardNet
