@@ -573,11 +573,12 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
     else:
         lines += ["No ablation run yet.", ""]
 
-    missing = missing_runs(records)
+    # a plan kept under other settings is judged by the methods it ran: methods added to the plan since are not its own
+    missing = missing_runs(records, None if folder == DEFAULT_CRAFTER_FOLDER else sorted({r["method"] for r in records}))
     command = "`python benchmarks/crafter_hierarchy.py`" + (
         ""
         if folder == DEFAULT_CRAFTER_FOLDER
-        else f" with this plan's `--set` values and `--results {os.path.relpath(crafter_results)}`"
+        else f" with this plan's `--set` values, `--methods` of its runs and `--results {os.path.relpath(crafter_results)}`"
     )
     if missing:
         lines += [

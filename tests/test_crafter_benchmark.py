@@ -593,4 +593,8 @@ def test_report_has_a_section_per_crafter_plan_folder(tmp_path):
     assert other.startswith("## Crafter with other settings (`crafter-imitation12k`)\n")
     # a plan with other settings is rerun with its own --set values and folder, not with the committed plan's command
     assert "runs them" in first and "`python benchmarks/crafter_hierarchy.py` runs them" in first
-    assert "with this plan's `--set` values and `--results " in other and other.count("crafter-imitation12k`") >= 2
+    assert "with this plan's `--set` values, `--methods` of its runs and `--results " in other
+    assert other.count("crafter-imitation12k`") >= 2
+    # the committed plan misses every other run; the other plan only the seed 1 of the one method it ran
+    assert "**Missing runs** (17 of the plan)" in first
+    assert "**Missing runs** (1 of the plan): `main/forger/seed1`." in other

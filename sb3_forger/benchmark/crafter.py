@@ -1223,15 +1223,17 @@ def _first_subgoals(by_method: Mapping[str, Sequence[Mapping[str, Any]]], method
     return rows
 
 
-def missing_runs(records: Sequence[Mapping[str, Any]]) -> List[str]:
+def missing_runs(records: Sequence[Mapping[str, Any]], methods: Optional[Sequence[str]] = None) -> List[str]:
     """
     The runs of the committed plan (``python benchmarks/crafter_hierarchy.py``: :func:`crafter_runs` with its defaults;
     the smoke plan when every record is a smoke run) that have no record yet.
 
     :param records: The records.
+    :param methods: Only the runs of these methods (default: every method of the plan). A plan kept from before a
+        method was added passes the methods it has runs of, so that the newer method is not listed as missing there.
     :return: Their run ids, in run order.
     """
     smoke = bool(records) and all(r.get("grid") == "crafter-smoke" for r in records)
     grid = "crafter-smoke" if smoke else "crafter"
     done = {r["run_id"] for r in records if r.get("grid") == grid}
-    return [spec.run_id for spec in crafter_runs(smoke=smoke) if spec.run_id not in done]
+    return [spec.run_id for spec in crafter_runs(smoke=smoke, methods=methods) if spec.run_id not in done]
