@@ -5,6 +5,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -79,10 +80,38 @@ def test_methods_read_the_zoo_entry_and_apply_their_overrides():
 
 
 class ChannelLastImages(gym.Env):
-    """The spaces of a channel-last image env like CarRacing (40x40 RGB frames), for the BC policy to be built on."""
+    """A channel-last image env like CarRacing: 40x40 RGB frames of random noise, 8 steps an episode."""
 
     observation_space = gym.spaces.Box(0, 255, (40, 40, 3), np.uint8)
     action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed: Any = None, options: Any = None) -> Any:
+        super().reset(seed=seed)
+        self.t = 0
+        return self.np_random.integers(0, 256, (40, 40, 3), dtype=np.uint8), {}
+
+    def step(self, action: Any) -> Any:
+        self.t += 1
+        return self.np_random.integers(0, 256, (40, 40, 3), dtype=np.uint8), 0.0, self.t >= 8, False, {}
+
+
+def test_gail_trains_on_channel_last_images(tmp_path):
+    pytest.importorskip("imitation")
+    from sb3_forger.benchmark.methods import gail_trainer
+    from sb3_forger.demonstrations import collect_episodes, save_demonstrations_npz
+
+    episodes = collect_episodes(ChannelLastImages(), lambda obs: int(obs[0, 0, 0] > 127), 4, seed=0)
+    assert episodes[0].obs.shape[1:] == (40, 40, 3)
+    save_demonstrations_npz(episodes, tmp_path / "d.npz")
+    settings = {"n_envs": 2, "n_steps": 32, "batch_size": 16, "n_epochs": 1, "learning_rate": 3e-4, "demo_batch_size": 16}
+    trainer = gail_trainer([ChannelLastImages] * 2, str(tmp_path / "d.npz"), "CnnPolicy", 0, settings)
+    assert trainer.venv.observation_space.shape == (3, 40, 40)
+    # the discriminator's batches mix demonstrations and PPO's rollouts: both must be channel-first
+    trainer.train(64)
+    assert trainer.gen_algo.num_timesteps >= 64
+    predicted, _ = trainer.gen_algo.predict(np.stack([ChannelLastImages.observation_space.sample()] * 3), deterministic=True)
+    assert predicted.shape == (3,)
+    trainer.venv.close()
 
 
 def test_bc_trains_on_channel_last_images_as_sb3_models_see_them(tmp_path):

@@ -20,7 +20,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecTransposeImage
 
 from sb3_forger.datasets import ensure_dataset
 from sb3_forger.tiers import make_env, read_metadata, resolve_env
@@ -253,22 +253,86 @@ def _trajectories(demos_path: str, observation_space: Optional[gym.Space] = None
     return episodes_to_trajectories(episodes)
 
 
-def _bc_policy(venv: Any, settings: Mapping[str, Any]) -> Any:
+def sb3_image_layout(venv: VecEnv) -> VecEnv:
     """
-    BC's policy. SB3's algorithms see image observations channel-first (they wrap the env in ``VecTransposeImage``);
-    BC has no env to wrap, so its policy is built on the transposed space, and SB3's ``predict`` transposes the
-    channel-last observations of the evaluation env the same way.
+    ``venv`` as SB3's algorithms see it: wrapped in ``VecTransposeImage`` when it gives channel-last images.
+
+    SB3 wraps such envs itself, but imitation's trainers (BC, GAIL, SQIL) hand observations of the env they are given
+    and of the demonstrations straight to the policy: both must be channel-first already. SB3's ``predict`` transposes
+    channel-last observations (of the evaluation env) for a policy built on the channel-first space.
+
+    :param venv: The environment.
+    :return: ``venv`` itself, or wrapped.
     """
-    from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy
     from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
-    from stable_baselines3.common.vec_env import VecTransposeImage
+
+    space = venv.observation_space
+    if isinstance(space, gym.spaces.Box) and is_image_space(space) and not is_image_space_channels_first(space):
+        return VecTransposeImage(venv)
+    return venv
+
+
+def _bc_policy(venv: VecEnv, settings: Mapping[str, Any]) -> Any:
+    """BC's policy, on the observation space of :func:`sb3_image_layout`."""
+    from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy
 
     policy_class = ActorCriticCnnPolicy if settings.get("policy") == "CnnPolicy" else ActorCriticPolicy
     net_arch = dict(settings.get("policy_kwargs") or {}).get("net_arch", [256, 256])
-    observation_space = venv.observation_space
-    if is_image_space(observation_space) and not is_image_space_channels_first(observation_space):
-        observation_space = VecTransposeImage.transpose_space(observation_space)
+    observation_space = sb3_image_layout(venv).observation_space
     return policy_class(observation_space, venv.action_space, lambda _: 1e-3, net_arch=net_arch)
+
+
+GAIL_SETTINGS: Dict[str, Any] = {
+    "n_envs": 4,
+    "n_steps": 256,
+    "batch_size": 64,
+    "n_epochs": 5,
+    "learning_rate": 3e-4,
+    "demo_batch_size": 512,
+}
+"""GAIL's settings: PPO's rollout and optimisation, and the discriminator's demonstration batch."""
+
+
+def gail_trainer(
+    env_fns: List[Callable[[], gym.Env]], demos_path: str, policy: str, seed: int, settings: Mapping[str, Any] = GAIL_SETTINGS
+) -> Any:
+    """
+    imitation's GAIL with a PPO generator, on a ``DummyVecEnv`` of ``env_fns`` in :func:`sb3_image_layout`.
+
+    :param env_fns: One env constructor per PPO env.
+    :param demos_path: The demonstrations (their images are transposed to the env's layout).
+    :param policy: PPO's policy (``"MlpPolicy"`` or ``"CnnPolicy"``).
+    :param seed: PPO's seed.
+    :param settings: See :data:`GAIL_SETTINGS`.
+    :return: The trainer; ``trainer.gen_algo`` is the PPO model, ``trainer.venv`` the env to close.
+    """
+    from imitation.algorithms.adversarial.gail import GAIL
+    from imitation.rewards.reward_nets import BasicRewardNet
+    from imitation.util import logger as imitation_logger
+    from imitation.util.networks import RunningNorm
+    from stable_baselines3 import PPO
+
+    gail_venv = sb3_image_layout(DummyVecEnv(env_fns))
+    learner = PPO(
+        policy,
+        gail_venv,
+        n_steps=settings["n_steps"],
+        batch_size=settings["batch_size"],
+        n_epochs=settings["n_epochs"],
+        learning_rate=settings["learning_rate"],
+        seed=seed,
+        verbose=0,
+    )
+    reward_net = BasicRewardNet(gail_venv.observation_space, gail_venv.action_space, normalize_input_layer=RunningNorm)
+    return GAIL(
+        demonstrations=_trajectories(demos_path, gail_venv.observation_space),
+        demo_batch_size=settings["demo_batch_size"],
+        venv=gail_venv,
+        gen_algo=learner,
+        reward_net=reward_net,
+        allow_variable_horizon=True,
+        custom_logger=imitation_logger.configure(format_strs=[]),
+    )
 
 
 def train_and_evaluate(
@@ -370,53 +434,26 @@ def _train(
         bc.train(n_batches=settings["n_batches"], progress_bar=False, log_interval=10**9)
         curve.evaluate(bc.policy, 0)
         return settings, bc
-    trajectories = _trajectories(demos_path)
     if method.family == "sqil":
         from imitation.algorithms.sqil import SQIL
 
         settings = zoo_dqn_hyperparams(env)
         rl_kwargs = {k: v for k, v in settings.items() if k != "policy"} | {"seed": seed}
+        sqil_venv = sb3_image_layout(venv)
         sqil = SQIL(
-            venv=venv, demonstrations=trajectories, policy=settings["policy"], rl_kwargs=rl_kwargs, custom_logger=quiet
+            venv=sqil_venv,
+            demonstrations=_trajectories(demos_path, sqil_venv.observation_space),
+            policy=settings["policy"],
+            rl_kwargs=rl_kwargs,
+            custom_logger=quiet,
         )
         sqil.train(total_timesteps=budget, callback=callback)
         return settings, sqil
     if method.family == "gail":
-        from imitation.algorithms.adversarial.gail import GAIL
-        from imitation.rewards.reward_nets import BasicRewardNet
-        from imitation.util.networks import RunningNorm
-        from stable_baselines3 import PPO
-
-        settings = {
-            "n_envs": 4,
-            "n_steps": 256,
-            "batch_size": 64,
-            "n_epochs": 5,
-            "learning_rate": 3e-4,
-            "demo_batch_size": 512,
-        }
-        gail_venv = DummyVecEnv([make_env_fn(env, seed + i) for i in range(settings["n_envs"])])
-        policy = forger_hyperparams(env)["policy"]
-        learner = PPO(
-            policy,
-            gail_venv,
-            n_steps=settings["n_steps"],
-            batch_size=settings["batch_size"],
-            n_epochs=settings["n_epochs"],
-            learning_rate=settings["learning_rate"],
-            seed=seed,
-            verbose=0,
-        )
-        reward_net = BasicRewardNet(gail_venv.observation_space, gail_venv.action_space, normalize_input_layer=RunningNorm)
-        trainer = GAIL(
-            demonstrations=trajectories,
-            demo_batch_size=settings["demo_batch_size"],
-            venv=gail_venv,
-            gen_algo=learner,
-            reward_net=reward_net,
-            allow_variable_horizon=True,
-            custom_logger=quiet,
-        )
+        settings = dict(GAIL_SETTINGS)
+        env_fns = [make_env_fn(env, seed + i) for i in range(settings["n_envs"])]
+        trainer = gail_trainer(env_fns, demos_path, forger_hyperparams(env)["policy"], seed, settings)
+        learner = trainer.gen_algo
         next_eval = [eval_freq]
         curve.evaluate(learner, 0)
 
@@ -428,6 +465,6 @@ def _train(
         trainer.train(budget, callback=after_round)
         if curve.points[-1]["timesteps"] < learner.num_timesteps:
             curve.evaluate(learner, learner.num_timesteps)
-        gail_venv.close()
+        trainer.venv.close()
         return settings, trainer
     raise ValueError(f"unknown method family {method.family!r}")
