@@ -114,6 +114,28 @@ def test_gail_trains_on_channel_last_images(tmp_path):
     trainer.venv.close()
 
 
+def test_sqil_trains_on_channel_last_images(tmp_path):
+    pytest.importorskip("imitation")
+    from imitation.algorithms.sqil import SQIL
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_forger.benchmark.methods import _trajectories, sb3_image_layout
+    from sb3_forger.demonstrations import collect_episodes, save_demonstrations_npz
+
+    save_demonstrations_npz(collect_episodes(ChannelLastImages(), lambda obs: 0, 4, seed=0), tmp_path / "d.npz")
+    venv = sb3_image_layout(DummyVecEnv([ChannelLastImages]))
+    assert venv.observation_space.shape == (3, 40, 40)
+    demonstrations = _trajectories(str(tmp_path / "d.npz"), venv.observation_space)
+    assert demonstrations[0].obs.shape == (9, 3, 40, 40)
+    rl_kwargs = dict(buffer_size=200, learning_starts=10, batch_size=8, seed=0)
+    sqil = SQIL(venv=venv, demonstrations=demonstrations, policy="CnnPolicy", rl_kwargs=rl_kwargs)
+    sqil.train(total_timesteps=40)  # gradient steps on batches of demonstrations and of the env's own frames
+    assert sqil.policy.predict(np.stack([ChannelLastImages.observation_space.sample()] * 2))[0].shape == (2,)
+    # a non-image env is left as it is
+    plain = DummyVecEnv([lambda: gym.make("CartPole-v1")])
+    assert sb3_image_layout(plain) is plain
+
+
 def test_bc_trains_on_channel_last_images_as_sb3_models_see_them(tmp_path):
     pytest.importorskip("imitation")
     from imitation.algorithms.bc import BC
