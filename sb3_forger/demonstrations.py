@@ -82,6 +82,32 @@ class Episode:
         """Undiscounted sum of the rewards."""
         return float(np.sum(self.rews, dtype=np.float64))
 
+    def steps(self, start: int, stop: int) -> "Episode":
+        """
+        Steps ``start .. stop-1`` as an episode of their own: ``obs[start : stop+1]`` (the observation after the
+        last step included), ``acts``, ``rews`` and ``infos[start:stop]``. It is ``terminated`` only when it runs to
+        the end of this episode and this episode terminated; anywhere else its end is a cut.
+
+        :param start: First step.
+        :param stop: One past the last step (``0 <= start < stop <= len(self)``).
+        :return: The piece.
+        """
+        if not 0 <= start < stop <= len(self):
+            raise ValueError(
+                f"steps({start}, {stop}) of an episode of {len(self)} steps: need 0 <= start < stop <= {len(self)}"
+            )
+        if isinstance(self.obs, dict):
+            obs: ObsType = {key: value[start : stop + 1] for key, value in self.obs.items()}
+        else:
+            obs = self.obs[start : stop + 1]
+        return Episode(
+            obs=obs,
+            acts=self.acts[start:stop],
+            rews=self.rews[start:stop],
+            terminated=self.terminated and stop == len(self),
+            infos=None if self.infos is None else list(self.infos[start:stop]),
+        )
+
 
 # ----------------------------------------------------------------------------------------------------------------
 # Conversion helpers

@@ -23,6 +23,7 @@ from sb3_forger.benchmark.crafter import (
     count_items,
     crafter_runs,
     crafter_score,
+    fight_fragments,
     flat_demonstrations,
     load_crafter_records,
     stone_chain,
@@ -181,6 +182,28 @@ def test_runs_order_and_filters():
         crafter_runs(seeds=[0, 0])
     with pytest.raises(ValueError, match="not part of experiment 'main'"):
         CrafterRunSpec("crafter", "main", "stone-aug-on", 0, STANDARD_SETTINGS)
+
+
+def test_fight_fragments_end_at_each_won_fight_and_merge_when_they_overlap():
+    n = 12
+    # defeats counted in the info after steps 0 (zombie), 4 and 5 (zombies), 11 (a skeleton, the last step)
+    zombies = np.cumsum(np.isin(np.arange(n), [0, 4, 5]))
+    skeletons = np.cumsum(np.arange(n) == 11)
+    infos = [{"achievements": {"defeat_zombie": int(z), "defeat_skeleton": int(s)}} for z, s in zip(zombies, skeletons)]
+    obs = {"pov": np.zeros((n + 1, 2, 2, 3), np.uint8), "inventory": np.arange(n + 1)[:, None].repeat(16, 1)}
+    episode = Episode(obs=obs, acts=np.arange(n) % 17, rews=np.zeros(n, np.float32), terminated=True, infos=infos)
+    fragments = fight_fragments([episode], window=3)
+    # windows [0, 0] (cut by the episode's start), [2, 4] and [3, 5] (merged), [9, 11]
+    assert [(int(f.obs["inventory"][0, 0]), len(f)) for f in fragments] == [(0, 1), (2, 4), (9, 3)]
+    np.testing.assert_array_equal(fragments[1].acts, [2, 3, 4, 5])
+    assert [f.terminated for f in fragments] == [False, False, True]  # only the one that ends the episode
+    # one step per fight: the adjacent steps 4 and 5 still make one piece
+    assert [(int(f.obs["inventory"][0, 0]), len(f)) for f in fight_fragments([episode], window=1)] == [(0, 1), (4, 2), (11, 1)]
+    assert fight_fragments([dataclasses.replace(episode, infos=[{"achievements": {}}] * n)]) == []
+    with pytest.raises(ValueError, match="demonstrations\\[0\\] has no achievements"):
+        fight_fragments([dataclasses.replace(episode, infos=None)])
+    with pytest.raises(ValueError, match="window=0 must be >= 1"):
+        fight_fragments([episode], window=0)
 
 
 def test_settings_are_checked():
@@ -428,8 +451,9 @@ def test_crafter_report_section(tmp_path):
     assert rows["hier-edited"]["death_causes"] == {"attack": 60, "attack_asleep": 9, "needs": 20, "lava": 10}
     assert rows["hier-edited"]["death_cause_episodes"] == 100
     assert rows["dqn"]["death_causes"] is None and rows["dqn"]["death_cause_episodes"] == 0
-    assert missing_runs(load_crafter_records(str(results / "crafter")))[:2] == [
+    assert missing_runs(load_crafter_records(str(results / "crafter")))[:3] == [
         "main/hier-extract-health/seed0",
+        "main/hier-extract-fights/seed0",
         "main/demonstrator/seed0",
     ]
 
@@ -470,12 +494,14 @@ def test_crafter_report_section(tmp_path):
     assert "4/20 (seed 0), 6/20 (seed 1) | 10/40 |" in text
     assert "| stone subgoal, augmentation on (`stone-aug-on`) | 20 | 15/20 | 1/20 | 2/20 | 1/20 | 1/20 |" in text
     # the plan: main on seeds 0 and 1 (the demonstrator once), the ablation on seeds 0-2
-    missing = "`main/hier-extract-health/seed0`, `main/demonstrator/seed0`, `main/random/seed0`, " + ", ".join(
-        f"`main/{m}/seed1`" for m in ("hier-extract", "forger", "dqn", "hier-edited", "hier-extract-health")
+    missing = "`main/hier-extract-health/seed0`, `main/hier-extract-fights/seed0`, `main/demonstrator/seed0`, "
+    missing += "`main/random/seed0`, " + ", ".join(
+        f"`main/{m}/seed1`"
+        for m in ("hier-extract", "forger", "dqn", "hier-edited", "hier-extract-health", "hier-extract-fights")
     )
     missing += ", `ablation/stone-aug-off/seed0`, `ablation/stone-aug-off/seed1`, `ablation/stone-aug-on/seed2`, "
     missing += "`ablation/stone-aug-off/seed2`."
-    assert f"**Missing runs** (12 of the plan): {missing}" in text
+    assert f"**Missing runs** (14 of the plan): {missing}" in text
     assert "1. wood x 5" in text
     plot = results / "crafter" / "plots" / "crafter_items.png"
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -596,5 +622,5 @@ def test_report_has_a_section_per_crafter_plan_folder(tmp_path):
     assert "with this plan's `--set` values, `--methods` of its runs and `--results " in other
     assert other.count("crafter-imitation12k`") >= 2
     # the committed plan misses every other run; the other plan only the seed 1 of the one method it ran
-    assert "**Missing runs** (17 of the plan)" in first
+    assert "**Missing runs** (19 of the plan)" in first
     assert "**Missing runs** (1 of the plan): `main/forger/seed1`." in other

@@ -82,6 +82,26 @@ def test_episode_len_and_return():
     assert len(make_episode(0)) == 0
 
 
+def test_steps_cut_a_piece_that_terminates_only_at_a_terminated_end():
+    obs = {"x": np.arange(6.0)[:, None], "inventory": np.arange(6)[:, None] * 10}
+    episode = Episode(obs=obs, acts=np.arange(5), rews=np.arange(5.0) / 2, terminated=True, infos=[{"t": t} for t in range(5)])
+    middle = episode.steps(1, 3)
+    np.testing.assert_array_equal(middle.obs["x"][:, 0], [1.0, 2.0, 3.0])  # the observation after step 2 included
+    np.testing.assert_array_equal(middle.obs["inventory"][:, 0], [10, 20, 30])
+    np.testing.assert_array_equal(middle.acts, [1, 2])
+    np.testing.assert_array_equal(middle.rews, [0.5, 1.0])
+    assert middle.infos == [{"t": 1}, {"t": 2}] and not middle.terminated
+    tail = episode.steps(3, 5)
+    assert tail.terminated and len(tail) == 2
+    assert not dataclasses.replace(episode, terminated=False).steps(3, 5).terminated
+    flat = Episode(obs=np.arange(4.0)[:, None], acts=np.arange(3), rews=np.zeros(3), terminated=False)
+    np.testing.assert_array_equal(flat.steps(0, 3).obs[:, 0], [0.0, 1.0, 2.0, 3.0])
+    assert flat.steps(0, 1).infos is None
+    for start, stop in [(2, 2), (-1, 2), (0, 4)]:
+        with pytest.raises(ValueError, match="need 0 <= start < stop <= 3"):
+            flat.steps(start, stop)
+
+
 def test_summary():
     summary = demonstrations_summary(make_dataset())
     returns = [sum(range(off, off + n)) for n, off in zip(LENGTHS, OFFSETS)]

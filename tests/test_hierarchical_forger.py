@@ -322,6 +322,76 @@ def test_augmentation_keeps_the_decrease_penalty_of_the_other_subgoals_data(demo
     assert np.all(store.rewards[n_craft : store.num_transitions(), 0] == 0.0)
 
 
+def cell(pos: int, wood: int = 0, plank: int = 0) -> Dict[str, np.ndarray]:
+    return {"pos": np.eye(LENGTH, dtype=np.float32)[pos], "inventory": np.array([wood, plank], dtype=np.float32)}
+
+
+def fragment(cells: List[Dict[str, np.ndarray]], acts: List[int], rews: List[float], terminated: bool) -> Episode:
+    obs = {key: np.stack([c[key] for c in cells]) for key in cells[0]}
+    return Episode(obs=obs, acts=np.array(acts), rews=np.array(rews, np.float32), terminated=terminated)
+
+
+def shared_fragments() -> List[Episode]:
+    """Two hand-made pieces of play: walking into the lava (a death), and crafting a plank out of one of two wood."""
+    lava = fragment([cell(1), cell(0), cell(0)], [LEFT, LEFT], [7.0, 7.0], terminated=True)
+    craft = fragment([cell(1, wood=2), cell(1, wood=1, plank=1)], [CRAFT], [1.0], terminated=False)
+    return [lava, craft]
+
+
+def test_shared_demonstrations_are_every_subgoals_own_with_item_reward_zero(demos):
+    hier = small_hier(
+        demonstrations=demos,
+        shared_demonstrations=shared_fragments(),
+        decrease_penalty={"wood": 0.5},
+        model_kwargs=dict(pretrain_steps=20),
+    )
+    for i, model in enumerate(hier.models):
+        store = model.replay_buffer.demo
+        n_own = sum(len(segment) for segment in hier.subgoal_demonstrations[i])
+        n_extra = sum(len(segment) for segment in hier.subgoal_demonstrations[1 - i])
+        assert store.num_transitions() == n_own + 3 + n_extra
+        shared = slice(n_own, n_own + 3)
+        np.testing.assert_array_equal(store.actions[shared, 0].ravel(), [LEFT, LEFT, CRAFT])
+        # the env's rewards and the plank gained are gone for both subgoals; the wood the craft consumed costs 0.5
+        np.testing.assert_array_equal(store.rewards[shared, 0], [0.0, 0.0, -0.5])
+        # the death stays terminal for every subgoal, the craft fragment ends as a cut
+        np.testing.assert_array_equal(store.terminated[shared, 0], [False, True, False])
+        np.testing.assert_array_equal(store.episode_end[shared, 0], [False, True, True])
+        assert np.all(store.margin_weight[: n_own + 3, 0] == 1.0) and np.all(store.margin_weight[n_own + 3 :, 0] == 0.0)
+
+    hier.learn(4)  # the imitating phase ends: the augmentation data goes, the shared data stays
+    for i, model in enumerate(hier.models):
+        store = model.replay_buffer.demo
+        n_own = sum(len(segment) for segment in hier.subgoal_demonstrations[i])
+        assert store.num_transitions() == n_own + 3
+        np.testing.assert_array_equal(store.rewards[n_own : n_own + 3, 0], [0.0, 0.0, -0.5])
+        assert np.all(store.margin_weight[: n_own + 3, 0] == 1.0)
+
+
+@pytest.mark.parametrize("as_path", [False, True])
+def test_save_load_keeps_the_shared_demonstrations(tmp_path, demos, as_path):
+    from sb3_forger.demonstrations import save_demonstrations_npz
+
+    shared: Any = shared_fragments()
+    if as_path:
+        shared = tmp_path / "fights.npz"
+        save_demonstrations_npz(shared_fragments(), shared)
+    hier = small_hier(demonstrations=demos, shared_demonstrations=shared, model_kwargs=dict(pretrain_steps=20))
+    hier.save(tmp_path / "hier")
+    # a path stays a path; in-memory data is saved in the folder
+    assert ("shared_demonstrations.npz" in os.listdir(tmp_path / "hier")) is not as_path
+    loaded = HierarchicalForgER.load(tmp_path / "hier", env=make_env())
+    if as_path:
+        assert loaded.shared_demonstrations == str(shared)
+    else:  # the fragments as given, with the env's rewards: the item-free relabelling is redone on load
+        assert [list(episode.rews) for episode in loaded.shared_demonstrations] == [[7.0, 7.0], [1.0]]
+    for i, model in enumerate(loaded.models):
+        n_own = sum(len(segment) for segment in loaded.subgoal_demonstrations[i])
+        store = model.replay_buffer.demo
+        np.testing.assert_array_equal(store.actions[n_own : n_own + 3, 0].ravel(), [LEFT, LEFT, CRAFT])
+        np.testing.assert_array_equal(store.terminated[n_own : n_own + 3, 0], [False, True, False])
+
+
 @pytest.mark.parametrize("augmentation, pretrain_steps", [(False, 20), (True, 0)])
 def test_no_extra_data_without_augmentation_or_imitating_phase(demos, augmentation, pretrain_steps):
     hier = small_hier(demonstrations=demos, augmentation=augmentation, model_kwargs=dict(pretrain_steps=pretrain_steps))
@@ -367,6 +437,10 @@ BAD_INPUTS = {
     "bad given model": (dict(subgoal_kwargs={0: {"model": "no_such_model.zip"}}), "no saved model"),
     "unknown penalised entry": (dict(decrease_penalty={"health": 0.1}), "'health', which is not an inventory entry"),
     "negative penalty": (dict(decrease_penalty={"wood": -1}), "must be a finite number >= 0"),
+    "shared data without inventories": (
+        dict(shared_demonstrations=no_inventory_demos()),
+        "shared_demonstrations\\[0\\] has no inventories",
+    ),
 }
 
 

@@ -11,6 +11,8 @@ each item of :data:`~sb3_forger.experts.crafter.TECH_TREE` was obtained:
 - ``hier-edited``: the same with a hand-edited chain (the paper's ForgER++), ``benchmarks/crafter_chain_edited.json``;
 - ``hier-extract-health``: ``hier-extract`` whose subgoal models also lose :data:`HEALTH_PENALTY` of pseudo-reward per
   health point lost (``decrease_penalty``), since nothing in the item rewards teaches them to survive;
+- ``hier-extract-fights``: ``hier-extract`` whose subgoal models all imitate the demonstrator's fights, the
+  :func:`fight_fragments` of the demonstrations given as ``shared_demonstrations``;
 - ``forger``: one flat :class:`~sb3_forger.ForgERDQN` on the environment's reward, with the same demonstrations;
 - ``dqn``: Stable-Baselines3's DQN from scratch, same network and budget;
 - ``demonstrator``: the noisy expert that recorded the demonstrations (not trained);
@@ -50,6 +52,8 @@ __all__ = [
     "DEEP_ITEMS",
     "EDITED_CHAIN_PATH",
     "EVALUATION_ONLY",
+    "FIGHT_ACHIEVEMENTS",
+    "FIGHT_WINDOW",
     "HEALTH_PENALTY",
     "ITEM_LABELS",
     "SMOKE_SETTINGS",
@@ -69,6 +73,7 @@ __all__ = [
     "evaluate_policy_on_pool",
     "execute_crafter_run",
     "extract_kwargs",
+    "fight_fragments",
     "flat_demonstrations",
     "forger_kwargs",
     "greedy_agreement",
@@ -127,6 +132,7 @@ CRAFTER_METHODS: Dict[str, str] = {
     "hier-extract": "HierarchicalForgER, extracted chain",
     "hier-edited": "HierarchicalForgER, hand-edited chain (ForgER++)",
     "hier-extract-health": "HierarchicalForgER, extracted chain, health-loss penalty",
+    "hier-extract-fights": "HierarchicalForgER, extracted chain, every subgoal imitates the fights",
     "forger": "ForgERDQN (flat)",
     "dqn": "DQN (flat, no demonstrations)",
     "demonstrator": "Demonstrator (noisy expert)",
@@ -140,9 +146,25 @@ HEALTH_PENALTY = 0.1
 """Pseudo-reward the subgoal models of ``hier-extract-health`` lose per health point lost (a zombie's hit costs 0.2,
 against +1 for the subgoal's item): the ``decrease_penalty={"health": HEALTH_PENALTY}`` of the hierarchy."""
 
+FIGHT_WINDOW = 8
+"""Steps of a :func:`fight_fragments` fragment, up to and including the hit that defeats the creature: a zombie has 5
+health and a hit takes 1 (2 with a wood sword, 3 with a stone one), and the player has to face it first."""
+
+FIGHT_ACHIEVEMENTS: Tuple[str, ...] = ("defeat_zombie", "defeat_skeleton")
+"""The achievements that count a won fight."""
+
 CRAFTER_EXPERIMENTS: Dict[str, Tuple[str, ...]] = {
     # in order of importance: hierarchy against both flat agents first, then ForgER++, the evaluation-only rows
-    "main": ("hier-extract", "forger", "dqn", "hier-edited", "hier-extract-health", "demonstrator", "random"),
+    "main": (
+        "hier-extract",
+        "forger",
+        "dqn",
+        "hier-edited",
+        "hier-extract-health",
+        "hier-extract-fights",
+        "demonstrator",
+        "random",
+    ),
     "ablation": ("stone-aug-on", "stone-aug-off"),
 }
 """Experiment -> its methods, in the order they run."""
@@ -150,7 +172,7 @@ CRAFTER_EXPERIMENTS: Dict[str, Tuple[str, ...]] = {
 EVALUATION_ONLY: Tuple[str, ...] = ("demonstrator", "random")
 """Methods that are not trained: one evaluation on the pool, on the first seed asked for, is the whole row."""
 
-HIERARCHICAL_METHODS: Tuple[str, ...] = ("hier-extract", "hier-edited", "hier-extract-health")
+HIERARCHICAL_METHODS: Tuple[str, ...] = ("hier-extract", "hier-edited", "hier-extract-health", "hier-extract-fights")
 """The hierarchies of ``main``, each compared with every flat agent on the deep items."""
 FLAT_METHODS: Tuple[str, ...] = ("forger", "dqn")
 """The flat agents of ``main``."""
@@ -864,6 +886,41 @@ def _resolve_chain(chain: Any, demos: str, settings: CrafterSettings) -> Tuple[A
     return chain, [i for i, parts in enumerate(segments) if not parts]
 
 
+def fight_fragments(
+    episodes: Sequence[Any], window: int = FIGHT_WINDOW, achievements: Sequence[str] = FIGHT_ACHIEVEMENTS
+) -> List[Any]:
+    """
+    The demonstrator's won fights: for every step whose info counts one more defeated creature, the ``window`` steps
+    that end with it (fewer at the start of an episode). Overlapping windows merge into one fragment. A fragment that
+    runs to the end of a terminated episode is terminated; any other ends as a cut.
+
+    :param episodes: Demonstrations recorded with their infos (``info["achievements"]`` counts, as
+        :class:`~sb3_forger.envs.crafter.CrafterEnv` gives them).
+    :param window: Steps per fight.
+    :param achievements: The achievements that count a won fight.
+    :return: The fragments, as :class:`~sb3_forger.demonstrations.Episode` s in the demonstrations' order.
+    """
+    if int(window) < 1:
+        raise ValueError(f"window={window} must be >= 1 (steps per fight)")
+    fragments: List[Any] = []
+    for i, episode in enumerate(episodes):
+        if episode.infos is None or any("achievements" not in info for info in episode.infos):
+            raise ValueError(
+                f"demonstrations[{i}] has no achievements in its infos: fights are found by them (record the "
+                "demonstrations from CrafterEnv and save them with include_infos=True)"
+            )
+        # achievement counts start at 0 in a new world: the first step that defeats a creature raises them from 0
+        won = np.array([sum(info["achievements"].get(name, 0) for name in achievements) for info in episode.infos])
+        ends = np.flatnonzero(np.diff(won, prepend=0) > 0)
+        covering = np.zeros(len(episode) + 1, dtype=np.int64)  # +1 where a window starts, -1 one past its end
+        np.add.at(covering, np.maximum(ends - int(window) + 1, 0), 1)
+        np.add.at(covering, ends + 1, -1)
+        covered = np.concatenate([[0], np.cumsum(covering[:-1]) > 0, [0]]).astype(np.int8)
+        starts_stops = np.flatnonzero(np.diff(covered)).reshape(-1, 2)
+        fragments.extend(episode.steps(int(start), int(stop)) for start, stop in starts_stops)
+    return fragments
+
+
 def build_hierarchy(
     chain: Any,
     demos: str,
@@ -871,6 +928,7 @@ def build_hierarchy(
     seed: int,
     augmentation: bool = True,
     decrease_penalty: Optional[Mapping[str, float]] = None,
+    shared_demonstrations: Optional[Sequence[Any]] = None,
 ) -> Any:
     """
     The benchmark's :class:`~sb3_forger.hierarchy.HierarchicalForgER` (not trained yet).
@@ -881,6 +939,7 @@ def build_hierarchy(
     :param seed: Seed of the hierarchy and its models.
     :param augmentation: Task-specific augmentation in the subgoals' imitating phases.
     :param decrease_penalty: The hierarchy's ``decrease_penalty`` (None: the paper's pseudo-rewards).
+    :param shared_demonstrations: The hierarchy's ``shared_demonstrations`` (None: none).
     :return: The hierarchy, its demonstration stores filled.
     """
     from sb3_forger.hierarchy import HierarchicalForgER
@@ -895,6 +954,7 @@ def build_hierarchy(
         subgoal_kwargs={i: {"pretrain_steps": 0} for i in without_demos},
         augmentation=augmentation,
         decrease_penalty=decrease_penalty,
+        shared_demonstrations=shared_demonstrations,
         seed=seed,
     )
 
@@ -904,6 +964,7 @@ def _train(spec: CrafterRunSpec, demos: str) -> Tuple[Any, Callable[[Dict[str, n
     from stable_baselines3 import DQN
 
     from sb3_forger import ForgERDQN
+    from sb3_forger.demonstrations import load_demonstrations
     from sb3_forger.hierarchy import SubgoalChain
 
     settings, method, seed = spec.settings, spec.method, spec.seed
@@ -916,8 +977,20 @@ def _train(spec: CrafterRunSpec, demos: str) -> Tuple[Any, Callable[[Dict[str, n
             if method.startswith("stone-"):
                 chain = stone_chain(chain)
         penalty = {"health": HEALTH_PENALTY} if method.endswith("-health") else None
-        agent = build_hierarchy(chain, demos, settings, seed, augmentation=method != "stone-aug-off", decrease_penalty=penalty)
+        fights = fight_fragments(load_demonstrations(demos)) if method.endswith("-fights") else None
+        agent = build_hierarchy(
+            chain,
+            demos,
+            settings,
+            seed,
+            augmentation=method != "stone-aug-off",
+            decrease_penalty=penalty,
+            shared_demonstrations=fights or None,  # no fight in the demonstrations: nothing to share
+        )
         info["decrease_penalty"] = agent.decrease_penalty
+        if fights is not None:
+            info["shared_fragments"] = len(fights)
+            info["shared_steps"] = int(sum(len(fragment) for fragment in fights))
         info["chain"] = str(agent.chain)
         info["chain_subgoals"] = [{"item": g.item, "count": g.count} for g in agent.chain]
         info["subgoal_segments"] = [len(segments) for segments in agent.subgoal_demonstrations]

@@ -78,6 +78,7 @@ HIERARCHY_FORMAT = "sb3_forger.hierarchical_forger/1"
 _META_FILE = "hierarchy.json"
 _CHAIN_FILE = "chain.json"
 _DEMOS_FILE = "demonstrations.npz"
+_SHARED_DEMOS_FILE = "shared_demonstrations.npz"
 # constructor arguments the hierarchy sets itself for every subgoal model
 _RESERVED_KWARGS = ("env", "demonstrations", "_init_setup_model", "tensorboard_log")
 # subgoal_kwargs entries that are not constructor arguments
@@ -201,6 +202,14 @@ def _unbatch(obs: ObsDict) -> ObsDict:
     return {key: value[0] for key, value in obs.items()}
 
 
+def _save_source(source: Any, path: pathlib.Path) -> Optional[str]:
+    """How :meth:`HierarchicalForgER.save` keeps a demonstration source: a path as it is, episodes in ``path``."""
+    if source is None or isinstance(source, str):
+        return source
+    save_demonstrations_npz(source, path)
+    return path.name
+
+
 def _check_off_policy_class(model_class: Any, where: str) -> None:
     if not (isinstance(model_class, type) and issubclass(model_class, OffPolicyAlgorithm)):
         raise ValueError(
@@ -231,6 +240,10 @@ class HierarchicalForgER:
       other subgoals' segments with their item reward zeroed (the ``decrease_penalty``, which concerns every subgoal,
       is kept) and margin loss off (margin weight 0), ending as cuts (not terminal).
       After its imitating phase only its own segments stay in its demonstration buffer, with their priorities.
+    - **Shared demonstrations** (``shared_demonstrations``): demonstrations of a skill that every subgoal needs, such
+      as fighting back, which the item-based slicing hands to whichever subgoal happened to be active. Every subgoal
+      model stores them beside its own segments, in both phases, with the margin loss on and its item reward zeroed
+      (the ``decrease_penalty`` is kept); they end as the episodes say (a death stays terminal, anything else is a cut).
 
     Only one environment is supported (``n_envs = 1``): the subgoal models take turns on one stream of experience.
 
@@ -254,6 +267,9 @@ class HierarchicalForgER:
     :param decrease_penalty: ``{inventory entry: reward subtracted per unit it goes down}``, in every subgoal's
         pseudo-reward, its own steps and its demonstrations alike: e.g. ``{"health": 0.1}`` so that each subgoal
         model learns that losing health is bad, which the item rewards alone never tell it. None: no penalty.
+    :param shared_demonstrations: Demonstrations given to every subgoal model as its own (margin loss on, item
+        reward 0, ``decrease_penalty`` kept), in the same forms as ``demonstrations``: e.g. short fragments of the
+        demonstrator's fights, cut out of the demonstrations with their infos. None: none.
     :param inventory_keys: The item of each entry of the inventory vector (default: Crafter's items).
     :param inventory_obs_key: The key of the inventory vector in the observations.
     :param ignore: Items that are not subgoals (default: Crafter's vitals): for ``chain="extract"`` and the checks.
@@ -277,6 +293,7 @@ class HierarchicalForgER:
         subgoal_kwargs: Optional[Mapping[Union[int, str], Dict[str, Any]]] = None,
         augmentation: bool = True,
         decrease_penalty: Optional[Mapping[str, float]] = None,
+        shared_demonstrations: Union[PathType, Sequence[Any], None] = None,
         inventory_keys: Sequence[str] = CRAFTER_ITEMS,
         inventory_obs_key: str = "inventory",
         ignore: Iterable[str] = CRAFTER_VITALS,
@@ -314,6 +331,13 @@ class HierarchicalForgER:
         self.subgoal_demonstrations: List[List[Episode]] = (
             self._slice(episodes) if episodes is not None else [[] for _ in self.chain]
         )
+        shared = None
+        if shared_demonstrations is not None:
+            shared = self._prepare_demonstrations(
+                shared_demonstrations, venv.observation_space, venv.action_space, name="shared_demonstrations"
+            )
+        self.shared_demonstrations = self._demonstration_source(shared_demonstrations, shared)
+        self._shared_episodes = self._item_free(shared or [])
         specs = self._subgoal_specs(model_kwargs, subgoal_kwargs, device)
         # ---- build
         self._set_real_env(venv)
@@ -419,25 +443,33 @@ class HierarchicalForgER:
             )
 
     def _prepare_demonstrations(
-        self, source: Any, observation_space: spaces.Space, action_space: spaces.Space
+        self, source: Any, observation_space: spaces.Space, action_space: spaces.Space, name: str = "demonstrations"
     ) -> List[Episode]:
-        """Load the demonstrations, check they carry inventories, and validate them against the (wrapped) spaces."""
+        """
+        Load the demonstrations, check they carry inventories, and validate them against the (wrapped) spaces;
+        errors name the argument ``name``.
+        """
         episodes = load_demonstrations(source)
         key = self.inventory_obs_key
         for i, episode in enumerate(episodes):
             if not isinstance(episode.obs, dict) or key not in episode.obs:
                 raise ValueError(
-                    f"demonstrations[{i}] has no inventories: its observations need the {key!r} count vector (record "
+                    f"{name}[{i}] has no inventories: its observations need the {key!r} count vector (record "
                     "them from the same environment, e.g. with sb3_forger.demonstrations.collect_episodes)"
                 )
             width = np.shape(episode.obs[key])[1:] if np.ndim(episode.obs[key]) == 2 else None
             if width != (len(self.inventory_keys),):
                 raise ValueError(
-                    f"demonstrations[{i}].obs[{key!r}] has shape {np.shape(episode.obs[key])}: expected "
+                    f"{name}[{i}].obs[{key!r}] has shape {np.shape(episode.obs[key])}: expected "
                     f"(T+1, {len(self.inventory_keys)}), one count per item of inventory_keys"
                 )
         episodes = match_image_layout(episodes, observation_space)
-        validate_demonstrations(episodes, observation_space, action_space)
+        try:
+            validate_demonstrations(episodes, observation_space, action_space)
+        except ValueError as err:
+            if name == "demonstrations":
+                raise
+            raise ValueError(f"{name}: {err}") from err
         return episodes
 
     def _resolve_chain(
@@ -581,22 +613,29 @@ class HierarchicalForgER:
         """The ``decrease_penalty`` of each step between consecutive rows of an inventory table."""
         return decrease_penalties(inventories, self._decrease_weights)
 
-    def _extra_demonstrations(self, index: int) -> List[Episode]:
+    def _item_free(self, episodes: Sequence[Episode], cut: bool = False) -> List[Episode]:
         """
-        The other subgoals' segments with their item reward zeroed (only the ``decrease_penalty`` left), ending as
-        cuts: their end is no terminal of this subgoal.
+        ``episodes`` with no item reward, only the ``decrease_penalty`` of their steps; they keep their ``terminated``
+        flag, or end as cuts with ``cut=True``.
         """
         return [
             Episode(
-                obs=segment.obs,
-                acts=segment.acts,
-                rews=-self._penalties(self._counts(segment.obs[self.inventory_obs_key])),
-                terminated=False,
+                obs=episode.obs,
+                acts=episode.acts,
+                rews=-self._penalties(self._counts(episode.obs[self.inventory_obs_key])),
+                terminated=False if cut else episode.terminated,
             )
-            for j, segments in enumerate(self.subgoal_demonstrations)
-            if j != index
-            for segment in segments
+            for episode in episodes
         ]
+
+    def _extra_demonstrations(self, index: int) -> List[Episode]:
+        """The other subgoals' segments, item-free and ending as cuts: their end is no terminal of this subgoal."""
+        others = [segment for j, segments in enumerate(self.subgoal_demonstrations) if j != index for segment in segments]
+        return self._item_free(others, cut=True)
+
+    def _own_demonstrations(self, index: int) -> List[Episode]:
+        """What subgoal ``index`` imitates in both phases: its own segments, then the shared demonstrations."""
+        return [*self.subgoal_demonstrations[index], *self._shared_episodes]
 
     def _uses_demo_store(self, index: int) -> bool:
         model = self.models[index]
@@ -618,16 +657,16 @@ class HierarchicalForgER:
         with_extra = self.augmentation and self._pretrain_pending(index)
         extra = self._extra_demonstrations(index) if with_extra else []
         # margin weight 1 for the subgoal's own segments, 0 for the extra data (ForgERReplayBuffer.set_demonstrations)
-        self._forger_buffer(index).set_demonstrations(self.subgoal_demonstrations[index], extra_episodes=extra)
+        self._forger_buffer(index).set_demonstrations(self._own_demonstrations(index), extra_episodes=extra)
         self._demo_has_extra[index] = bool(extra)
 
     def _drop_extra_demonstrations(self, index: int) -> None:
-        """After the imitating phase: keep the subgoal's own segments only, with the priorities they earned."""
+        """After the imitating phase: keep the subgoal's own (and shared) data only, with the priorities they earned."""
         if not self._demo_has_extra[index]:
             return
         buffer = self._forger_buffer(index)
         old = buffer.demo
-        own = self.subgoal_demonstrations[index]
+        own = self._own_demonstrations(index)
         n_own = sum(len(segment) for segment in own)
         buffer.set_demonstrations(own)
         if buffer.demo is not None and old is not None and n_own:
@@ -1070,8 +1109,9 @@ class HierarchicalForgER:
     def save(self, path: PathType, include_replay_buffers: bool = False) -> None:
         """
         Save the hierarchy into the folder ``path``: ``subgoal_<i>.zip`` (each an SB3 zip), ``chain.json``,
-        ``hierarchy.json`` (settings and counters), ``demonstrations.npz`` (in-memory demonstrations; a path is
-        kept as a path) and, with ``include_replay_buffers``, ``subgoal_<i>_replay_buffer.pkl``.
+        ``hierarchy.json`` (settings and counters), ``demonstrations.npz`` and ``shared_demonstrations.npz``
+        (in-memory demonstrations; a path is kept as a path) and, with ``include_replay_buffers``,
+        ``subgoal_<i>_replay_buffer.pkl``.
 
         The folder is written under a temporary name beside ``path`` and renamed into place, so an interrupted save
         never leaves a half-written folder at ``path``; an existing folder is replaced only once the new one is
@@ -1103,12 +1143,8 @@ class HierarchicalForgER:
                     }
                 )
             self.chain.save(partial / _CHAIN_FILE)
-            demonstrations: Optional[str] = None
-            if isinstance(self.demonstrations, str):
-                demonstrations = self.demonstrations
-            elif self.demonstrations is not None:
-                save_demonstrations_npz(self.demonstrations, partial / _DEMOS_FILE)
-                demonstrations = _DEMOS_FILE
+            demonstrations = _save_source(self.demonstrations, partial / _DEMOS_FILE)
+            shared_demonstrations = _save_source(self.shared_demonstrations, partial / _SHARED_DEMOS_FILE)
             meta = {
                 "format": HIERARCHY_FORMAT,
                 "subgoals": subgoals,
@@ -1126,6 +1162,7 @@ class HierarchicalForgER:
                     "tensorboard_log": self.tensorboard_log,
                 },
                 "demonstrations": demonstrations,
+                "shared_demonstrations": shared_demonstrations,
                 "counters": {
                     "num_timesteps": self.num_timesteps,
                     "episode_num": self._episode_num,
@@ -1149,6 +1186,23 @@ class HierarchicalForgER:
         finally:
             if partial.exists():
                 shutil.rmtree(partial, ignore_errors=True)
+
+    def _load_source(
+        self,
+        folder: pathlib.Path,
+        saved: Optional[str],
+        file_name: str,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+    ) -> Tuple[Any, Optional[List[Episode]]]:
+        """A demonstration source as :meth:`save` wrote it (a path, or ``file_name`` in the folder): (source, episodes)."""
+        if saved is None:
+            return None, None
+        in_folder = saved == file_name
+        episodes = self._prepare_demonstrations(
+            folder / saved if in_folder else saved, observation_space, action_space, name=file_name.removesuffix(".npz")
+        )
+        return (episodes if in_folder else saved), episodes
 
     @classmethod
     def load(
@@ -1215,14 +1269,15 @@ class HierarchicalForgER:
         action_space = self.env.action_space if self.env is not None else models[0].action_space
         self._check_obs_space(observation_space)
 
-        demonstrations = meta["demonstrations"]
-        self.demonstrations = None
-        self.subgoal_demonstrations = [[] for _ in self.chain]
-        if demonstrations is not None:
-            source = folder / demonstrations if demonstrations == _DEMOS_FILE else demonstrations
-            episodes = self._prepare_demonstrations(source, observation_space, action_space)
-            self.demonstrations = episodes if demonstrations == _DEMOS_FILE else demonstrations
-            self.subgoal_demonstrations = self._slice(episodes)
+        self.demonstrations, episodes = self._load_source(
+            folder, meta["demonstrations"], _DEMOS_FILE, observation_space, action_space
+        )
+        self.subgoal_demonstrations = self._slice(episodes) if episodes is not None else [[] for _ in self.chain]
+        # absent from hierarchies saved before shared demonstrations existed
+        self.shared_demonstrations, shared = self._load_source(
+            folder, meta.get("shared_demonstrations"), _SHARED_DEMOS_FILE, observation_space, action_space
+        )
+        self._shared_episodes = self._item_free(shared or [])
 
         self.models, self._given, self._demo_has_extra = [], [], [False] * len(self.chain)
         for i, (entry, model) in enumerate(zip(entries, models)):

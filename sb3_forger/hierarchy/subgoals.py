@@ -945,12 +945,6 @@ def extract_chain(
 # ----------------------------------------------------------------------------------------------------------------
 
 
-def _slice_obs(obs: Any, start: int, stop: int) -> Any:
-    if isinstance(obs, dict):
-        return {key: value[start:stop] for key, value in obs.items()}
-    return obs[start:stop]
-
-
 def slice_demonstrations(
     episodes: Sequence[Any],
     chain: SubgoalChain,
@@ -1022,12 +1016,10 @@ def slice_demonstrations(
                 break
             stop = row  # steps start .. row-1; the yielding step is row-1
             segments[k].append(
-                Episode(
-                    obs=_slice_obs(episode.obs, start, stop + 1),
-                    acts=episode.acts[start:stop],
+                dataclasses.replace(
+                    episode.steps(start, stop),
                     rews=(gains[start:stop, col] - penalties[start:stop]).astype(np.float32),
                     terminated=True,
-                    infos=None if episode.infos is None else list(episode.infos[start:stop]),
                 )
             )
             start = stop
