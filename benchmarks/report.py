@@ -57,6 +57,7 @@ from sb3_forger.benchmark.crafter import (
     DEEP_ITEMS,
     EDITED_CHAIN_PATH,
     EVALUATION_ONLY,
+    FIGHT_WINDOW,
     HEALTH_PENALTY,
     ITEM_LABELS,
     aggregate_crafter,
@@ -373,32 +374,49 @@ def _death_cause_lines(table_rows: Sequence[Mapping[str, Any]]) -> List[str]:
     return lines + [""]
 
 
-def _health_penalty_lines(main_rows: Sequence[Mapping[str, Any]]) -> List[str]:
-    """What ``hier-extract-health`` is, and how it compares with ``hier-extract`` (the same hierarchy without the penalty)."""
+def _extracted_chain_variants() -> Dict[str, str]:
+    """The variants of ``hier-extract`` the report compares with it, and what each one changes."""
+    return {
+        "hier-extract-health": (
+            f"`hier-extract-health` is `hier-extract` whose subgoal models lose {HEALTH_PENALTY:g} of pseudo-reward per "
+            f"health point lost (`decrease_penalty={{'health': {HEALTH_PENALTY:g}}}`), in their own steps and in all "
+            "their demonstrations, the augmentation data included: a survival signal that the paper's item rewards do "
+            "not give."
+        ),
+        "hier-extract-fights": (
+            "`hier-extract-fights` is `hier-extract` whose subgoal models all imitate the demonstrator's won fights: "
+            f"the {FIGHT_WINDOW} steps up to each defeat of a zombie or skeleton in the demonstrations "
+            "(`fight_fragments`), given to every subgoal as `shared_demonstrations` (margin loss on, item reward 0, in "
+            "both phases). Slicing by items hands each fight to whichever subgoal happened to be active."
+        ),
+    }
+
+
+def _variant_lines(main_rows: Sequence[Mapping[str, Any]]) -> List[str]:
+    """What each variant of ``hier-extract`` changes, and how it compares with ``hier-extract`` itself."""
     rows = {row["method"]: row for row in main_rows}
-    penalised, plain = rows.get("hier-extract-health"), rows.get("hier-extract")
-    if penalised is None:
-        return []
-    text = (
-        f"`hier-extract-health` is `hier-extract` whose subgoal models lose {HEALTH_PENALTY:g} of pseudo-reward per "
-        f"health point lost (`decrease_penalty={{'health': {HEALTH_PENALTY:g}}}`), in their own steps and in all their "
-        "demonstrations, the augmentation data included: a survival signal that the paper's item rewards do not give."
-    )
-    if plain is not None:
-        n, m = penalised["n_episodes"], plain["n_episodes"]
-        items = ", ".join(
-            f"{ITEM_LABELS[item]} {penalised['success'][item]} vs {plain['success'][item]} "
-            f"(z {two_proportion_z(penalised['success'][item], n, plain['success'][item], m):.1f})"
-            for item in ("collect_stone", *DEEP_ITEMS)
-        )
-        text += (
-            f" Against `hier-extract` (seeds {', '.join(map(str, penalised['seeds']))} vs "
-            f"{', '.join(map(str, plain['seeds']))}): episodes last {penalised['length_mean']:.0f} vs "
-            f"{plain['length_mean']:.0f} steps on average and end in death in {penalised['deaths']}/{n} vs "
-            f"{plain['deaths']}/{m}; {items}; Crafter score {penalised['crafter_score']:.2f} vs "
-            f"{plain['crafter_score']:.2f}."
-        )
-    return [text, ""]
+    plain = rows.get("hier-extract")
+    lines: List[str] = []
+    for method, text in _extracted_chain_variants().items():
+        variant = rows.get(method)
+        if variant is None:
+            continue
+        if plain is not None:
+            n, m = variant["n_episodes"], plain["n_episodes"]
+            items = ", ".join(
+                f"{ITEM_LABELS[item]} {variant['success'][item]} vs {plain['success'][item]} "
+                f"(z {two_proportion_z(variant['success'][item], n, plain['success'][item], m):.1f})"
+                for item in ("collect_stone", *DEEP_ITEMS)
+            )
+            text += (
+                f" Against `hier-extract` (seeds {', '.join(map(str, variant['seeds']))} vs "
+                f"{', '.join(map(str, plain['seeds']))}): episodes last {variant['length_mean']:.0f} vs "
+                f"{plain['length_mean']:.0f} steps on average and end in death in {variant['deaths']}/{n} vs "
+                f"{plain['deaths']}/{m}; {items}; Crafter score {variant['crafter_score']:.2f} vs "
+                f"{plain['crafter_score']:.2f}."
+            )
+        lines += [text, ""]
+    return lines
 
 
 def crafter_section(crafter_results: str, report_dir: str) -> str:
@@ -518,7 +536,7 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
         ]
 
     lines += _death_cause_lines(tables["main"])
-    lines += _health_penalty_lines(tables["main"])
+    lines += _variant_lines(tables["main"])
 
     for first in tables["first_subgoals"]:
         collected = ", ".join(f"`{method}` {c['episodes']}/{c['n']}" for method, c in first["collected"].items())

@@ -508,25 +508,31 @@ def test_crafter_report_section(tmp_path):
     assert "](../results/crafter/plots/crafter_items.png)" in text
 
 
-def test_report_compares_the_health_penalty_with_the_same_hierarchy_without_it():
+def test_report_compares_each_variant_with_the_same_hierarchy_without_its_change():
     report = load_benchmark_script("report")
 
-    def row(method, success, length, deaths):
+    def row(method, success, length, deaths, score):
         success = {**dict.fromkeys(TECH_TREE, 0), **success}
-        return dict(method=method, seeds=[0], n_episodes=100, success=success, length_mean=length, deaths=deaths)
+        return dict(method=method, seeds=[0], n_episodes=100, success=success, length_mean=length, deaths=deaths,
+                    crafter_score=score)  # fmt: skip
 
-    plain = {**row("hier-extract", {"collect_stone": 10, "make_stone_pickaxe": 6}, 180.0, 100), "crafter_score": 6.0}
-    penalised = row("hier-extract-health", {"collect_stone": 30, "make_stone_pickaxe": 6, "collect_iron": 1}, 250.4, 90)
-    penalised["crafter_score"] = 7.25
-    assert report._health_penalty_lines([plain]) == []
-    [text, blank] = report._health_penalty_lines([plain, penalised])
+    plain = row("hier-extract", {"collect_stone": 10, "make_stone_pickaxe": 6}, 180.0, 100, 6.0)
+    penalised = row("hier-extract-health", {"collect_stone": 30, "make_stone_pickaxe": 6, "collect_iron": 1}, 250.4, 90, 7.25)
+    fights = row("hier-extract-fights", {"collect_stone": 10, "make_stone_pickaxe": 2}, 179.6, 100, 5.5)
+    assert report._variant_lines([plain]) == []
+    [text, blank] = report._variant_lines([plain, penalised])
     assert blank == "" and "lose 0.1 of pseudo-reward per health point lost" in text
     # stone 30 vs 10 of 100: pooled 0.2, z = 0.2 / sqrt(0.2 * 0.8 * 0.02) = 3.54; iron 1 vs 0: z = 0.01 / 0.009975 = 1.0
     assert "episodes last 250 vs 180 steps on average and end in death in 90/100 vs 100/100" in text
     assert "stone 30 vs 10 (z 3.5), stone pickaxe 6 vs 6 (z 0.0), iron 1 vs 0 (z 1.0), iron pickaxe 0 vs 0 (z 0.0)" in text
     assert text.endswith("Crafter score 7.25 vs 6.00.")
-    [alone, _] = report._health_penalty_lines([penalised])
+    [alone, _] = report._variant_lines([penalised])
     assert "Against" not in alone
+    # in the table's order of methods, each against hier-extract; stone pickaxe 2 vs 6: pooled 0.04,
+    # z = -0.04 / sqrt(0.04 * 0.96 * 0.02) = -1.44
+    [health_text, _, fights_text, _] = report._variant_lines([fights, plain, penalised])
+    assert health_text == text and "the 8 steps up to each defeat of a zombie or skeleton" in fights_text
+    assert "episodes last 180 vs 180 steps" in fights_text and "stone pickaxe 2 vs 6 (z -1.4)" in fights_text
 
 
 def test_first_subgoal_counts_episodes_that_collected_its_item_that_often():
