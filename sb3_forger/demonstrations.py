@@ -153,9 +153,9 @@ def _terminated_from(terminal: bool, infos: Optional[Sequence[dict]]) -> bool:
     return not (info is not None and bool(info.get(TRUNCATION_KEY, False)))
 
 
-def _as_episode(item: Any, index: int) -> Episode:
+def _as_episode(item: Any, index: int, name: str = "demonstrations") -> Episode:
     """Convert an :class:`Episode` or a trajectory-like object (duck typed) into an :class:`Episode`."""
-    field = f"demonstrations[{index}]"
+    field = f"{name}[{index}]"
     if isinstance(item, Episode):
         return item
     missing = [name for name in ("obs", "acts") if not hasattr(item, name)]
@@ -181,9 +181,9 @@ def _as_episode(item: Any, index: int) -> Episode:
     return Episode(obs=item.obs, acts=item.acts, rews=rews, terminated=terminated, infos=infos)
 
 
-def _check_alignment(episode: Episode, index: int) -> None:
+def _check_alignment(episode: Episode, index: int, name: str = "demonstrations") -> None:
     """Structural checks that need no spaces: lengths of obs, acts, rews and infos."""
-    field = f"demonstrations[{index}]"
+    field = f"{name}[{index}]"
     if episode.acts.ndim == 0:
         raise ValueError(f"{field}.acts is a scalar: expected an array with one action per step, shape (T, ...)")
     n_acts = len(episode)
@@ -293,7 +293,7 @@ def _load_imitation(path: str) -> List[Episode]:
     return [_as_episode(trajectories[i], i) for i in range(len(trajectories))]
 
 
-def load_demonstrations(source: Union[PathType, Sequence[Any]]) -> List[Episode]:
+def load_demonstrations(source: Union[PathType, Sequence[Any]], name: str = "demonstrations") -> List[Episode]:
     """
     Load demonstrations as a list of aligned :class:`Episode`.
 
@@ -315,6 +315,7 @@ def load_demonstrations(source: Union[PathType, Sequence[Any]]) -> List[Episode]
     :func:`validate_demonstrations` to check the data against the environment's spaces and cast it to their dtypes.
 
     :param source: The demonstrations, or where to read them.
+    :param name: What the errors call the dataset (e.g. the argument it was given as).
     :return: The episodes, in order.
     """
     if isinstance(source, (str, bytes, os.PathLike)):
@@ -328,14 +329,14 @@ def load_demonstrations(source: Union[PathType, Sequence[Any]]) -> List[Episode]
     elif isinstance(source, Sequence) or (hasattr(source, "__len__") and hasattr(source, "__getitem__")):
         if isinstance(source, Episode) or hasattr(source, "acts"):
             raise TypeError("load_demonstrations expects a sequence of episodes: wrap a single episode in a list")
-        episodes = [_as_episode(source[i], i) for i in range(len(source))]
+        episodes = [_as_episode(source[i], i, name) for i in range(len(source))]
     else:
         raise TypeError(
             f"Cannot load demonstrations from {type(source).__name__}: expected a sequence of Episode / TrajectoryWithRew, "
             "an imitation dataset folder or a .npz file"
         )
     for i, episode in enumerate(episodes):
-        _check_alignment(episode, i)
+        _check_alignment(episode, i, name)
     return episodes
 
 
@@ -724,6 +725,7 @@ def validate_demonstrations(
     observation_space: gym.Space,
     action_space: gym.Space,
     cast: bool = True,
+    name: str = "demonstrations",
 ) -> None:
     """
     Check demonstrations against the environment's spaces, before any training.
@@ -752,19 +754,20 @@ def validate_demonstrations(
     :param observation_space: The agent's observation space.
     :param action_space: The agent's action space.
     :param cast: Whether to convert the arrays to the spaces' dtypes once validated.
+    :param name: What the errors call the dataset (e.g. the argument it was given as).
     """
     episodes = list(episodes)
     out_of_bounds_fields: List[str] = []
     if not episodes:
-        raise ValueError("demonstrations is empty: give at least one episode with at least one transition")
+        raise ValueError(f"{name} is empty: give at least one episode with at least one transition")
     for i, episode in enumerate(episodes):
         if not isinstance(episode, Episode):
             raise ValueError(
-                f"demonstrations[{i}] is a {type(episode).__name__}, not an Episode: convert the dataset with "
+                f"{name}[{i}] is a {type(episode).__name__}, not an Episode: convert the dataset with "
                 "load_demonstrations() first"
             )
-        field = f"demonstrations[{i}]"
-        _check_alignment(episode, i)
+        field = f"{name}[{i}]"
+        _check_alignment(episode, i, name)
         _check_numeric(episode.rews, f"{field}.rews")
         _check_finite(episode.rews, f"{field}.rews")
         _check_obs(episode.obs, observation_space, f"{field}.obs", len(episode) + 1)
@@ -773,8 +776,7 @@ def validate_demonstrations(
             out_of_bounds_fields.append(out_of_bounds)
     if sum(len(episode) for episode in episodes) == 0:
         raise ValueError(
-            f"demonstrations: all {len(episodes)} episodes have zero length (no actions): "
-            "there are no transitions to learn from"
+            f"{name}: all {len(episodes)} episodes have zero length (no actions): " "there are no transitions to learn from"
         )
     if out_of_bounds_fields:
         shown = ", ".join(out_of_bounds_fields[:3]) + (", ..." if len(out_of_bounds_fields) > 3 else "")

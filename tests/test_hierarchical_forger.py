@@ -441,6 +441,10 @@ BAD_INPUTS = {
         dict(shared_demonstrations=no_inventory_demos()),
         "shared_demonstrations\\[0\\] has no inventories",
     ),
+    "misaligned shared data": (
+        dict(shared_demonstrations=[fragment([cell(1), cell(2)], [RIGHT, RIGHT], [0.0, 0.0], terminated=False)]),
+        "shared_demonstrations\\[0\\].obs\\['pos'\\] has 2 entries for 2 actions",
+    ),
 }
 
 

@@ -449,7 +449,7 @@ class HierarchicalForgER:
         Load the demonstrations, check they carry inventories, and validate them against the (wrapped) spaces;
         errors name the argument ``name``.
         """
-        episodes = load_demonstrations(source)
+        episodes = load_demonstrations(source, name=name)
         key = self.inventory_obs_key
         for i, episode in enumerate(episodes):
             if not isinstance(episode.obs, dict) or key not in episode.obs:
@@ -464,12 +464,7 @@ class HierarchicalForgER:
                     f"(T+1, {len(self.inventory_keys)}), one count per item of inventory_keys"
                 )
         episodes = match_image_layout(episodes, observation_space)
-        try:
-            validate_demonstrations(episodes, observation_space, action_space)
-        except ValueError as err:
-            if name == "demonstrations":
-                raise
-            raise ValueError(f"{name}: {err}") from err
+        validate_demonstrations(episodes, observation_space, action_space, name=name)
         return episodes
 
     def _resolve_chain(
