@@ -15,7 +15,11 @@ like the grid's runs:
   timed). An episode lasts at most the env's time limit, so this part of the estimate is an upper bound.
 
 The estimate is the sum of each part's measured cost per unit times its count in the cell; DQfD and the
-fixed-share variants run the same loop at the same cost. The result is added to ``--out`` under the env's name.
+fixed-share variants run the same loop at the same cost. Each part is timed twice: by the CPU time of this
+process (``time.process_time``), which is what a run costs on a core of its own, as the grid's runs have when no
+more of them run than there are cores, and by the wall clock, which also counts the time other processes took the
+core. The estimate is from the CPU time; the wall-clock one (``*_wall``) shows how much a loaded machine inflates
+a short timing. The result is added to ``--out`` under the env's name.
 """
 
 import argparse
@@ -23,7 +27,7 @@ import json
 import os
 import sys
 import time
-from typing import Any, Dict, Optional, Sequence
+from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 
 import torch as th
 
@@ -45,31 +49,37 @@ def forger_cell(env: str) -> Any:
     return cells[0]
 
 
+def seconds_per_unit(work: Callable[[], object], units: int) -> Tuple[float, float]:
+    """Run ``work`` once and return its CPU seconds and wall-clock seconds per unit of the ``units`` it does."""
+    cpu_start, wall_start = time.process_time(), time.perf_counter()
+    work()
+    return (time.process_time() - cpu_start) / units, (time.perf_counter() - wall_start) / units
+
+
 def measure(env: str, pretrain_steps: int, env_steps: int, eval_steps: int, data_dir: Optional[str]) -> Dict[str, Any]:
     """Time the three parts of a run of the ``forger`` cell on ``env`` and estimate the whole run."""
     cell = forger_cell(env)
     # the zoo entry, policy included, with the cell's dataset; the imitating steps are timed, not run in full
     settings = forger_hyperparams(env, {"demonstrations": ensure_dataset(cell.demos, data_dir)})
     cell_pretrain_steps = int(settings.get("pretrain_steps", 0))
+    load_average = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     model = ForgERDQN(env=env, seed=0, **{**settings, "pretrain_steps": 0})
 
-    start = time.perf_counter()
-    model.pretrain(pretrain_steps, log_interval=10**9)
-    seconds_per_pretrain_step = (time.perf_counter() - start) / pretrain_steps
-
-    start = time.perf_counter()
-    model.learn(env_steps)
-    seconds_per_env_step = (time.perf_counter() - start) / env_steps
+    pretrain_cost = seconds_per_unit(lambda: model.pretrain(pretrain_steps, log_interval=10**9), pretrain_steps)
+    learn_cost = seconds_per_unit(lambda: model.learn(env_steps), env_steps)
 
     curve = EvaluationCurve(env, cell.eval_episodes, seed=0)
     try:
         curve.venv.seed(0)
         observations = curve.venv.reset()
-        start = time.perf_counter()
-        for _ in range(eval_steps):
-            actions, _ = model.predict(observations, deterministic=True)  # type: ignore[arg-type]
-            observations, _, _, _ = curve.venv.step(actions)
-        seconds_per_eval_step = (time.perf_counter() - start) / eval_steps  # one step of every env side by side
+
+        def evaluation_steps() -> None:
+            nonlocal observations
+            for _ in range(eval_steps):
+                actions, _ = model.predict(observations, deterministic=True)  # type: ignore[arg-type]
+                observations, _, _, _ = curve.venv.step(actions)
+
+        evaluation_cost = seconds_per_unit(evaluation_steps, eval_steps)  # one step of every env side by side
         time_limit = curve.venv.envs[0].spec.max_episode_steps  # type: ignore[union-attr]
     finally:
         curve.close()
@@ -77,23 +87,28 @@ def measure(env: str, pretrain_steps: int, env_steps: int, eval_steps: int, data
         raise ValueError(f"{env} has no time limit: the evaluation's upper bound needs one")
 
     evaluation_points = cell.budget // cell.eval_freq + 1
-    parts = {
-        "pretrain": cell_pretrain_steps * seconds_per_pretrain_step,
-        "forging": cell.budget * seconds_per_env_step,
-        "evaluation_upper_bound": evaluation_points * time_limit * seconds_per_eval_step,
-    }
+    evaluation_steps_upper_bound = evaluation_points * time_limit
+    counts = {"pretrain": cell_pretrain_steps, "forging": cell.budget, "evaluation_upper_bound": evaluation_steps_upper_bound}
+    costs = {"pretrain": pretrain_cost, "forging": learn_cost, "evaluation_upper_bound": evaluation_cost}
+    minutes = {name: counts[name] * costs[name][0] / 60 for name in counts}
+    wall_minutes = {name: counts[name] * costs[name][1] / 60 for name in counts}
     return {
         "cell": {"demos": cell.demos, "budget": cell.budget, "eval_freq": cell.eval_freq, "eval_episodes": cell.eval_episodes},
         "pretrain_steps": cell_pretrain_steps,
         "evaluation_points": evaluation_points,
         "time_limit": int(time_limit),
         "timed": {"pretrain_steps": pretrain_steps, "env_steps": env_steps, "eval_steps": eval_steps},
-        "ms_per_pretrain_step": 1e3 * seconds_per_pretrain_step,
-        "ms_per_env_step_of_learn": 1e3 * seconds_per_env_step,
-        "ms_per_evaluation_step": 1e3 * seconds_per_eval_step,
-        "estimate_minutes": {name: seconds / 60 for name, seconds in parts.items()},
-        "estimate_total_minutes": sum(parts.values()) / 60,
-        "load_average_at_start": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+        "ms_per_pretrain_step": 1e3 * pretrain_cost[0],
+        "ms_per_env_step_of_learn": 1e3 * learn_cost[0],
+        "ms_per_evaluation_step": 1e3 * evaluation_cost[0],
+        "estimate_minutes": minutes,
+        "estimate_total_minutes": sum(minutes.values()),
+        "wall_ms_per_pretrain_step": 1e3 * pretrain_cost[1],
+        "wall_ms_per_env_step_of_learn": 1e3 * learn_cost[1],
+        "wall_ms_per_evaluation_step": 1e3 * evaluation_cost[1],
+        "estimate_minutes_wall": wall_minutes,
+        "estimate_total_minutes_wall": sum(wall_minutes.values()),
+        "load_average_at_start": load_average,
         "versions": library_versions(),
     }
 
@@ -123,7 +138,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     text = json.dumps(results, indent=2, sort_keys=True) + "\n"
     write_file_atomically(args.out, lambda file: file.write(text.encode()))
     parts = ", ".join(f"{name} {minutes:.1f}" for name, minutes in result["estimate_minutes"].items())
-    print(f"{args.env}: one forger run ~{result['estimate_total_minutes']:.0f} min ({parts}); written to {args.out}")
+    print(
+        f"{args.env}: one forger run ~{result['estimate_total_minutes']:.0f} min of a core of its own ({parts}), "
+        f"~{result['estimate_total_minutes_wall']:.0f} min at this load; written to {args.out}"
+    )
     return 0
 
 

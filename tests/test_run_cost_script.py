@@ -1,6 +1,7 @@
 """benchmarks/run_cost.py: the estimate of a grid run from its timed parts, on a tiny CartPole measurement."""
 
 import json
+import time
 
 import pytest
 import torch as th
@@ -34,6 +35,18 @@ def test_estimate_is_the_cell_counts_times_the_timed_costs(script, tmp_path):
     assert minutes["forging"] == pytest.approx(20_000 * cost["ms_per_env_step_of_learn"] / 60e3)
     assert minutes["evaluation_upper_bound"] == pytest.approx(11 * 500 * cost["ms_per_evaluation_step"] / 60e3)
     assert cost["estimate_total_minutes"] == pytest.approx(sum(minutes.values()))
+    wall = cost["estimate_minutes_wall"]
+    assert wall["pretrain"] == pytest.approx(2_000 * cost["wall_ms_per_pretrain_step"] / 60e3)
+    assert wall["forging"] == pytest.approx(20_000 * cost["wall_ms_per_env_step_of_learn"] / 60e3)
+    assert wall["evaluation_upper_bound"] == pytest.approx(11 * 500 * cost["wall_ms_per_evaluation_step"] / 60e3)
+    assert cost["estimate_total_minutes_wall"] == pytest.approx(sum(wall.values()))
+
+
+def test_cpu_time_leaves_out_what_the_process_waits_for(script):
+    # sleeping takes wall-clock time and next to no CPU time: the two clocks must not be swapped or mixed
+    cpu, wall = script.seconds_per_unit(lambda: time.sleep(0.2), units=4)
+    assert wall >= 0.05
+    assert cpu < 0.01
 
 
 def test_unknown_env_is_refused_before_any_work(script, capsys):
