@@ -158,7 +158,7 @@ def _as_episode(item: Any, index: int, name: str = "demonstrations") -> Episode:
     field = f"{name}[{index}]"
     if isinstance(item, Episode):
         return item
-    missing = [name for name in ("obs", "acts") if not hasattr(item, name)]
+    missing = [attribute for attribute in ("obs", "acts") if not hasattr(item, attribute)]
     if missing:
         raise ValueError(
             f"{field} ({type(item).__name__}) has no {' / '.join(missing)}: expected an Episode or a trajectory "
@@ -231,12 +231,12 @@ def _split_points(lengths: np.ndarray) -> np.ndarray:
     return np.cumsum(lengths)[:-1]
 
 
-def _load_npz(path: str) -> List[Episode]:
+def _load_npz(path: str, name: str) -> List[Episode]:
     with np.load(path, allow_pickle=False) as data:
         keys = set(data.files)
         if "format" not in keys or "lengths" not in keys:
             if "indices" in keys:  # imitation's legacy .npz format
-                return _load_imitation(path)
+                return _load_imitation(path, name)
             raise ValueError(
                 f"{path} is not a demonstrations file written by save_demonstrations_npz "
                 f"(entries: {sorted(keys)}); expected entries format, obs (or obs/<key>), acts, rews, lengths, terminated"
@@ -287,10 +287,10 @@ def _load_npz(path: str) -> List[Episode]:
     ]
 
 
-def _load_imitation(path: str) -> List[Episode]:
+def _load_imitation(path: str, name: str) -> List[Episode]:
     serialize = _import_imitation_serialize()
     trajectories = serialize.load(path)
-    return [_as_episode(trajectories[i], i) for i in range(len(trajectories))]
+    return [_as_episode(trajectories[i], i, name) for i in range(len(trajectories))]
 
 
 def load_demonstrations(source: Union[PathType, Sequence[Any]], name: str = "demonstrations") -> List[Episode]:
@@ -321,9 +321,9 @@ def load_demonstrations(source: Union[PathType, Sequence[Any]], name: str = "dem
     if isinstance(source, (str, bytes, os.PathLike)):
         path = os.fsdecode(source)
         if os.path.isdir(path):
-            episodes = _load_imitation(path)
+            episodes = _load_imitation(path, name)
         elif os.path.exists(path):
-            episodes = _load_npz(path)
+            episodes = _load_npz(path, name)
         else:
             raise FileNotFoundError(f"No demonstrations at {path!r}: expected an imitation dataset folder or a .npz file")
     elif isinstance(source, Sequence) or (hasattr(source, "__len__") and hasattr(source, "__getitem__")):
@@ -776,7 +776,7 @@ def validate_demonstrations(
             out_of_bounds_fields.append(out_of_bounds)
     if sum(len(episode) for episode in episodes) == 0:
         raise ValueError(
-            f"{name}: all {len(episodes)} episodes have zero length (no actions): " "there are no transitions to learn from"
+            f"{name}: all {len(episodes)} episodes have zero length (no actions): there are no transitions to learn from"
         )
     if out_of_bounds_fields:
         shown = ", ".join(out_of_bounds_fields[:3]) + (", ..." if len(out_of_bounds_fields) > 3 else "")

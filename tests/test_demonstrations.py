@@ -338,6 +338,16 @@ def test_imitation_serialize_round_trip(tmp_path):
 
 
 @pytest.mark.imitation
+def test_imitation_folder_errors_name_the_dataset(tmp_path):
+    serialize = pytest.importorskip("imitation.data.serialize")
+    types = pytest.importorskip("imitation.data.types")
+    base = make_episode(3, 0)
+    serialize.save(tmp_path / "no_rews", [types.Trajectory(obs=base.obs, acts=base.acts, infos=None, terminal=True)])
+    with pytest.raises(ValueError, match=r"^shared_demonstrations\[0\]\.rews is missing"):
+        load_demonstrations(tmp_path / "no_rews", name="shared_demonstrations")
+
+
+@pytest.mark.imitation
 def test_imitation_objects_and_dict_obs():
     types, trajectories = _imitation_trajectories()
     loaded = load_demonstrations(trajectories)
