@@ -419,6 +419,28 @@ def _variant_lines(main_rows: Sequence[Mapping[str, Any]]) -> List[str]:
     return lines
 
 
+def _first_step_lines(main_rows: Sequence[Mapping[str, Any]]) -> List[str]:
+    """
+    How soon each method obtained each item (``first_step_median`` of the rows of
+    :func:`~sb3_forger.benchmark.crafter.aggregate_crafter`), for the methods whose run files recorded it.
+    """
+    rows = [row for row in main_rows if row.get("first_step_median")]
+    if not rows:
+        return []
+    lines = [
+        "How soon: the median step of an episode at which each item was first obtained, over the episodes that "
+        "obtained it (their number is in the table above; — where none did):",
+        "",
+        "| method | " + " | ".join(ITEM_LABELS[item] for item in TECH_TREE) + " |",
+        "|---|" + "---:|" * len(TECH_TREE),
+    ]
+    for row in rows:
+        steps = row["first_step_median"]
+        cells = " | ".join("—" if steps[item] is None else f"{steps[item]:g}" for item in TECH_TREE)
+        lines.append(f"| {row['label']} (`{row['method']}`) | {cells} |")
+    return lines + [""]
+
+
 def crafter_section(crafter_results: str, report_dir: str) -> str:
     """
     The Crafter section of REPORT.md, from the run files of ``crafter_results`` (empty string when there are none).
@@ -496,6 +518,7 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
     )
     image = os.path.relpath(plot, os.path.abspath(report_dir)).replace(os.sep, "/")
     lines += [f"![Crafter per-item success]({image})", ""]
+    lines += _first_step_lines(tables["main"])
 
     lines += ["**Target** (the hierarchy obtains the deep items, stone pickaxe, iron and iron pickaxe, in clearly more "
               "episodes than both flat agents; *clearly* = more episodes and a pooled two-proportion z of at least "

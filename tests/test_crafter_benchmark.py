@@ -573,6 +573,33 @@ def test_first_subgoal_counts_episodes_that_collected_its_item_that_often():
     assert (first["train_past_first"], first["train_episodes"]) == (2, 4)
 
 
+def test_first_step_median_pools_the_seeds_and_skips_episodes_without_the_item():
+    from sb3_forger.benchmark.crafter import aggregate_crafter
+
+    def episodes(*first_steps):
+        return [{"achievements": {}, "first_step": steps} for steps in first_steps]
+
+    records = [
+        {**fake_record("hier-edited", 0, {}), "episodes": episodes({"collect_wood": 7, "place_table": 40}, {})},
+        {
+            **fake_record("hier-edited", 1, {}),
+            "episodes": episodes({"collect_wood": 3}, {"collect_wood": 20, "place_table": 61, "collect_iron": 150}),
+        },
+        {**fake_record("forger", 0, {}), "episodes": [{"achievements": {}}]},  # written before first steps were kept
+    ]
+    rows = {row["method"]: row for row in aggregate_crafter(records)["main"]}
+    steps = rows["hier-edited"]["first_step_median"]
+    # wood in 3 of the 4 episodes (7, 3, 20): median 7; table at 40 and 61: median 50.5; iron once at 150
+    assert (steps["collect_wood"], steps["place_table"], steps["collect_iron"]) == (7.0, 50.5, 150.0)
+    assert steps["make_wood_pickaxe"] is None and steps["collect_diamond"] is None
+    assert rows["forger"]["first_step_median"] is None
+
+    lines = load_benchmark_script("report")._first_step_lines(list(rows.values()))
+    [hier_line] = [line for line in lines if "`hier-edited`" in line]
+    assert hier_line.startswith("| HierarchicalForgER, hand-edited chain (ForgER++) (`hier-edited`) | 7 | 50.5 | — |")
+    assert "150 |" in hier_line and not any("`forger`" in line for line in lines)
+
+
 def test_crafter_report_says_when_no_agent_gets_deep(tmp_path):
     pytest.importorskip("matplotlib")
     results = tmp_path / "crafter"

@@ -1147,7 +1147,8 @@ def aggregate_crafter(records: Sequence[Mapping[str, Any]], z_threshold: float =
         5% test).
     :return: ``main`` (one row per method of ``main`` with runs: ``seeds``, ``n_episodes`` summed over its seeds,
         ``success`` summed over seeds, ``crafter_score`` (mean over seeds), ``return_mean``, ``length_mean``,
-        ``deaths``, ``death_causes`` and ``death_cause_episodes`` (see :func:`_death_causes`), ``budget``,
+        ``deaths``, ``death_causes`` and ``death_cause_episodes`` (see :func:`_death_causes`), ``first_step_median``
+        (see :func:`median_first_steps`), ``budget``,
         ``train_seconds``, ``eval_seconds``), ``ablation`` (per arm: ``seeds``, per seed ``stone`` / ``n``, totals,
         death causes as in ``main``), ``verdicts`` (per hierarchical method against each flat one: per deep item the
         counts, the z statistic and whether it is clearly more), ``first_subgoals`` (per hierarchy whose chain starts
@@ -1176,6 +1177,7 @@ def aggregate_crafter(records: Sequence[Mapping[str, Any]], z_threshold: float =
                 "length_mean": float(np.mean([r["length_mean"] for r in runs])),
                 "deaths": int(sum(r["deaths"] for r in runs)),
                 **_death_causes(runs),
+                "first_step_median": median_first_steps([e for r in runs for e in r.get("episodes", [])]),
                 "budget": int(runs[0]["budget"]),
                 "train_seconds": float(sum(r["wall_seconds"]["train"] for r in runs)),
                 "eval_seconds": float(sum(r["wall_seconds"]["eval"] for r in runs)),
@@ -1243,6 +1245,23 @@ def aggregate_crafter(records: Sequence[Mapping[str, Any]], z_threshold: float =
         "z_threshold": z_threshold,
         "settings": [json.loads(s) for s in settings],
     }
+
+
+def median_first_steps(episodes: Sequence[Mapping[str, Any]]) -> Optional[Dict[str, Optional[float]]]:
+    """
+    How soon each tech-tree item came: per item, the median over the episodes that obtained it of the episode step at
+    which it first did (``first_step`` of :func:`evaluate_policy_on_pool`), ``None`` for an item no episode obtained.
+
+    :param episodes: Evaluation episodes, pooled over seeds.
+    :return: Item -> median step, or ``None`` when the episodes did not record first steps (older run files).
+    """
+    if not episodes or any("first_step" not in episode for episode in episodes):
+        return None
+    steps: Dict[str, Optional[float]] = {}
+    for item in TECH_TREE:
+        firsts = [episode["first_step"][item] for episode in episodes if item in episode["first_step"]]
+        steps[item] = float(np.median(firsts)) if firsts else None
+    return steps
 
 
 def _death_causes(runs: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
