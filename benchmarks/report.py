@@ -741,7 +741,7 @@ def build_report(
             "",
             *sections,
             _seed_table(tables["final_return"]),
-            *[crafter_section(folder, out) for folder in crafter_results],
+            *[section for section in (crafter_section(folder, out) for folder in crafter_results) if section],
         ]
     )
     summary = {

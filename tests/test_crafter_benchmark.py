@@ -471,9 +471,13 @@ def test_crafter_report_section(tmp_path):
         first["measurements"].append({**row, "collected_mean": collected, "length_mean": length})
     (results / "crafter" / "first_subgoal.json").write_text(json.dumps(first))
 
-    report = load_benchmark_script("report").main(["--results", str(results / "paper"), "--out", str(out), "--reps", "50"])
-    assert report == 0
+    (results / "crafter-50k").mkdir()  # a plan that has started and written no run yet: no section, no blank lines
+    (results / "crafter-50k" / "run.log").write_text("6 runs: 0 done, 6 to run\n")
+    plans = [str(results / "crafter-50k"), str(results / "crafter")]
+    arguments = ["--results", str(results / "paper"), "--out", str(out), "--reps", "50", "--crafter-results", *plans]
+    assert load_benchmark_script("report").main(arguments) == 0
     text = (out / "REPORT.md").read_text()
+    assert "crafter-50k" not in text and "\n\n\n" not in text
     assert "## Crafter: HierarchicalForgER on ObtainDiamond" in text
     assert "| obtain_diamond | 3,000 | 7.5% | 20.6 | 837 | 1.74 |" in text
     assert "| sign | 3,000 | 49.8% | 0.053 | 0.133 | 0.297 |" in text
