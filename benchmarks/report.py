@@ -581,16 +581,21 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
     if extracted:
         lines += ["The extracted chain (`hier-extract`, subgoals held by at least half of the demonstrations):", "", "```",
                   extracted, "```", ""]  # fmt: skip
-    chain_file = os.path.relpath(EDITED_CHAIN_PATH, os.path.abspath(report_dir)).replace(os.sep, "/")
-    lines += [f"The hand-edited chain (`hier-edited`, [`{os.path.basename(EDITED_CHAIN_PATH)}`]({chain_file})):", ""]
-    if edited:
-        lines += ["```", edited, "```", ""]
-    lines += ["Edits, from the chain extracted from the same demonstrations:", ""]
-    lines += [f"{i}. {text}" for i, text in enumerate(CRAFTER_CHAIN_EDITS, 1)] + [""]
+    # the committed plan runs every method, so it shows what is still to come; a plan kept under other settings is
+    # judged by the methods it ran (it may have been run with --methods, and methods added to the plan since are not its own)
+    whole_plan = folder == DEFAULT_CRAFTER_FOLDER
+    if edited or whole_plan:
+        chain_file = os.path.relpath(EDITED_CHAIN_PATH, os.path.abspath(report_dir)).replace(os.sep, "/")
+        lines += [f"The hand-edited chain (`hier-edited`, [`{os.path.basename(EDITED_CHAIN_PATH)}`]({chain_file})):", ""]
+        if edited:
+            lines += ["```", edited, "```", ""]
+        lines += ["Edits, from the chain extracted from the same demonstrations:", ""]
+        lines += [f"{i}. {text}" for i, text in enumerate(CRAFTER_CHAIN_EDITS, 1)] + [""]
 
     lines += _reward_scale_lines(crafter_results)
     lines += _first_subgoal_lines(crafter_results)
-    lines += ["### Augmentation ablation on the stone subgoal", ""]
+    if tables["ablation"] or whole_plan:
+        lines += ["### Augmentation ablation on the stone subgoal", ""]
     if tables["ablation"]:
         first = tables["ablation"][0]
         lines += [
@@ -611,11 +616,10 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
             )
         lines.append("")
         lines += _death_cause_lines(tables["ablation"])
-    else:
+    elif whole_plan:
         lines += ["No ablation run yet.", ""]
 
-    # a plan kept under other settings is judged by the methods it ran: methods added to the plan since are not its own
-    missing = missing_runs(records, None if folder == DEFAULT_CRAFTER_FOLDER else sorted({r["method"] for r in records}))
+    missing = missing_runs(records, None if whole_plan else sorted({r["method"] for r in records}))
     command = "`python benchmarks/crafter_hierarchy.py`" + (
         ""
         if folder == DEFAULT_CRAFTER_FOLDER

@@ -654,6 +654,9 @@ def test_report_has_a_section_per_crafter_plan_folder(tmp_path):
     first, other = (report.crafter_section(folder, str(tmp_path)) for folder in folders[::2])
     assert first.startswith("## Crafter: HierarchicalForgER on ObtainDiamond (`benchmarks/crafter_hierarchy.py`)\n")
     assert other.startswith("## Crafter with other settings (`crafter-imitation12k`)\n")
+    # the other plan ran flat ForgERDQN only: neither the hand-edited chain nor the ablation is its own
+    assert "The hand-edited chain" in first and "### Augmentation ablation" in first and "No ablation run yet." in first
+    assert "The hand-edited chain" not in other and "Augmentation ablation" not in other
     # a plan with other settings is rerun with its own --set values and folder, not with the committed plan's command
     assert "runs them" in first and "`python benchmarks/crafter_hierarchy.py` runs them" in first
     assert "with this plan's `--set` values, `--methods` of its runs and `--results " in other
