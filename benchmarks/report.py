@@ -535,7 +535,7 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
         missing = [m for m in ("forger", "dqn") if m not in {c["flat"] for c in verdict["comparisons"]}]
         status = "**held**" if verdict["held"] else ("**not decided**" if missing else "**did not hold**")
         extra = f" (no run of {', '.join(f'`{m}`' for m in missing)} yet)" if missing else ""
-        lines.append(f"- `{verdict['hier']}`: {status}{extra}; " + "; ".join(parts) + ".")
+        lines.append(f"- `{verdict['hier']}`: " + "; ".join([f"{status}{extra}", *parts]) + ".")
     lines += [""]
     learned = [row for row in tables["main"] if row["method"] not in EVALUATION_ONLY]
     if learned and not any(row["success"][item] for row in learned for item in DEEP_ITEMS):

@@ -615,8 +615,10 @@ def test_crafter_report_says_when_no_agent_gets_deep(tmp_path):
             json.dump(record, file)
 
     write(fake_record("hier-edited", 0, {"collect_wood": 30, "place_table": 3}))
-    write(fake_record("forger", 0, {"collect_wood": 20}))
     section = load_benchmark_script("report").crafter_section
+    alone = section(str(results), str(tmp_path))  # nothing to compare with yet
+    assert "- `hier-edited`: **not decided** (no run of `forger`, `dqn` yet).\n" in alone
+    write(fake_record("forger", 0, {"collect_wood": 20}))
     text = section(str(results), str(tmp_path))
     assert "- `hier-edited`: **not decided** (no run of `dqn` yet); against `forger`: stone pickaxe 0 vs 0 (z 0.0)" in text
     assert "No learned agent obtained a deep item in any evaluation episode (none got further than the table)" in text
