@@ -470,7 +470,13 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
             f"noisy expert on the same pool. Flat ForgERDQN imitates for {settings['pretrain_steps']:,} gradient steps, "
             f"each subgoal model of a hierarchy for {settings['subgoal_pretrain_steps']:,} (none for a "
             "subgoal without demonstration segments); ForgER forgets linearly until episode "
-            f"{settings['demo_ratio_episodes']} (sub-episode of a subgoal). All agents use the same small CNN + "
+            f"{settings['demo_ratio_episodes']} (sub-episode of a subgoal)"
+            + (
+                f", down to a demonstration share of {settings['demo_ratio_floor']:g} that it keeps from then on"
+                if settings.get("demo_ratio_floor")
+                else ""
+            )
+            + ". All agents use the same small CNN + "
             "inventory network, "
             f"buffer {settings['buffer_size']:,}, batch {settings['batch_size']}, learning rate "
             f"{settings['learning_rate']:g}."

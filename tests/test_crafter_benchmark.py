@@ -25,6 +25,7 @@ from sb3_forger.benchmark.crafter import (
     crafter_score,
     fight_fragments,
     flat_demonstrations,
+    forger_kwargs,
     load_crafter_records,
     stone_chain,
     summarize_episodes,
@@ -33,6 +34,7 @@ from sb3_forger.benchmark.runner import grid_status, run_path
 from sb3_forger.demonstrations import Episode, save_demonstrations_npz
 from sb3_forger.experts.crafter import TECH_TREE
 from sb3_forger.hierarchy import CRAFTER_ITEMS, Subgoal, SubgoalChain
+from sb3_forger.schedules import parse_demo_ratio
 
 
 def zero_rates():
@@ -219,6 +221,26 @@ def test_settings_are_checked():
     changed = CrafterRunSpec("crafter", "main", "dqn", 0, CrafterSettings(budget=10))
     assert changed.to_dict() != CrafterRunSpec("crafter", "main", "dqn", 0, STANDARD_SETTINGS).to_dict()
     assert json.loads(json.dumps(changed.to_dict()))["settings"]["budget"] == 10
+
+
+def test_demo_ratio_floor_reaches_every_forger_and_leaves_older_run_files_current():
+    results = os.path.join(os.path.dirname(__file__), os.pardir, "benchmarks", "results", "crafter")
+    # the committed runs were written before the floor existed; at 0 it is not stored, so they are still done
+    specs = crafter_runs(seeds=[0, 1], experiments=["main"], methods=["dqn", "hier-extract"], settings=STANDARD_SETTINGS)
+    status = grid_status(specs, results)
+    assert (len(status.done), status.todo, status.stale) == (4, [], [])
+    floored = STANDARD_SETTINGS.with_assignments(["demo_ratio_floor=0.1"])
+    assert json.loads(json.dumps(floored.to_dict()))["demo_ratio_floor"] == 0.1
+    assert [s.run_id for s in grid_status(crafter_runs(seeds=[0], methods=["dqn"], settings=floored), results).stale] == [
+        "main/dqn/seed0"
+    ]
+    # the share falls by 0.9 / 30 per episode to 0.1 at episode 30 and stays there; without a floor it ends at 0
+    schedule = parse_demo_ratio(forger_kwargs(floored, pretrain_steps=0)["demo_ratio"])
+    assert [schedule.value(episodes=k, timesteps=0) for k in (0, 15, 30, 100)] == pytest.approx([1.0, 0.55, 0.1, 0.1])
+    schedule = parse_demo_ratio(forger_kwargs(STANDARD_SETTINGS, pretrain_steps=0)["demo_ratio"])
+    assert [schedule.value(episodes=k, timesteps=0) for k in (15, 30, 100)] == pytest.approx([0.5, 0.0, 0.0])
+    with pytest.raises(ValueError, match="demo_ratio_floor=1.5 must lie in"):
+        CrafterSettings(demo_ratio_floor=1.5)
 
 
 def test_settings_from_command_line_assignments(tmp_path, capsys):
@@ -644,11 +666,14 @@ def test_report_has_a_section_per_crafter_plan_folder(tmp_path):
     results = tmp_path / "results"
     (results / "paper").mkdir(parents=True)
     assert report.default_crafter_results(str(results / "paper")) == []
+    floored = CrafterSettings(demo_ratio_floor=0.1)
     for folder in ("crafter-smoke", "crafter-imitation12k", "crafter", "crafter-200k"):
-        path = run_path(str(results / folder), CrafterRunSpec("crafter", "main", "forger", 0, STANDARD_SETTINGS))
+        settings = floored if folder == "crafter-200k" else STANDARD_SETTINGS
+        spec = CrafterRunSpec("crafter", "main", "forger", 0, settings)
+        path = run_path(str(results / folder), spec)
         os.makedirs(os.path.dirname(path))
         with open(path, "w") as file:
-            json.dump(fake_record("forger", 0, {"collect_wood": 20}), file)
+            json.dump({**fake_record("forger", 0, {"collect_wood": 20}), "spec": spec.to_dict()}, file)
     (results / "crafter-notes.txt").write_text("not a folder")
     folders = report.default_crafter_results(str(results / "paper"))
     # the committed plan first, then the other plans by name; never the smoke plan
@@ -656,6 +681,11 @@ def test_report_has_a_section_per_crafter_plan_folder(tmp_path):
     first, other = (report.crafter_section(folder, str(tmp_path)) for folder in folders[::2])
     assert first.startswith("## Crafter: HierarchicalForgER on ObtainDiamond (`benchmarks/crafter_hierarchy.py`)\n")
     assert other.startswith("## Crafter with other settings (`crafter-imitation12k`)\n")
+    assert "forgets linearly until episode 30 (sub-episode of a subgoal). All agents" in other
+    assert (
+        "until episode 30 (sub-episode of a subgoal), down to a demonstration share of 0.1 that it keeps from then on. "
+        "All agents" in report.crafter_section(folders[1], str(tmp_path))
+    )
     # the other plan ran flat ForgERDQN only: neither the hand-edited chain nor the ablation is its own
     assert "The hand-edited chain" in first and "### Augmentation ablation" in first and "No ablation run yet." in first
     assert "The hand-edited chain" not in other and "Augmentation ablation" not in other

@@ -325,8 +325,10 @@ class CrafterSettings:
     :param demo_max_steps: Time limit of the demonstration episodes.
     :param pretrain_steps: Imitating-phase steps of the flat ForgERDQN.
     :param subgoal_pretrain_steps: Imitating-phase steps of each subgoal model of a hierarchy.
-    :param demo_ratio_episodes: ForgER's forgetting: the demonstration share falls linearly to 0 at this episode
-        (of the flat model; of each subgoal model, counting its sub-episodes).
+    :param demo_ratio_episodes: ForgER's forgetting: the demonstration share falls linearly to ``demo_ratio_floor`` at
+        this episode (of the flat model; of each subgoal model, counting its sub-episodes).
+    :param demo_ratio_floor: The share of demonstrations in each batch after ``demo_ratio_episodes``: 0 (the paper's
+        forgetting) or more, so that the models never drop the demonstrations entirely.
     :param buffer_size: Replay buffer size of each model.
     :param learning_starts: Steps of each model before it trains.
     :param batch_size: Batch size.
@@ -355,6 +357,7 @@ class CrafterSettings:
     pretrain_steps: int = 108_000  # the hand-edited hierarchy's total: 9 subgoals x subgoal_pretrain_steps
     subgoal_pretrain_steps: int = 12_000
     demo_ratio_episodes: int = 30
+    demo_ratio_floor: float = 0.0
     buffer_size: int = 20_000
     learning_starts: int = 200
     batch_size: int = 32
@@ -372,7 +375,7 @@ class CrafterSettings:
             if field.name == "clip_flat_reward":
                 if not isinstance(value, bool):
                     raise ValueError(f"CrafterSettings.clip_flat_reward={value!r} must be True or False")
-            elif field.name in ("eval_epsilon", "demo_noise", "learning_rate"):
+            elif field.name in ("eval_epsilon", "demo_noise", "demo_ratio_floor", "learning_rate"):
                 if not 0.0 <= float(value) <= 1.0:
                     raise ValueError(f"CrafterSettings.{field.name}={value} must lie in [0, 1]")
             elif field.name in may_be_zero or field.name.endswith("_first_seed"):
@@ -392,8 +395,16 @@ class CrafterSettings:
         return [self.eval_first_seed + i for i in range(self.eval_episodes)]
 
     def to_dict(self) -> Dict[str, Any]:
-        """The settings as JSON types."""
-        return dataclasses.asdict(self)
+        """
+        The settings as JSON types.
+
+        ``demo_ratio_floor`` is left out at 0: run files written before it existed ran with that value, and their
+        stored settings must keep matching the settings that would rerun them.
+        """
+        fields = dataclasses.asdict(self)
+        if fields["demo_ratio_floor"] == 0.0:
+            del fields["demo_ratio_floor"]
+        return fields
 
     def with_assignments(self, assignments: Sequence[str]) -> "CrafterSettings":
         """
@@ -789,7 +800,7 @@ def forger_kwargs(settings: CrafterSettings, pretrain_steps: int) -> Dict[str, A
     return dict(
         _shared_kwargs(settings),
         pretrain_steps=pretrain_steps,
-        demo_ratio=f"linear({settings.demo_ratio_episodes})",
+        demo_ratio=f"linear({settings.demo_ratio_episodes}, end={settings.demo_ratio_floor!r})",
         n_step=10,
         exploration_initial_eps=0.1,
         exploration_final_eps=0.01,
