@@ -257,3 +257,29 @@ def test_expert_replans_under_epsilon_noise():
     # collects wood and places a table (measured: wood at step 8, table at 38).
     actions, info = _small_run(seed=1, noise=0.25, n_steps=150, until="place_table")
     assert info["achievements"]["collect_wood"] > 0 and info["achievements"]["place_table"] > 0
+
+
+def test_expert_measurement_matches_a_hand_played_episode(capsys):
+    from sb3_forger.experts.crafter import evaluate_crafter_expert
+
+    result = evaluate_crafter_expert(2, seed=3, max_episode_steps=40, verbose=True)
+    # the same two worlds played step by step: the expert alone is deterministic for a world
+    env = gym.make("sb3_forger/CrafterObtainDiamond-v0", max_episode_steps=40)
+    expert = CrafterExpert(env, seed=3)
+    for episode, world in zip(result["episodes"], (3, 4), strict=True):
+        obs, _ = env.reset(seed=world)
+        first_step, total = {}, 0.0
+        for step in range(1, 41):
+            obs, reward, terminated, truncated, info = env.step(expert(obs))
+            total += float(reward)
+            first_step.update({k: step for k, v in info["achievements"].items() if v > 0 and k not in first_step})
+            if terminated or truncated:
+                break
+        assert (episode["seed"], episode["length"], episode["return"]) == (world, step, total)
+        assert episode["first_step"] == {k: v for k, v in first_step.items() if k in result["success"]}
+        assert episode["died"] is False and episode["death_cause"] is None and sum(episode["health_lost"].values()) >= 0
+    env.close()
+    assert result["success"] == {k: sum(k in e["first_step"] for e in result["episodes"]) for k in result["success"]}
+    assert result["success"]["collect_wood"] >= 1  # 40 steps are enough to fell a tree
+    printed = capsys.readouterr().out.splitlines()
+    assert [line.split(":")[0] for line in printed] == ["episode 0 (seed 3)", "episode 1 (seed 4)"]

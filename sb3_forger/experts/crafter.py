@@ -25,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_forger.envs.crafter import ACTION_NAMES, OBTAIN_DIAMOND_REWARDS
+from sb3_forger.envs.crafter_episodes import evaluate_policy_on_pool
 
 __all__ = ["CrafterExpert", "DIRECTIONS", "TECH_TREE", "evaluate_crafter_expert", "plan_path"]
 
@@ -1070,8 +1071,9 @@ def evaluate_crafter_expert(
     :param expert_kwargs: Passed to :class:`CrafterExpert`.
     :return: ``n_episodes``; ``success`` (achievement of :data:`TECH_TREE` -> number of episodes that reached it) and
         ``success_rate``; ``length_mean``; ``return_mean``; ``deaths`` (episodes that ended with health 0);
-        ``seconds``; ``episodes`` (per episode: ``seed``, ``length``, ``return``, ``died``, ``achievements``,
-        ``first_step`` (achievement -> step it first happened)).
+        ``seconds``; ``episodes`` (per episode, see :func:`~sb3_forger.envs.crafter_episodes.evaluate_policy_on_pool`:
+        ``seed``, ``length``, ``return``, ``died``, ``achievements``, ``first_step`` (achievement -> step it first
+        happened), ``health_lost``, ``death_cause`` and ``reset_seconds``).
     """
     import sb3_forger  # noqa: F401  (registers the ids)
     from sb3_forger.tiers import NoisyExpert
@@ -1082,39 +1084,30 @@ def evaluate_crafter_expert(
     policy: Any = expert
     if noise > 0.0:
         policy = NoisyExpert(expert, env.action_space, mode="epsilon", level=noise, seed=seed)
-    episodes: List[Dict[str, Any]] = []
-    start = time.time()
-    for i in range(n_episodes):
-        obs, info = env.reset(seed=seed + i)
+
+    def act(obs: Dict[str, np.ndarray], episode_start: bool) -> int:
+        return int(policy(obs))
+
+    def start_episode(env: gym.Env) -> None:
         if isinstance(policy, NoisyExpert):
             policy.start_episode()
-        first_step: Dict[str, int] = {}
-        total, length, done = 0.0, 0, False
-        while not done:
-            obs, reward, terminated, truncated, info = env.step(policy(obs))
-            total += float(reward)
-            length += 1
-            done = terminated or truncated
-            for name in TECH_TREE:
-                if name not in first_step and info["achievements"][name] > 0:
-                    first_step[name] = length
-        episode = {
-            "seed": seed + i,
-            "length": length,
-            "return": total,
-            "died": bool(info["inventory"]["health"] <= 0),
-            "achievements": {k: int(v) for k, v in info["achievements"].items()},
-            "first_step": first_step,
-        }
-        episodes.append(episode)
-        if verbose:
-            reached = [k for k in TECH_TREE if k in first_step]
-            print(
-                f"episode {i} (seed {seed + i}): {length} steps, return {total:.0f}, died {episode['died']}, "
-                f"last item {reached[-1] if reached else None}, {first_step}",
-                flush=True,
-            )
-    env.close()
+
+    def report(episode: Dict[str, Any]) -> None:
+        reached = [k for k in TECH_TREE if k in episode["first_step"]]
+        print(
+            f"episode {episode['seed'] - seed} (seed {episode['seed']}): {episode['length']} steps, return "
+            f"{episode['return']:.0f}, died {episode['died']}, last item {reached[-1] if reached else None}, "
+            f"{episode['first_step']}",
+            flush=True,
+        )
+
+    start = time.time()
+    try:
+        episodes = evaluate_policy_on_pool(
+            act, range(seed, seed + n_episodes), start_episode=start_episode, env=env, on_episode=report if verbose else None
+        )
+    finally:
+        env.close()
     success = {k: sum(k in e["first_step"] for e in episodes) for k in TECH_TREE}
     return {
         "n_episodes": n_episodes,
