@@ -540,7 +540,8 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
             parts.append(f"against `{comparison['flat']}`: {items}")
         missing = [m for m in ("forger", "dqn") if m not in {c["flat"] for c in verdict["comparisons"]}]
         status = "**held**" if verdict["held"] else ("**not decided**" if missing else "**did not hold**")
-        extra = f" (no run of {', '.join(f'`{m}`' for m in missing)} yet)" if missing else ""
+        when = "yet" if folder == DEFAULT_CRAFTER_FOLDER else "in this plan"  # a plan of its own may leave them out
+        extra = f" (no run of {', '.join(f'`{m}`' for m in missing)} {when})" if missing else ""
         lines.append(f"- `{verdict['hier']}`: " + "; ".join([f"{status}{extra}", *parts]) + ".")
     lines += [""]
     learned = [row for row in tables["main"] if row["method"] not in EVALUATION_ONLY]

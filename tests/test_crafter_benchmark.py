@@ -674,6 +674,10 @@ def test_report_has_a_section_per_crafter_plan_folder(tmp_path):
         os.makedirs(os.path.dirname(path))
         with open(path, "w") as file:
             json.dump({**fake_record("forger", 0, {"collect_wood": 20}), "spec": spec.to_dict()}, file)
+    hierarchy = CrafterRunSpec("crafter", "main", "hier-extract", 0, floored)
+    os.makedirs(os.path.dirname(run_path(str(results / "crafter-200k"), hierarchy)))
+    with open(run_path(str(results / "crafter-200k"), hierarchy), "w") as file:
+        json.dump({**fake_record("hier-extract", 0, {"collect_wood": 40}), "spec": hierarchy.to_dict()}, file)
     (results / "crafter-notes.txt").write_text("not a folder")
     folders = report.default_crafter_results(str(results / "paper"))
     # the committed plan first, then the other plans by name; never the smoke plan
@@ -682,10 +686,13 @@ def test_report_has_a_section_per_crafter_plan_folder(tmp_path):
     assert first.startswith("## Crafter: HierarchicalForgER on ObtainDiamond (`benchmarks/crafter_hierarchy.py`)\n")
     assert other.startswith("## Crafter with other settings (`crafter-imitation12k`)\n")
     assert "forgets linearly until episode 30 (sub-episode of a subgoal). All agents" in other
+    floored_section = report.crafter_section(folders[1], str(tmp_path))
     assert (
         "until episode 30 (sub-episode of a subgoal), down to a demonstration share of 0.1 that it keeps from then on. "
-        "All agents" in report.crafter_section(folders[1], str(tmp_path))
+        "All agents" in floored_section
     )
+    # a plan of its own that left DQN out is not waiting for it
+    assert "- `hier-extract`: **not decided** (no run of `dqn` in this plan); against `forger`:" in floored_section
     # the other plan ran flat ForgERDQN only: neither the hand-edited chain nor the ablation is its own
     assert "The hand-edited chain" in first and "### Augmentation ablation" in first and "No ablation run yet." in first
     assert "The hand-edited chain" not in other and "Augmentation ablation" not in other
