@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/crafter_first_subgoal.py [--chain edited] [--checkpoints 1500 3000 6000 12000] \\
+    python benchmarks/crafter_first_subgoal.py [--chain edited] [--checkpoints 1500 3000 6000 12000 24000 48000] \\
         [--episodes 20] [--out benchmarks/results/crafter/first_subgoal.json]
     python benchmarks/crafter_first_subgoal.py --smoke --checkpoints 2 4 --episodes 2 --out /tmp/first_subgoal.json
 
@@ -104,7 +104,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--smoke", action="store_true", help="the smoke settings: a check of the script in seconds")
     parser.add_argument("--chain", choices=("edited", "extract"), default="edited", help="the chain of the hierarchy")
-    parser.add_argument("--checkpoints", type=int, nargs="+", default=[1500, 3000, 6000, 12000])
+    parser.add_argument("--checkpoints", type=int, nargs="+", default=[1500, 3000, 6000, 12000, 24000, 48000])
     parser.add_argument("--episodes", type=int, default=20, help="evaluation worlds per checkpoint (from the pool's start)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--data-dir", default=os.environ.get("SB3_FORGER_DATA") or os.path.join(BENCHMARKS_DIR, "demos"))
