@@ -268,16 +268,17 @@ def test_expert_measurement_matches_a_hand_played_episode(capsys):
     expert = CrafterExpert(env, seed=3)
     for episode, world in zip(result["episodes"], (3, 4), strict=True):
         obs, _ = env.reset(seed=world)
-        first_step, total = {}, 0.0
+        first_step, total, lost = {}, 0.0, {}
         for step in range(1, 41):
             obs, reward, terminated, truncated, info = env.step(expert(obs))
             total += float(reward)
+            lost = {k: lost.get(k, 0) + int(v) for k, v in info["health_lost"].items()}
             first_step.update({k: step for k, v in info["achievements"].items() if v > 0 and k not in first_step})
             if terminated or truncated:
                 break
         assert (episode["seed"], episode["length"], episode["return"]) == (world, step, total)
         assert episode["first_step"] == {k: v for k, v in first_step.items() if k in result["success"]}
-        assert episode["died"] is False and episode["death_cause"] is None and sum(episode["health_lost"].values()) >= 0
+        assert episode["died"] is False and episode["death_cause"] is None and episode["health_lost"] == lost
     env.close()
     assert result["success"] == {k: sum(k in e["first_step"] for e in result["episodes"]) for k in result["success"]}
     assert result["success"]["collect_wood"] >= 1  # 40 steps are enough to fell a tree

@@ -111,6 +111,9 @@ re-collected, which must not pay again).
 
 REWARD_MODES: Tuple[str, ...] = ("obtain_diamond", "crafter", "none")
 
+TECH_TREE: Tuple[str, ...] = tuple(OBTAIN_DIAMOND_REWARDS)
+"""The achievements of the tech tree, in order (those ``sb3_forger/CrafterObtainDiamond-v0`` rewards)."""
+
 CRAFTER_MAX_EPISODE_STEPS = 10000
 """Time limit of both registered ids (crafter's default ``length``), enforced by gymnasium's ``TimeLimit``."""
 

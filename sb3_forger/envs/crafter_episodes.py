@@ -11,11 +11,9 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 import gymnasium as gym
 import numpy as np
 
-from sb3_forger.envs.crafter import HEALTH_LOSS_CAUSES, OBTAIN_DIAMOND_REWARDS
+from sb3_forger.envs.crafter import HEALTH_LOSS_CAUSES, TECH_TREE
 
 __all__ = ["death_cause", "evaluate_policy_on_pool"]
-
-_TECH_TREE = tuple(OBTAIN_DIAMOND_REWARDS)
 
 
 def evaluate_policy_on_pool(
@@ -65,7 +63,7 @@ def evaluate_policy_on_pool(
                 total += float(reward)
                 length += 1
                 done = bool(terminated or truncated)
-                for name in _TECH_TREE:
+                for name in TECH_TREE:
                     if name not in first_step and info["achievements"][name] > 0:
                         first_step[name] = length
                 for cause, points in info["health_lost"].items():

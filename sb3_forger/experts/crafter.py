@@ -24,7 +24,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import gymnasium as gym
 import numpy as np
 
-from sb3_forger.envs.crafter import ACTION_NAMES, OBTAIN_DIAMOND_REWARDS
+from sb3_forger.envs.crafter import ACTION_NAMES, TECH_TREE
 from sb3_forger.envs.crafter_episodes import evaluate_policy_on_pool
 
 __all__ = ["CrafterExpert", "DIRECTIONS", "TECH_TREE", "evaluate_crafter_expert", "plan_path"]
@@ -38,8 +38,6 @@ DIRECTIONS: Tuple[Tuple[int, int], ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))
 MOVE_ACTIONS: Tuple[int, ...] = (A["move_left"], A["move_right"], A["move_up"], A["move_down"])
 """``MOVE_ACTIONS[d]`` moves (or, into a blocked cell, turns) the player along ``DIRECTIONS[d]``."""
 
-TECH_TREE: Tuple[str, ...] = tuple(OBTAIN_DIAMOND_REWARDS)
-"""The achievements of the tech tree, in order (those ``sb3_forger/CrafterObtainDiamond-v0`` rewards)."""
 
 WALKABLE = ("grass", "sand", "path")
 """Materials creatures and the player walk on (the player also walks on lava, and dies)."""
