@@ -380,7 +380,8 @@ def test_save_load_keeps_the_shared_demonstrations(tmp_path, demos, as_path):
     hier.save(tmp_path / "hier")
     # a path stays a path; in-memory data is saved in the folder
     assert ("shared_demonstrations.npz" in os.listdir(tmp_path / "hier")) is not as_path
-    loaded = HierarchicalForgER.load(tmp_path / "hier", env=make_env())
+    # a path outside the folder is read only on request (tests/test_hierarchy_io.py checks the refusal)
+    loaded = HierarchicalForgER.load(tmp_path / "hier", env=make_env(), allow_external_demonstrations=as_path)
     if as_path:
         assert loaded.shared_demonstrations == str(shared)
     else:  # the fragments as given, with the env's rewards: the item-free relabelling is redone on load

@@ -28,6 +28,7 @@ import importlib
 import json
 import os
 import pathlib
+import re
 import shutil
 import tempfile
 import time
@@ -43,6 +44,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
 from stable_baselines3.common.logger import INFO, Logger
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TrainFreq
 from stable_baselines3.common.utils import configure_logger, safe_mean, set_random_seed, should_collect_more_steps
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
@@ -190,12 +192,162 @@ def _class_path(cls: type) -> str:
     return f"{cls.__module__}:{cls.__qualname__}"
 
 
-def _import_class(path: str) -> type:
-    module_name, _, qualname = path.partition(":")
-    obj: Any = importlib.import_module(module_name)
-    for part in qualname.split("."):
-        obj = getattr(obj, part)
-    return obj
+# the packages whose classes a hierarchy.json may name: importing a module runs its code, so a name from anywhere else
+# is refused before anything is imported (classes of other packages are passed to load(trusted_classes=...))
+_TRUSTED_PACKAGES = ("stable_baselines3", "sb3_contrib", "sb3_forger")
+_DOTTED_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*")
+
+
+def _saved_class(saved: Any, base: type, key: str, meta_path: pathlib.Path, trusted: Mapping[str, type]) -> type:
+    """
+    The class a ``hierarchy.json`` entry names (``"module:QualName"``): one of ``trusted`` (by that name, without an
+    import), or a class of Stable-Baselines3, sb3-contrib or sb3_forger, imported only after its name is checked.
+
+    :param saved: The entry.
+    :param base: The class it must subclass (``OffPolicyAlgorithm`` for models, ``BasePolicy`` for policies).
+    :param key: What the errors call the entry, e.g. ``"subgoals[0].class"``.
+    :param meta_path: The ``hierarchy.json`` file, for the errors.
+    :param trusted: ``{"module:QualName": class}`` of the classes the caller vouches for.
+    :return: The class.
+    """
+    if not isinstance(saved, str):
+        raise ValueError(f"{meta_path}: {key}={saved!r} must be a class name 'module:QualName'")
+    cls: Any = trusted.get(saved)
+    if cls is None:
+        module_name, sep, qualname = saved.partition(":")
+        if not (sep and _DOTTED_NAME.fullmatch(module_name) and _DOTTED_NAME.fullmatch(qualname)) or (
+            module_name.split(".")[0] not in _TRUSTED_PACKAGES
+        ):
+            raise ValueError(
+                f"{meta_path}: {key}={saved!r} is not a class of {', '.join(_TRUSTED_PACKAGES)}, so it is not imported "
+                "(importing a module runs its code); if you trust this folder and the class is yours, pass it with "
+                "HierarchicalForgER.load(..., trusted_classes=[TheClass])"
+            )
+        try:
+            cls = importlib.import_module(module_name)
+            for part in qualname.split("."):
+                cls = getattr(cls, part)
+        except (ImportError, AttributeError) as err:
+            raise ValueError(f"{meta_path}: {key}={saved!r} cannot be imported ({err})") from err
+    if not (isinstance(cls, type) and issubclass(cls, base)):
+        raise ValueError(f"{meta_path}: {key}={saved!r} is {cls!r}, not a subclass of {base.__module__}.{base.__qualname__}")
+    return cls
+
+
+def _file_in_folder(root: pathlib.Path, saved: Any, key: str, meta_path: pathlib.Path) -> pathlib.Path:
+    """
+    The file a ``hierarchy.json`` entry names, checked to lie inside the saved folder: a relative path that resolves
+    (symbolic links followed) to an existing file under ``root``. Anything else raises a ``ValueError`` naming the entry.
+
+    :param root: The saved folder, resolved.
+    :param saved: The entry.
+    :param key: What the errors call the entry, e.g. ``"subgoals[0].replay_buffer"``.
+    :param meta_path: The ``hierarchy.json`` file, for the errors.
+    :return: The resolved path of the file.
+    """
+    if not isinstance(saved, str) or not saved:
+        raise ValueError(f"{meta_path}: {key}={saved!r} must be the name of a file in the folder")
+    if os.path.isabs(saved) or pathlib.PurePath(saved).is_absolute():
+        raise ValueError(
+            f"{meta_path}: {key}={saved!r} is an absolute path: a saved hierarchy names its files relative to its "
+            f"folder ({root}), and nothing outside it is read"
+        )
+    resolved = (root / saved).resolve()
+    if not resolved.is_relative_to(root):
+        raise ValueError(
+            f"{meta_path}: {key}={saved!r} resolves to {resolved}, outside the folder {root}: a saved hierarchy only "
+            "reads its own files (no '..', no symbolic links out of the folder)"
+        )
+    if not resolved.is_file():
+        raise ValueError(f"{meta_path}: {key}={saved!r} is not a file in {root} (the folder is incomplete)")
+    return resolved
+
+
+def _saved_source_path(
+    root: pathlib.Path, saved: Any, key: str, meta_path: pathlib.Path, allow_external: bool
+) -> Tuple[Optional[str], bool]:
+    """
+    Where a demonstration source that :meth:`HierarchicalForgER.save` recorded is read from: (path, in the folder).
+
+    ``save`` records a file it wrote in the folder by its name, and a source given as a path by that (absolute) path.
+    A name is checked with :func:`_file_in_folder`; an absolute path is read only with ``allow_external``.
+
+    :param root: The saved folder, resolved.
+    :param saved: The ``hierarchy.json`` entry (None: no demonstrations).
+    :param key: The entry's key, for the errors.
+    :param meta_path: The ``hierarchy.json`` file, for the errors.
+    :param allow_external: Read a source outside the folder.
+    :return: The path (None without demonstrations) and whether it is a file of the folder.
+    """
+    if saved is None:
+        return None, False
+    if not isinstance(saved, str) or not saved:
+        raise ValueError(f"{meta_path}: {key}={saved!r} must be None, a file name in the folder or an absolute path")
+    if os.path.isabs(saved):
+        if not allow_external:
+            raise ValueError(
+                f"{meta_path}: {key}={saved!r} is outside the folder (the hierarchy was given its {key} as a path): "
+                f"it is not read unless you trust this folder and pass HierarchicalForgER.load(..., "
+                "allow_external_demonstrations=True)"
+            )
+        return saved, False
+    return os.fspath(_file_in_folder(root, saved, key, meta_path)), True
+
+
+def _lock_folder(folder: pathlib.Path, blocking: bool) -> Optional[int]:
+    """
+    Take an exclusive ``flock`` on the folder ``folder``: the open descriptor holding it (close it to release), or
+    None where it is held by another descriptor (``blocking=False``) or cannot be had (no ``fcntl``, a file system
+    without locks). The lock dies with its process, which is how :meth:`HierarchicalForgER.save` tells the temporary
+    folder of a running save from the leftover of a killed one.
+
+    :param folder: The folder.
+    :param blocking: Wait for the lock rather than give up when it is held.
+    :return: The descriptor, or None.
+    """
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no way to tell a running save's folders, so nothing is cleaned up
+        return None
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def _remove_save_leftovers(final: pathlib.Path) -> None:
+    """
+    Remove what interrupted saves to ``final`` left beside it: their temporary folders (``.<name>.<random>.partial``)
+    that no running save holds a lock on, and their backups (``.<name>.old-<hex>``). Called by
+    :meth:`HierarchicalForgER.save` under the parent folder's lock, once ``final`` holds a complete save: backups only
+    exist during a swap, which runs under that lock, so any backup seen then is left over. Nothing else is touched:
+    only folders (not links) named after ``final`` this way.
+
+    :param final: The saved folder.
+    """
+    name = re.escape(final.name)
+    partial_name = re.compile(rf"\.{name}\.[A-Za-z0-9_]+\.partial")
+    backup_name = re.compile(rf"\.{name}\.old-[0-9a-f]+")
+    with os.scandir(final.parent) as entries:
+        leftovers = [entry for entry in entries if entry.is_dir(follow_symlinks=False)]
+    for entry in leftovers:
+        path = pathlib.Path(entry.path)
+        if backup_name.fullmatch(entry.name):
+            shutil.rmtree(path, ignore_errors=True)
+        elif partial_name.fullmatch(entry.name):
+            fd = _lock_folder(path, blocking=False)
+            if fd is None:
+                continue  # a save is still writing it (or there is no way to tell)
+            try:
+                shutil.rmtree(path, ignore_errors=True)
+            finally:
+                os.close(fd)
 
 
 def _unbatch(obs: ObsDict) -> ObsDict:
@@ -1108,9 +1260,13 @@ class HierarchicalForgER:
         (in-memory demonstrations; a path is kept as a path) and, with ``include_replay_buffers``,
         ``subgoal_<i>_replay_buffer.pkl``.
 
-        The folder is written under a temporary name beside ``path`` and renamed into place, so an interrupted save
-        never leaves a half-written folder at ``path``; an existing folder is replaced only once the new one is
-        complete. The running episode is not saved: a loaded hierarchy starts a new one.
+        The folder is written under a temporary name of its own beside ``path`` (``.<name>.<random>.partial``) and
+        renamed into place, so an interrupted save never leaves a half-written folder at ``path``; an existing folder
+        is replaced only once the new one is complete. Saves running at the same time, in threads or processes, each
+        write their own temporary folder; the last to finish wins. Once the new folder is in place, what earlier
+        interrupted saves to ``path`` left beside it (their temporary folders and backups) is removed (on systems with
+        ``fcntl``, which tells a killed save's folder from a running one's). The running episode is not saved: a
+        loaded hierarchy starts a new one.
 
         :param path: The folder.
         :param include_replay_buffers: Also save each model's replay buffer (agent data and demonstration store).
@@ -1119,85 +1275,124 @@ class HierarchicalForgER:
         if final.exists() and not final.is_dir():
             raise ValueError(f"{final} exists and is not a folder: HierarchicalForgER.save writes a folder")
         final.parent.mkdir(parents=True, exist_ok=True)
-        partial = pathlib.Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent))
+        # the temporary folder is made and locked under the parent's lock, so that a save cleaning up (under the same
+        # lock) never sees it unlocked; its lock, held until this save ends, marks it as a running save's
+        parent_lock = _lock_folder(final.parent, blocking=True)
         try:
-            subgoals = []
-            for i, model in enumerate(self.models):
-                model.save(partial / f"subgoal_{i}.zip")
-                buffer_file = None
-                if include_replay_buffers and getattr(model, "replay_buffer", None) is not None:
-                    buffer_file = f"subgoal_{i}_replay_buffer.pkl"
-                    model.save_replay_buffer(partial / buffer_file)
-                subgoals.append(
-                    {
-                        "file": f"subgoal_{i}.zip",
-                        "class": _class_path(type(model)),
-                        "given": self._given[i],
-                        "demo_has_extra": self._demo_has_extra[i],
-                        "replay_buffer": buffer_file,
-                    }
-                )
-            self.chain.save(partial / _CHAIN_FILE)
-            demonstrations = _save_source(self.demonstrations, partial / _DEMOS_FILE)
-            shared_demonstrations = _save_source(self.shared_demonstrations, partial / _SHARED_DEMOS_FILE)
-            meta = {
-                "format": HIERARCHY_FORMAT,
-                "subgoals": subgoals,
-                "settings": {
-                    "model_class": _class_path(self.model_class),
-                    "augmentation": self.augmentation,
-                    "decrease_penalty": self.decrease_penalty,
-                    "inventory_keys": self.inventory_keys,
-                    "inventory_obs_key": self.inventory_obs_key,
-                    "ignore": self.ignore,
-                    "policy": self.policy if isinstance(self.policy, str) else _class_path(self.policy),
-                    "stats_window_size": self._stats_window_size,
-                    "seed": self.seed,
-                    "verbose": self.verbose,
-                    "tensorboard_log": self.tensorboard_log,
-                },
-                "demonstrations": demonstrations,
-                "shared_demonstrations": shared_demonstrations,
-                "counters": {
-                    "num_timesteps": self.num_timesteps,
-                    "episode_num": self._episode_num,
-                    "subgoals_reached": [int(n) for n in self.subgoals_reached_buffer],
-                    "ep_info_buffer": [
-                        {key: float(value) for key, value in info.items() if isinstance(value, (int, float, np.number))}
-                        for info in self.ep_info_buffer
-                    ],
-                },
-            }
-            with open(partial / _META_FILE, "w", encoding="utf-8") as file:
-                json.dump(meta, file, indent=2)
-            if final.exists():
-                # two renames: at every moment a complete folder exists (at path, or at the backup name)
-                backup = final.with_name(f".{final.name}.old-{uuid.uuid4().hex[:8]}")
-                os.rename(final, backup)
-                os.rename(partial, final)
-                shutil.rmtree(backup, ignore_errors=True)
-            else:
-                os.rename(partial, final)
+            partial = pathlib.Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent))
+            partial_lock = _lock_folder(partial, blocking=True)
         finally:
+            if parent_lock is not None:
+                os.close(parent_lock)
+        try:
+            self._write_folder(partial, include_replay_buffers)
+            parent_lock = _lock_folder(final.parent, blocking=True)  # one swap at a time
+            try:
+                if final.exists():
+                    if not final.is_dir():
+                        raise ValueError(f"{final} exists and is not a folder: HierarchicalForgER.save writes a folder")
+                    # two renames: at every moment a complete folder exists (at path, or at the backup name)
+                    backup = final.with_name(f".{final.name}.old-{uuid.uuid4().hex}")
+                    os.rename(final, backup)
+                    try:
+                        os.rename(partial, final)
+                    except BaseException:
+                        os.rename(backup, final)  # the old folder goes back where it was
+                        raise
+                    shutil.rmtree(backup, ignore_errors=True)
+                else:
+                    os.rename(partial, final)
+                if parent_lock is not None:
+                    _remove_save_leftovers(final)
+            finally:
+                if parent_lock is not None:
+                    os.close(parent_lock)
+        finally:
+            if partial_lock is not None:
+                os.close(partial_lock)
             if partial.exists():
                 shutil.rmtree(partial, ignore_errors=True)
 
+    def _write_folder(self, folder: pathlib.Path, include_replay_buffers: bool) -> None:
+        """
+        Write the files of :meth:`save` into the (empty) folder ``folder``.
+
+        :param folder: The folder.
+        :param include_replay_buffers: Also save each model's replay buffer.
+        """
+        subgoals = []
+        for i, model in enumerate(self.models):
+            model.save(folder / f"subgoal_{i}.zip")
+            buffer_file = None
+            if include_replay_buffers and getattr(model, "replay_buffer", None) is not None:
+                buffer_file = f"subgoal_{i}_replay_buffer.pkl"
+                model.save_replay_buffer(folder / buffer_file)
+            subgoals.append(
+                {
+                    "file": f"subgoal_{i}.zip",
+                    "class": _class_path(type(model)),
+                    "given": self._given[i],
+                    "demo_has_extra": self._demo_has_extra[i],
+                    "replay_buffer": buffer_file,
+                }
+            )
+        self.chain.save(folder / _CHAIN_FILE)
+        demonstrations = _save_source(self.demonstrations, folder / _DEMOS_FILE)
+        shared_demonstrations = _save_source(self.shared_demonstrations, folder / _SHARED_DEMOS_FILE)
+        meta = {
+            "format": HIERARCHY_FORMAT,
+            "subgoals": subgoals,
+            "settings": {
+                "model_class": _class_path(self.model_class),
+                "augmentation": self.augmentation,
+                "decrease_penalty": self.decrease_penalty,
+                "inventory_keys": self.inventory_keys,
+                "inventory_obs_key": self.inventory_obs_key,
+                "ignore": self.ignore,
+                "policy": self.policy if isinstance(self.policy, str) else _class_path(self.policy),
+                "stats_window_size": self._stats_window_size,
+                "seed": self.seed,
+                "verbose": self.verbose,
+                "tensorboard_log": self.tensorboard_log,
+            },
+            "demonstrations": demonstrations,
+            "shared_demonstrations": shared_demonstrations,
+            "counters": {
+                "num_timesteps": self.num_timesteps,
+                "episode_num": self._episode_num,
+                "subgoals_reached": [int(n) for n in self.subgoals_reached_buffer],
+                "ep_info_buffer": [
+                    {key: float(value) for key, value in info.items() if isinstance(value, (int, float, np.number))}
+                    for info in self.ep_info_buffer
+                ],
+            },
+        }
+        with open(folder / _META_FILE, "w", encoding="utf-8") as file:
+            json.dump(meta, file, indent=2)
+
     def _load_source(
         self,
-        folder: pathlib.Path,
-        saved: Optional[str],
+        source: Optional[str],
+        in_folder: bool,
         file_name: str,
         observation_space: spaces.Space,
         action_space: spaces.Space,
     ) -> Tuple[Any, Optional[List[Episode]]]:
-        """A demonstration source as :meth:`save` wrote it (a path, or ``file_name`` in the folder): (source, episodes)."""
-        if saved is None:
+        """
+        A demonstration source as :meth:`save` recorded it, already checked by :func:`_saved_source_path`:
+        (source, episodes). A file of the folder becomes in-memory episodes again; a path stays a path.
+
+        :param source: Where to read the demonstrations (None: there are none).
+        :param in_folder: Whether ``source`` is a file of the saved folder (in-memory demonstrations when saved).
+        :param file_name: The file's name in the folder, which the errors are named after.
+        :param observation_space: Observation space to validate the demonstrations against.
+        :param action_space: Action space to validate them against.
+        :return: The hierarchy's source (episodes or the path) and the episodes.
+        """
+        if source is None:
             return None, None
-        in_folder = saved == file_name
-        episodes = self._prepare_demonstrations(
-            folder / saved if in_folder else saved, observation_space, action_space, name=file_name.removesuffix(".npz")
-        )
-        return (episodes if in_folder else saved), episodes
+        episodes = self._prepare_demonstrations(source, observation_space, action_space, name=file_name.removesuffix(".npz"))
+        return (episodes if in_folder else source), episodes
 
     @classmethod
     def load(
@@ -1206,16 +1401,29 @@ class HierarchicalForgER:
         env: Optional[Union[GymEnv, str]] = None,
         device: Union[th.device, str] = "auto",
         custom_objects: Optional[Dict[str, Any]] = None,
+        trusted_classes: Iterable[type] = (),
+        allow_external_demonstrations: bool = False,
     ) -> SelfHierarchicalForgER:
         """
         Load a hierarchy saved with :meth:`save`. Without ``env`` it can predict; give one (or call :meth:`set_env`)
         to continue training. A ForgER model whose imitating phase has not run yet still runs it (with the
         augmentation data) at the next :meth:`learn`.
 
+        Before anything is imported or read, every entry of ``hierarchy.json`` is checked: the files it names
+        (subgoal models, replay buffers, demonstrations) must be relative paths that resolve, symbolic links
+        followed, to files inside the folder; the classes it names (``"module:QualName"``) must belong to
+        Stable-Baselines3, sb3-contrib or sb3_forger (off-policy algorithms, policies), or be one of
+        ``trusted_classes``. A ``ValueError`` names the first entry that is not. The subgoal models' zips and replay
+        buffers are still unpickled as Stable-Baselines3 does: only load folders you trust.
+
         :param path: The folder.
         :param env: The environment to continue training on (same spaces), or None.
         :param device: Device of the models.
         :param custom_objects: Passed to each model's ``load`` (objects to replace when unpickling).
+        :param trusted_classes: Model or policy classes from other packages that ``hierarchy.json`` may name (your own
+            ``OffPolicyAlgorithm`` or policy subclasses): matched by ``"module:QualName"``, never imported by name.
+        :param allow_external_demonstrations: Read demonstrations the hierarchy was given as a path (kept as that path
+            by :meth:`save`, so outside the folder). Off by default: a folder from elsewhere could name any file.
         :return: The hierarchy.
         """
         folder = pathlib.Path(path)
@@ -1224,39 +1432,79 @@ class HierarchicalForgER:
             raise ValueError(f"{folder} is not a saved HierarchicalForgER (no {_META_FILE})")
         with open(meta_path, encoding="utf-8") as file:
             meta = json.load(file)
-        if meta.get("format") != HIERARCHY_FORMAT:
-            raise ValueError(f"{meta_path}: format {meta.get('format')!r} is not {HIERARCHY_FORMAT!r}")
+        if not isinstance(meta, dict) or meta.get("format") != HIERARCHY_FORMAT:
+            found = meta.get("format") if isinstance(meta, dict) else meta
+            raise ValueError(f"{meta_path}: format {found!r} is not {HIERARCHY_FORMAT!r}")
+        trusted: Dict[str, type] = {}
+        for trusted_class in trusted_classes:
+            if not isinstance(trusted_class, type):
+                raise ValueError(f"trusted_classes holds {trusted_class!r}, which is not a class")
+            trusted[_class_path(trusted_class)] = trusted_class
+
+        # ---- every path and class name is checked before anything is imported or read
+        root = folder.resolve()
         settings = meta["settings"]
-        self = cls.__new__(cls)
         policy = settings["policy"]
+        if not isinstance(policy, str):
+            raise ValueError(f"{meta_path}: settings.policy={policy!r} must be a policy alias or 'module:QualName'")
+        policy_class = _saved_class(policy, BasePolicy, "settings.policy", meta_path, trusted) if ":" in policy else None
+        model_class = _saved_class(settings["model_class"], OffPolicyAlgorithm, "settings.model_class", meta_path, trusted)
+        tensorboard_log = settings["tensorboard_log"]
+        if tensorboard_log is not None and not isinstance(tensorboard_log, str):
+            raise ValueError(f"{meta_path}: settings.tensorboard_log={tensorboard_log!r} must be a folder name or null")
+        chain_path = _file_in_folder(root, _CHAIN_FILE, "the chain file", meta_path)
+        entries = meta["subgoals"]
+        if not isinstance(entries, list) or not all(isinstance(entry, dict) for entry in entries):
+            raise ValueError(f"{meta_path}: subgoals must be a list of one entry per subgoal model")
+        model_classes = [
+            _saved_class(entry["class"], OffPolicyAlgorithm, f"subgoals[{i}].class", meta_path, trusted)
+            for i, entry in enumerate(entries)
+        ]
+        model_files = [
+            _file_in_folder(root, entry["file"], f"subgoals[{i}].file", meta_path) for i, entry in enumerate(entries)
+        ]
+        buffer_files = [
+            (
+                _file_in_folder(root, entry["replay_buffer"], f"subgoals[{i}].replay_buffer", meta_path)
+                if entry.get("replay_buffer")
+                else None
+            )
+            for i, entry in enumerate(entries)
+        ]
+        demonstrations = _saved_source_path(
+            root, meta["demonstrations"], "demonstrations", meta_path, allow_external_demonstrations
+        )
+        # absent from hierarchies saved before shared demonstrations existed
+        shared_demonstrations = _saved_source_path(
+            root, meta.get("shared_demonstrations"), "shared_demonstrations", meta_path, allow_external_demonstrations
+        )
+
+        self = cls.__new__(cls)
         self._init_settings(
             settings["inventory_keys"],
             settings["inventory_obs_key"],
             settings["ignore"],
             settings["augmentation"],
             settings.get("decrease_penalty"),  # absent from hierarchies saved before it existed
-            _import_class(policy) if ":" in policy else policy,
+            policy_class if policy_class is not None else policy,
             settings["stats_window_size"],
             settings["seed"],
             settings["verbose"],
-            settings["tensorboard_log"],
+            tensorboard_log,
         )
-        self.model_class = _import_class(settings["model_class"])
-        self.chain = SubgoalChain.load(folder / _CHAIN_FILE, known_items=self.inventory_keys)
+        self.model_class = model_class
+        self.chain = SubgoalChain.load(chain_path, known_items=self.inventory_keys)
         counters = meta["counters"]
         self.num_timesteps = int(counters["num_timesteps"])
         self._episode_num = int(counters["episode_num"])
         self.subgoals_reached_buffer.extend(counters["subgoals_reached"])
         self.ep_info_buffer.extend(counters["ep_info_buffer"])
 
-        entries = meta["subgoals"]
         if len(entries) != len(self.chain):
             raise ValueError(f"{meta_path} lists {len(entries)} subgoal models for a chain of {len(self.chain)}")
         models: List[OffPolicyAlgorithm] = [
-            cast(Type[OffPolicyAlgorithm], _import_class(entry["class"])).load(
-                folder / entry["file"], device=device, custom_objects=custom_objects
-            )
-            for entry in entries
+            cast(Type[OffPolicyAlgorithm], model_cls).load(model_file, device=device, custom_objects=custom_objects)
+            for model_cls, model_file in zip(model_classes, model_files)
         ]
         if env is not None:
             self._set_real_env(self._wrap_and_check_env(env))
@@ -1264,25 +1512,22 @@ class HierarchicalForgER:
         action_space = self.env.action_space if self.env is not None else models[0].action_space
         self._check_obs_space(observation_space)
 
-        self.demonstrations, episodes = self._load_source(
-            folder, meta["demonstrations"], _DEMOS_FILE, observation_space, action_space
-        )
+        self.demonstrations, episodes = self._load_source(*demonstrations, _DEMOS_FILE, observation_space, action_space)
         self.subgoal_demonstrations = self._slice(episodes) if episodes is not None else [[] for _ in self.chain]
-        # absent from hierarchies saved before shared demonstrations existed
         self.shared_demonstrations, shared = self._load_source(
-            folder, meta.get("shared_demonstrations"), _SHARED_DEMOS_FILE, observation_space, action_space
+            *shared_demonstrations, _SHARED_DEMOS_FILE, observation_space, action_space
         )
         self._shared_episodes = self._item_free(shared or [])
 
         self.models, self._given, self._demo_has_extra = [], [], [False] * len(self.chain)
-        for i, (entry, model) in enumerate(zip(entries, models)):
+        for i, (entry, model, buffer_file) in enumerate(zip(entries, models, buffer_files)):
             sub_env = SubgoalVecEnv(self, i, observation_space, action_space)
             self._subgoal_envs.append(sub_env)
             model.set_env(sub_env)  # checks the spaces against the given environment
             self.models.append(model)
             self._given.append(bool(entry["given"]))
-            if entry.get("replay_buffer"):
-                model.load_replay_buffer(folder / entry["replay_buffer"])
+            if buffer_file is not None:
+                model.load_replay_buffer(buffer_file)
                 self._demo_has_extra[i] = bool(entry.get("demo_has_extra", False))
             else:
                 self._fill_demo_store(i)
