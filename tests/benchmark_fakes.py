@@ -1,6 +1,7 @@
 """Stand-ins for ``execute_run`` that the runner's worker processes can import (they must be module-level)."""
 
 import os
+import signal
 import time
 from typing import Any, Dict, Optional
 
@@ -33,5 +34,35 @@ def dying_execute(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, An
 
 def sleeping_execute(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]:
     """A run that takes a minute."""
+    time.sleep(60)
+    return fake_execute(spec, data_dir)
+
+
+def record_pid(spec: RunSpec, folder: Optional[str]) -> None:
+    """Write this process's id to ``<folder>/seed<k>.pid`` (atomically: a test polls for it)."""
+    if folder is None:
+        raise ValueError("pass the folder of the pid files as data_dir")
+    path = os.path.join(folder, f"seed{spec.seed}.pid")
+    with open(path + ".tmp", "w") as file:
+        file.write(str(os.getpid()))
+    os.replace(path + ".tmp", path)
+
+
+def pid_recording_execute(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]:
+    """
+    Seed 0: the record of :func:`fake_execute` at once. Other seeds: write the process id into the folder given as
+    ``data_dir`` (see :func:`record_pid`), then take a minute.
+    """
+    if spec.seed == 0:
+        return fake_execute(spec, data_dir)
+    record_pid(spec, data_dir)
+    time.sleep(60)
+    return fake_execute(spec, data_dir)
+
+
+def sigterm_ignoring_execute(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]:
+    """A run that ignores SIGTERM, then records its process id like :func:`pid_recording_execute` and takes a minute."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    record_pid(spec, data_dir)
     time.sleep(60)
     return fake_execute(spec, data_dir)

@@ -1,6 +1,8 @@
 import json
+import math
 import multiprocessing
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -10,7 +12,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-from benchmark_fakes import dying_execute, fake_execute, sleeping_execute
+from benchmark_fakes import dying_execute, fake_execute, sigterm_ignoring_execute, sleeping_execute
 
 from sb3_forger.benchmark.grids import GRIDS, Cell, RunSpec, grid_runs
 from sb3_forger.benchmark.methods import METHODS, EvaluationCurve, forger_hyperparams, make_env_fn
@@ -311,3 +313,264 @@ def test_measurement_file_holds_the_header_and_every_measurement_so_far(tmp_path
     results.add({"steps": 2000, "agreement": 0.5})
     assert [row["steps"] for row in json.loads(path.read_text())["measurements"]] == [1000, 2000]
     assert sorted(p.name for p in path.parent.iterdir()) == ["measurements.json"]  # no temporary file left
+
+
+TESTS_DIR = os.path.dirname(os.path.abspath(__file__))
+
+
+def write_json(path: str, value: Any) -> None:
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as file:
+        json.dump(value, file)
+
+
+def test_only_complete_run_files_count_as_done(tmp_path):
+    results = str(tmp_path)
+    specs = [spec("forger", seed) for seed in range(10)]
+    complete = [fake_execute(s) for s in specs]
+    other_spec = spec("forger", 0, budget=900).to_dict()
+    files = {
+        0: complete[0],  # what a finished run writes
+        1: {"format": RUN_FORMAT, "spec": specs[1].to_dict()},  # only the header
+        2: {**complete[2], "curve": []},
+        3: {key: value for key, value in complete[3].items() if key != "curve"},
+        4: {key: value for key, value in complete[4].items() if key != "final_return"},
+        5: None,  # valid JSON, no record
+        6: {**complete[6], "spec": other_spec},  # a finished run of another grid
+        7: {"format": RUN_FORMAT, "spec": other_spec},  # another spec, but no result to lose
+        8: {**complete[8], "format": "sb3_forger.benchmark.run/0"},
+        9: {**complete[9], "final_return": math.nan},  # the report cannot use it either
+    }
+    for seed, value in files.items():
+        write_json(run_path(results, specs[seed]), value)
+    status = grid_status(specs, results)
+    assert status.done == [specs[0]]
+    assert status.todo == [specs[seed] for seed in (1, 2, 3, 4, 5, 7, 9)]
+    assert status.stale == [specs[6], specs[8]]
+    # incomplete files are rewritten, without the stale check stopping the grid
+    written, failed = run_grid(
+        [specs[0], specs[1], specs[7]], results, workers=2, progress_bar=False, log=quiet, execute=fake_execute
+    )
+    assert failed == [] and sorted(written) == sorted(run_path(results, specs[seed]) for seed in (1, 7))
+    with open(run_path(results, specs[7])) as file:
+        assert json.load(file)["final_return"] == 700.0 + 6.0
+    assert grid_status([specs[0], specs[1], specs[7]], results).done == [specs[0], specs[1], specs[7]]
+
+
+def test_a_run_of_another_spec_kind_needs_a_final_return_but_no_curve(tmp_path):
+    # the Crafter runs are scored on evaluation episodes: their records have no curve
+    class EpisodeRunSpec:
+        run_id = "main/dqn/seed0"
+
+        def to_dict(self) -> Any:
+            return {"grid": "episodes", "seed": 0}
+
+    run = EpisodeRunSpec()
+    path = run_path(str(tmp_path), run)  # type: ignore[arg-type]
+    write_json(path, {"format": RUN_FORMAT, "spec": run.to_dict(), "final_return": 2.5, "episodes": [{"return": 2.5}]})
+    assert grid_status([run], str(tmp_path)).done == [run]  # type: ignore[list-item]
+    write_json(path, {"format": RUN_FORMAT, "spec": run.to_dict(), "episodes": []})
+    assert grid_status([run], str(tmp_path)).todo == [run]  # type: ignore[list-item]
+
+
+def is_running(pid: int) -> bool:
+    """Whether the process exists and has not ended (an ended one can linger as a zombie until its parent reaps it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as file:
+            return file.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: ask the process itself
+        pass
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def wait_until(condition: Any, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"after {timeout} s: {what}")
+        time.sleep(0.1)
+
+
+def read_pid(path: str, timeout: float = 180) -> int:
+    wait_until(lambda: os.path.exists(path), timeout, f"no {path}")
+    with open(path) as file:
+        return int(file.read())
+
+
+def start_driver(results: str, pids: str, seeds: Any, workers: int, log: str = "print") -> subprocess.Popen:
+    """
+    A process driving a grid of ``pid_recording_execute`` runs (seed 0 finishes at once, the others take a minute).
+    Its output goes to ``<pids>/out`` and ``<pids>/err``: files, not pipes, which a run outliving it would hold open.
+    """
+    os.makedirs(pids, exist_ok=True)
+    script = textwrap.dedent(f"""
+        import os
+        import signal
+        import sys
+        sys.path.insert(0, {TESTS_DIR!r})
+        from benchmark_fakes import pid_recording_execute
+        from sb3_forger.benchmark.grids import Cell, RunSpec
+        from sb3_forger.benchmark.runner import run_grid
+
+        def log_and_stop(line):
+            # a SIGTERM that arrives while the driver writes its progress, not while it waits
+            print(line, flush=True)
+            if line.startswith("[1/"):
+                os.kill(os.getpid(), signal.SIGTERM)
+                with open(os.path.join({pids!r}, "step-finished"), "w") as file:
+                    file.write("the step went on after the signal")
+
+        if __name__ == "__main__":
+            cell = Cell("smoke", "CartPole-v1", "cartpole-low", "forger", 600, 300)
+            specs = [RunSpec("test", cell, seed) for seed in {list(seeds)!r}]
+            run_grid(specs, {results!r}, workers={workers}, data_dir={pids!r}, progress_bar=False, log={log},
+                     execute=pid_recording_execute)
+            print("grid finished", flush=True)
+        """)
+    with open(os.path.join(pids, "out"), "w") as out, open(os.path.join(pids, "err"), "w") as err:
+        return subprocess.Popen([sys.executable, "-c", script], stdout=out, stderr=err)
+
+
+def driver_output(pids: str) -> Any:
+    with open(os.path.join(pids, "out")) as out, open(os.path.join(pids, "err")) as err:
+        return out.read(), err.read()
+
+
+def kill_if_running(pids: Any) -> None:
+    for pid in pids:
+        if is_running(pid):
+            os.kill(pid, signal.SIGKILL)
+
+
+def test_a_run_dies_with_its_driver_killed_by_sigkill(tmp_path):
+    results, pids = str(tmp_path / "results"), str(tmp_path / "pids")
+    driver = start_driver(results, pids, seeds=[1], workers=1)
+    worker = None
+    try:
+        worker = read_pid(os.path.join(pids, "seed1.pid"))
+        assert is_running(worker)
+        driver.kill()
+        driver.wait(timeout=60)
+        wait_until(lambda: not is_running(worker), 10, f"the run's process {worker} outlived its killed driver")
+    finally:
+        driver.kill()
+        driver.wait(timeout=60)
+        if worker is not None:
+            kill_if_running([worker])
+    assert not os.path.exists(run_path(results, spec("forger", 1)))
+
+
+def test_the_watchdog_ends_a_process_whose_parent_died(tmp_path):
+    # the fallback where PR_SET_PDEATHSIG does not exist: a parent starts a child that watches it, then is killed
+    pid_file = str(tmp_path / "child.pid")
+    child = textwrap.dedent(f"""
+        import os
+        import time
+        from sb3_forger.benchmark.runner import _watch_parent
+        _watch_parent(os.getppid(), poll_seconds=0.1)
+        with open({pid_file!r} + ".tmp", "w") as file:
+            file.write(str(os.getpid()))
+        os.replace({pid_file!r} + ".tmp", {pid_file!r})
+        time.sleep(60)
+        """)
+    parent_script = f"import subprocess, sys, time\nsubprocess.Popen([sys.executable, '-c', {child!r}])\ntime.sleep(120)\n"
+    parent = subprocess.Popen([sys.executable, "-c", parent_script])
+    watched = None
+    try:
+        watched = read_pid(pid_file)
+        assert is_running(watched)
+        parent.kill()
+        parent.wait(timeout=60)
+        wait_until(lambda: not is_running(watched), 10, f"process {watched} outlived its killed parent")
+    finally:
+        parent.kill()
+        parent.wait(timeout=60)
+        if watched is not None:
+            kill_if_running([watched])
+
+
+def test_a_run_whose_driver_is_gone_before_it_starts_ends_at_once():
+    # the driver can die while a run's process still imports: arming PR_SET_PDEATHSIG then would be too late
+    script = "import os\nfrom sb3_forger.benchmark.runner import _die_with_parent\n"
+    script += "_die_with_parent(os.getppid() + 100000)\nprint('still running')\n"
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1 and "still running" not in done.stdout and "Traceback" not in done.stderr, done.stderr
+
+
+def test_sigterm_stops_the_driver_and_its_runs_and_keeps_the_files_written(tmp_path):
+    results, pids = str(tmp_path / "results"), str(tmp_path / "pids")
+    earlier = run_path(results, spec("forger", 3))  # the file of a previous call
+    write_json(earlier, fake_execute(spec("forger", 3)))
+    with open(earlier, "rb") as file:
+        earlier_bytes = file.read()
+    driver = start_driver(results, pids, seeds=[0, 1, 2, 3], workers=2)
+    workers = []
+    try:
+        # seed 0 finishes at once and is written; seeds 1 and 2 are running
+        workers = [read_pid(os.path.join(pids, f"seed{seed}.pid")) for seed in (1, 2)]
+        first = run_path(results, spec("forger", 0))
+        wait_until(lambda: os.path.exists(first), 60, "seed 0 was not written")
+        with open(first, "rb") as file:
+            first_bytes = file.read()
+        driver.send_signal(signal.SIGTERM)
+        driver.wait(timeout=60)
+        out, err = driver_output(pids)
+        assert driver.returncode == 128 + signal.SIGTERM, (out, err)
+        wait_until(lambda: not any(is_running(pid) for pid in workers), 5, "a run outlived its terminated driver")
+    finally:
+        driver.kill()
+        driver.wait(timeout=60)
+        kill_if_running(workers)
+    assert "grid finished" not in out
+    assert "stopped by SIGTERM: 2 runs in flight were terminated" in err
+    assert spec("forger", 1).run_id in err and spec("forger", 2).run_id in err
+    assert "the 2 run files written in" in err and "run the same command again" in err
+    with open(earlier, "rb") as file:
+        assert file.read() == earlier_bytes
+    with open(first, "rb") as file:
+        assert file.read() == first_bytes
+    assert json.loads(first_bytes)["final_return"] == 6.0
+    specs = [spec("forger", seed) for seed in range(4)]
+    status = grid_status(specs, results)
+    assert status.done == [specs[0], specs[3]] and status.todo == [specs[1], specs[2]]
+    assert sorted(os.listdir(os.path.dirname(first))) == ["seed0.json", "seed3.json"]  # no temporary file
+
+
+def test_a_sigterm_during_a_step_lets_the_step_finish_then_stops(tmp_path):
+    results, pids = str(tmp_path / "results"), str(tmp_path / "pids")
+    driver = start_driver(results, pids, seeds=[0, 1, 2], workers=2, log="log_and_stop")
+    try:
+        driver.wait(timeout=180)
+    finally:
+        driver.kill()
+        driver.wait(timeout=60)
+    out, err = driver_output(pids)
+    assert driver.returncode == 128 + signal.SIGTERM, (out, err)
+    assert os.path.exists(os.path.join(pids, "step-finished"))  # the handler did not cut the step short
+    assert "stopped by SIGTERM: 1 runs in flight" in err and "grid finished" not in out
+    started = [name for name in os.listdir(pids) if name.endswith(".pid")]
+    kill_if_running([read_pid(os.path.join(pids, name)) for name in started])
+    assert "seed2.pid" not in started  # no run starts after the signal
+    with open(run_path(results, spec("forger", 0))) as file:
+        assert json.load(file)["final_return"] == 6.0
+    assert grid_status([spec("forger", s) for s in range(3)], results).done == [spec("forger", 0)]
+
+
+def test_shutdown_kills_a_run_that_ignores_sigterm(tmp_path):
+    pool = _LocalPool()
+    future = pool.submit(sigterm_ignoring_execute, spec("forger", 1), str(tmp_path))
+    worker = read_pid(str(tmp_path / "seed1.pid"))
+    start = time.time()
+    pool.shutdown()
+    assert time.time() - start < 20  # not the run's 60 s
+    with pytest.raises(RuntimeError, match=f"exit code -{int(signal.SIGKILL)}"):
+        future.result(timeout=20)
+    assert not is_running(worker) and multiprocessing.active_children() == []
