@@ -15,8 +15,10 @@ Examples::
 """
 
 import argparse
+import json
 import os
 import sys
+import zipfile
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
@@ -75,9 +77,38 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _UsageError(Exception):
+    """An input that cannot be read or an output that cannot be written, found before or while working (exit status 2)."""
+
+
+def _check_writable(path: str, option: str) -> None:
+    """
+    Fail before any work when ``path`` cannot be created: the nearest folder above it that exists must be a
+    writable folder (the folders in between are created on writing).
+
+    :param path: The file or folder to be written.
+    :param option: The option that named it, for the message.
+    """
+    if os.path.isdir(path) and option == "--plot":
+        raise _UsageError(f"{option} {path}: is a folder, expected a file name such as hist.png")
+    ancestor = os.path.dirname(os.path.abspath(path))
+    while not os.path.lexists(ancestor) and os.path.dirname(ancestor) != ancestor:
+        ancestor = os.path.dirname(ancestor)
+    if not os.path.isdir(ancestor):
+        raise _UsageError(f"{option} {path}: cannot write there, {ancestor} is a file, not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise _UsageError(f"{option} {path}: cannot write there, the folder {ancestor} is not writable")
+
+
 def _collect(args: argparse.Namespace) -> int:
     from sb3_forger.tiers import collect_demonstrations
 
+    _check_writable(args.out, "--out")
+    if args.expert is not None:
+        if not os.path.isfile(args.expert):
+            raise _UsageError(f"--expert {args.expert}: no such file (expected a saved Stable-Baselines3 model .zip)")
+        if not zipfile.is_zipfile(args.expert):
+            raise _UsageError(f"--expert {args.expert}: not a zip file (truncated or not a saved Stable-Baselines3 model)")
     path, metadata = collect_demonstrations(
         args.env,
         args.out,
@@ -111,22 +142,55 @@ def _histogram_lines(returns: np.ndarray, bins: int, width: int = 40) -> List[st
     ]
 
 
-def _inspect(args: argparse.Namespace) -> int:
+def _read_metadata(path: str, meta_path: str) -> Optional[Dict[str, Any]]:
+    """The dataset's metadata, ``None`` when it has none; a broken metadata file is a :class:`_UsageError`."""
     from sb3_forger.tiers import read_metadata
 
-    if not os.path.exists(args.path):
-        raise FileNotFoundError(f"No dataset at {args.path!r}")
-    metadata: Optional[Dict[str, Any]]
     try:
-        metadata = read_metadata(args.path)
+        metadata = read_metadata(path)
     except FileNotFoundError:
-        metadata = None
+        return None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise _UsageError(f"{meta_path}: bad metadata JSON ({err}); repair or delete it") from err
+    if not isinstance(metadata, dict):
+        raise _UsageError(f"{meta_path}: bad metadata, expected a JSON object, got a {type(metadata).__name__}")
+    return metadata
+
+
+def _episode_returns(path: str, metadata: Optional[Dict[str, Any]], meta_path: str) -> np.ndarray:
+    """Episode returns from the metadata when it lists them (no need to read the data), else from the episodes."""
     if metadata is not None and "episode_returns" in metadata:
-        returns = np.asarray(metadata["episode_returns"], dtype=np.float64)
+        try:
+            returns = np.asarray(metadata["episode_returns"], dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise _UsageError(f"{meta_path}: bad metadata, episode_returns is not a list of numbers ({err})") from err
+        if returns.ndim != 1:
+            raise _UsageError(f"{meta_path}: bad metadata, episode_returns is not a list of numbers")
+        where = meta_path
     else:
         from sb3_forger.demonstrations import load_demonstrations
 
-        returns = np.array([episode.episode_return for episode in load_demonstrations(args.path)], dtype=np.float64)
+        returns = np.array([episode.episode_return for episode in load_demonstrations(path)], dtype=np.float64)
+        where = path
+    if not len(returns):
+        raise _UsageError(f"{where}: the dataset has no episodes")
+    if not np.all(np.isfinite(returns)):
+        raise _UsageError(
+            f"{where}: episode returns include NaN or inf (first at episode {np.flatnonzero(~np.isfinite(returns))[0]})"
+        )
+    return returns
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    from sb3_forger.tiers import dataset_paths
+
+    if not os.path.exists(args.path):
+        raise _UsageError(f"{args.path}: no such dataset (expected a dataset folder or a .npz file)")
+    if args.plot:
+        _check_writable(args.plot, "--plot")
+    meta_path = dataset_paths(args.path, "imitation" if os.path.isdir(args.path) else "npz")[1]
+    metadata = _read_metadata(args.path, meta_path)
+    returns = _episode_returns(args.path, metadata, meta_path)
     print(f"dataset: {args.path}")
     if metadata is None:
         print("  (no metadata file)")
@@ -179,19 +243,34 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     Run the command line.
 
     :param argv: Arguments (default ``sys.argv[1:]``).
-    :return: Exit status (0 on success, 1 on a reported error, 2 on a usage error).
+    :return: Exit status: 0 on success; 1 when the work itself fails (an unknown environment, a return band not
+        reached, an existing dataset without ``--overwrite``, a missing package); 2 on a usage error, which includes
+        input files that are missing, broken or unsafe to read and outputs that cannot be written. Each reported
+        error is one line on stderr, without a traceback.
     """
+    from sb3_forger.demonstrations import DemonstrationFileError
+
     parser = _build_parser()
     args = parser.parse_args(argv)
     if args.command == "collect-demos" and args.episodes < 1:
         parser.error("--episodes must be at least 1")
+    if args.command == "inspect-demos" and args.bins < 1:
+        parser.error("--bins must be at least 1")
     try:
         if args.command == "collect-demos":
             return _collect(args)
         return _inspect(args)
-    except (ValueError, ImportError, FileExistsError, FileNotFoundError) as err:
-        print(f"sb3-forger {args.command}: error: {err}", file=sys.stderr)
-        return 1
+    except (_UsageError, DemonstrationFileError, zipfile.BadZipFile) as err:
+        status, message = 2, str(err)
+    except FileExistsError as err:  # an existing dataset without --overwrite (tiers says so)
+        status, message = 1, str(err)
+    except OSError as err:  # a file that cannot be read or written, found while working
+        status, message = 2, str(err)
+    except (ValueError, ImportError) as err:
+        status, message = 1, str(err)
+    # one line: the errors of some libraries span several
+    print(f"sb3-forger {args.command}: error: {' '.join(message.split())}", file=sys.stderr)
+    return status
 
 
 if __name__ == "__main__":

@@ -13,7 +13,9 @@ from gymnasium import spaces
 
 from sb3_forger.demonstrations import (
     NPZ_FORMAT,
+    DemonstrationFileError,
     Episode,
+    PickleRequiredError,
     collect_episodes,
     demonstrations_summary,
     library_versions,
@@ -296,13 +298,12 @@ def test_core_imports_without_imitation():
     assert result.stdout.strip() == "ok"
 
 
-def test_missing_imitation_gives_install_hint(tmp_path, monkeypatch):
+def test_missing_datasets_gives_install_hint(tmp_path, monkeypatch):
+    # folders are read with HuggingFace datasets alone (imitation is only needed to write them)
     folder = tmp_path / "imitation_dataset"
     folder.mkdir()
-    for name in [m for m in sys.modules if m == "imitation" or m.startswith("imitation.")]:
-        monkeypatch.delitem(sys.modules, name)
-    monkeypatch.setitem(sys.modules, "imitation", None)
-    with pytest.raises(ImportError, match="pip install imitation"):
+    monkeypatch.setitem(sys.modules, "datasets", None)
+    with pytest.raises(ImportError, match="pip install datasets"):
         load_demonstrations(folder)
 
 
@@ -778,3 +779,501 @@ def test_library_versions_match_the_imported_packages():
     assert versions["python"] == ".".join(str(part) for part in sys.version_info[:3])
     assert versions["torch"] == torch.__version__ and versions["stable_baselines3"] == stable_baselines3.__version__
     assert versions["numpy"] == np.__version__
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# Safe loading: no object is ever built from a file unless trust_pickle=True
+# ------------------------------------------------------------------------------------------------------------------
+
+
+class WritesMarker:
+    """Unpickling or jsonpickle-decoding this calls open(path, "w"): the marker file appears if the payload ran."""
+
+    def __init__(self, path) -> None:
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def _close_files(episodes: List[Episode]) -> None:
+    """Close the file objects a (trusted) payload left in the infos."""
+    for episode in episodes:
+        for info in episode.infos or []:
+            values = info.values() if isinstance(info, dict) else [info]
+            for value in values:
+                if hasattr(value, "close"):
+                    value.close()
+
+
+def _legacy_npz(path, infos=None, with_rews: bool = True) -> None:
+    """imitation's legacy .npz: 3 episodes of 2, 1 and 3 steps; obs[t] = the global observation number."""
+    arrays = {
+        "obs": np.arange(9, dtype=np.float32)[:, None],  # 6 steps + 3 final observations
+        "acts": np.array([0, 1, 2, 0, 1, 2]),
+        "terminal": np.array([True, True, False]),
+        "indices": np.array([2, 3]),  # episodes 1 and 2 start at steps 2 and 3
+    }
+    if with_rews:
+        arrays["rews"] = np.arange(6, dtype=np.float32) * 10
+    if infos is not None:
+        object_infos = np.empty(len(infos), dtype=object)
+        object_infos[:] = infos
+        arrays["infos"] = object_infos
+    np.savez_compressed(path, **arrays)
+
+
+def test_legacy_npz_with_a_pickle_payload_is_refused_without_running_it(tmp_path):
+    marker = tmp_path / "payload_ran"
+    path = tmp_path / "evil.npz"
+    _legacy_npz(path, infos=[{}, {}, {}, {}, {}, {"x": WritesMarker(marker)}])
+    with pytest.raises(PickleRequiredError) as error:
+        load_demonstrations(path)
+    assert not marker.exists()
+    message = str(error.value)
+    assert message.startswith(f"{path}: entry 'infos' is an object array") and error.value.path == str(path)
+    assert "legacy .npz" in message and "unpickling" in message and "trust_pickle=True" in message
+    # the payload is real: an explicit opt-in unpickles it
+    episodes = load_demonstrations(path, trust_pickle=True)
+    assert marker.exists()
+    _close_files(episodes)
+
+
+def test_legacy_npz_is_read_as_imitation_read_it(tmp_path):
+    path = tmp_path / "legacy.npz"
+    _legacy_npz(path)  # no infos: nothing needs pickle
+    episodes = load_demonstrations(path)
+    assert [len(e) for e in episodes] == [2, 1, 3] and [e.terminated for e in episodes] == [True, True, False]
+    assert [e.obs[:, 0].tolist() for e in episodes] == [[0, 1, 2], [3, 4], [5, 6, 7, 8]]
+    assert [e.acts.tolist() for e in episodes] == [[0, 1], [2], [0, 1, 2]]
+    assert [e.rews.tolist() for e in episodes] == [[0, 10], [20], [30, 40, 50]]
+    assert all(e.rews.dtype == np.float32 and e.infos is None for e in episodes)
+
+    # trusted infos: the last one's TimeLimit.truncated turns imitation's terminal=True into a truncation
+    _legacy_npz(path, infos=[{"t": 0}, {"t": 1}, {"TimeLimit.truncated": True}, {}, {}, {}])
+    episodes = load_demonstrations(path, trust_pickle=True)
+    assert [e.terminated for e in episodes] == [True, False, False]
+    assert [e.infos for e in episodes] == [[{"t": 0}, {"t": 1}], [{"TimeLimit.truncated": True}], [{}, {}, {}]]
+
+    _legacy_npz(path, with_rews=False)
+    with pytest.raises(ValueError, match=r"^demos\[0\]\.rews is missing: .*legacy.npz has no rews"):
+        load_demonstrations(path, name="demos")
+
+
+def test_pickle_files_are_refused_and_read_only_when_trusted(tmp_path):
+    import pickle
+
+    marker = tmp_path / "payload_ran"
+    path = tmp_path / "trajectories.pkl"
+    path.write_bytes(pickle.dumps([WritesMarker(marker)]))
+    with pytest.raises(PickleRequiredError, match=r"trajectories.pkl: the file is a pickle.*trust_pickle=True"):
+        load_demonstrations(path)
+    assert not marker.exists()
+    good = tmp_path / "good.pkl"
+    good.write_bytes(pickle.dumps([make_episode(3, 7)]))
+    (episode,) = load_demonstrations(good, trust_pickle=True)
+    assert_aligned(episode, 3, 7)
+
+
+def test_trust_pickle_is_an_explicit_keyword_bool(tmp_path):
+    save_demonstrations_npz(make_dataset(), tmp_path / "d.npz")
+    with pytest.raises(TypeError, match="trust_pickle must be True or False, got 'yes'"):
+        load_demonstrations(tmp_path / "d.npz", trust_pickle="yes")
+    with pytest.raises(TypeError):
+        load_demonstrations(tmp_path / "d.npz", "demonstrations", True)  # keyword-only: never by position
+
+
+def _imitation_folder(path, last_infos: List[Dict[str, Any]]) -> None:
+    """A folder written by imitation.data.serialize.save: episodes of LENGTHS steps, the given last infos."""
+    serialize = pytest.importorskip("imitation.data.serialize")
+    types = pytest.importorskip("imitation.data.types")
+    trajectories = []
+    for n, off, last in zip(LENGTHS, OFFSETS, last_infos):
+        base = make_episode(n, off)
+        infos = [{"step": t} for t in range(n - 1)] + [last]
+        trajectories.append(
+            types.TrajectoryWithRew(obs=base.obs, acts=base.acts, infos=np.array(infos), terminal=True, rews=base.rews)
+        )
+    serialize.save(path, trajectories)
+
+
+@pytest.mark.imitation
+def test_imitation_folder_with_a_jsonpickle_payload_is_refused_without_running_it(tmp_path):
+    marker = tmp_path / "payload_ran"
+    folder = tmp_path / "evil_dataset"
+    # the payload sits in the last info of episode 2, which the loader reads to tell truncations apart
+    _imitation_folder(folder, [{}, {}, {"TimeLimit.truncated": False, "x": WritesMarker(marker)}, {}])
+    with pytest.raises(PickleRequiredError) as error:
+        load_demonstrations(folder)
+    assert not marker.exists()
+    message = str(error.value)
+    assert message.startswith(f"{folder}: infos of episode 2, step {LENGTHS[2] - 1} hold a jsonpickle-encoded object")
+    assert "(key 'py/function' at info['x'])" in message and "trust_pickle=True" in message and "to_jsonable" in message
+    episodes = load_demonstrations(folder, trust_pickle=True)
+    assert marker.exists()
+    _close_files(episodes)
+
+
+class Pose:
+    """A plain class instance in an info: jsonpickle stores it as py/object, which only jsonpickle can rebuild."""
+
+    def __init__(self) -> None:
+        self.x = 1.0
+
+
+@pytest.mark.imitation
+def test_imitation_folder_numpy_infos_load_without_jsonpickle(tmp_path, monkeypatch):
+    # what SB3's VecEnvs put in infos (the final observation, numpy counts), which jsonpickle stores as py/reduce
+    counts = {"wood": np.int64(2), "stone": np.int64(0)}  # the second int64 refers back to the first dtype (py/id)
+    final = np.arange(8, dtype=np.float32).reshape(2, 4)
+    last_infos = [
+        {"terminal_observation": final, "TimeLimit.truncated": True},
+        {"inventory": counts, "pair": (1, "a"), "flag": np.bool_(True), "frame": np.full((2, 2, 3), 7, np.uint8).T},
+        {"x": [np.float32(0.5), final]},
+        {"name": np.array(["ab", "c"]), "empty": np.zeros((0, 3))},
+    ]
+    folder = tmp_path / "numpy_infos"
+    _imitation_folder(folder, last_infos)
+    monkeypatch.setitem(sys.modules, "jsonpickle", None)  # decoded without jsonpickle
+    episodes = load_demonstrations(folder)
+    assert [e.terminated for e in episodes] == [False, True, True, True]
+    final_info = episodes[0].infos[-1]
+    assert final_info["TimeLimit.truncated"] is True and final_info["terminal_observation"].dtype == np.float32
+    np.testing.assert_array_equal(final_info["terminal_observation"], [[0, 1, 2, 3], [4, 5, 6, 7]])
+    assert final_info["terminal_observation"].flags.writeable
+    second = episodes[1].infos[-1]
+    assert second["inventory"] == {"wood": 2, "stone": 0} and type(second["inventory"]["stone"]) is np.int64
+    assert second["pair"] == (1, "a") and second["flag"] is np.True_
+    assert second["frame"].shape == (3, 2, 2) and second["frame"].dtype == np.uint8 and (second["frame"] == 7).all()
+    third = episodes[2].infos[-1]
+    assert type(third["x"][0]) is np.float32 and third["x"][0] == 0.5
+    np.testing.assert_array_equal(third["x"][1], final)
+    assert episodes[3].infos[-1]["name"].tolist() == ["ab", "c"] and episodes[3].infos[-1]["empty"].shape == (0, 3)
+    assert [info == {"step": t} for t, info in enumerate(episodes[2].infos[:-1])] == [True] * (LENGTHS[2] - 1)
+
+
+@pytest.mark.imitation
+def test_imitation_folder_other_objects_need_trust(tmp_path):
+    folder = tmp_path / "object_infos"
+    _imitation_folder(folder, [{}, {"pose": [1, Pose()]}, {}, {}])
+    with pytest.raises(
+        PickleRequiredError,
+        match=r"episode 1, step 0 hold a jsonpickle-encoded object \(key 'py/object' at info\['pose'\]\[1\]\) other "
+        "than a numpy array or number",
+    ):
+        load_demonstrations(folder)
+    episodes = load_demonstrations(folder, trust_pickle=True)
+    assert isinstance(episodes[1].infos[-1]["pose"][1], Pose) and episodes[1].infos[-1]["pose"][1].x == 1.0
+
+
+@pytest.mark.imitation
+def test_hostile_numpy_look_alikes_are_refused(tmp_path):
+    datasets = pytest.importorskip("datasets")
+    dtype = {
+        "py/reduce": [
+            {"py/type": "numpy.dtype"},
+            {"py/tuple": ["f4", False, True]},
+            {"py/tuple": [3, "<", None, None, None, -1, -1, 0]},
+        ]
+    }
+    obj_dtype = {
+        "py/reduce": [
+            {"py/type": "numpy.dtype"},
+            {"py/tuple": ["O8", False, True]},
+            {"py/tuple": [3, "|", None, None, None, -1, -1, 63]},
+        ]
+    }
+
+    def array(shape, dtype, data):
+        header = {"py/tuple": [{"py/type": "numpy.ndarray"}, {"py/tuple": [0]}, {"py/b64": "Yg=="}]}
+        state = {"py/tuple": [1, {"py/tuple": shape}, dtype, False, {"py/b64": data}]}
+        return {"py/reduce": [{"py/function": "numpy.core.multiarray._reconstruct"}, header, state]}
+
+    hostile = {
+        "eval": ({"py/reduce": [{"py/function": "builtins.eval"}, {"py/tuple": ["1"]}]}, "py/function"),
+        "object dtype": (
+            {
+                "py/reduce": [
+                    {"py/function": "numpy.core.multiarray.scalar"},
+                    {"py/tuple": [obj_dtype, {"py/b64": "AAAAAAAAAAA="}]},
+                ]
+            },
+            "py/reduce",
+        ),
+        "cycle": ([{"py/id": 0}], "py/id"),
+        "bare type": ({"py/type": "numpy.ndarray"}, "py/type"),
+        "two tags": ({"py/tuple": [1], "py/object": "os.system"}, "py/tuple"),
+        "short data": (array([5], dtype, "AAAAAA=="), "py/reduce"),
+        "overflowing shape": (array([2**62, 4], dtype, ""), "py/reduce"),
+        "unknown dtype": (
+            array(
+                [1],
+                {**dtype, "py/reduce": [dtype["py/reduce"][0], {"py/tuple": ["i3", False, True]}, dtype["py/reduce"][2]]},
+                "AAA=",
+            ),
+            "py/reduce",
+        ),
+    }
+    for label, (value, tag) in hostile.items():
+        folder = tmp_path / label.replace(" ", "_")
+        row = {
+            "obs": [[[0.0], [1.0]]],
+            "acts": [[0]],
+            "infos": [[json.dumps({"v": value})]],
+            "terminal": [True],
+            "rews": [[1.0]],
+        }
+        datasets.Dataset.from_dict(row).save_to_disk(str(folder))
+        with pytest.raises(PickleRequiredError, match=rf"\(key '{tag}' at info\['v'\]"):
+            load_demonstrations(folder)
+
+
+@pytest.mark.imitation
+def test_imitation_folder_loads_as_imitation_loads_it(tmp_path, monkeypatch):
+    serialize = pytest.importorskip("imitation.data.serialize")
+    folder = tmp_path / "plain"
+    last = [{"TimeLimit.truncated": False}, {"TimeLimit.truncated": True}, {"nested": {"a": [1, 2.5, None]}}, {}]
+    _imitation_folder(folder, last)
+    expected = [
+        SimpleNamespace(obs=t.obs, acts=t.acts, rews=t.rews, terminal=t.terminal, infos=list(t.infos))
+        for t in serialize.load(folder)
+    ]
+    # read with HuggingFace datasets alone: imitation is not needed to load a folder
+    for name in [m for m in sys.modules if m == "imitation" or m.startswith("imitation.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "imitation", None)
+    loaded = load_demonstrations(folder)
+    assert [e.terminated for e in loaded] == [True, False, True, True]
+    for episode, reference, n, off in zip(loaded, expected, LENGTHS, OFFSETS):
+        for field in ("obs", "acts"):
+            ours, theirs = getattr(episode, field), getattr(reference, field)
+            assert ours.dtype == theirs.dtype and np.array_equal(ours, theirs)
+        assert episode.rews.dtype == np.float32 and np.array_equal(episode.rews, reference.rews)
+        assert episode.infos == reference.infos
+        assert_aligned(episode, n, off)
+    assert loaded[2].infos[-1] == {"nested": {"a": [1, 2.5, None]}}
+
+
+@pytest.mark.imitation
+def test_broken_imitation_folders_name_the_folder(tmp_path):
+    datasets = pytest.importorskip("datasets")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(DemonstrationFileError, match=r"empty: is a folder but not a readable dataset"):
+        load_demonstrations(empty)
+    datasets.Dataset.from_dict({"obs": [[[0.0], [1.0]]], "acts": [[0]]}).save_to_disk(str(tmp_path / "partial"))
+    with pytest.raises(DemonstrationFileError, match=r"partial: has no columns infos, terminal"):
+        load_demonstrations(tmp_path / "partial")
+    bad = {"obs": [[[0.0], [1.0]]], "acts": [[0]], "infos": [["{not json"]], "terminal": [True], "rews": [[1.0]]}
+    datasets.Dataset.from_dict(bad).save_to_disk(str(tmp_path / "bad_json"))
+    with pytest.raises(DemonstrationFileError, match=r"bad_json: infos of episode 0, step 0 are not valid JSON"):
+        load_demonstrations(tmp_path / "bad_json")
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# Broken files and wrong sources
+# ------------------------------------------------------------------------------------------------------------------
+
+
+def _arrays() -> Dict[str, np.ndarray]:
+    return {
+        "format": np.array(NPZ_FORMAT),
+        "obs": np.zeros((7, 2), np.float32),
+        "acts": np.zeros(5, np.int64),
+        "rews": np.zeros(5, np.float32),
+        "lengths": np.array([2, 3]),
+        "terminated": np.array([True, False]),
+    }
+
+
+def _expect_file_error(path, problem: str) -> None:
+    with pytest.raises(DemonstrationFileError) as error:
+        load_demonstrations(path)
+    assert str(error.value).startswith(f"{path}: ") and error.value.path == str(path), str(error.value)
+    assert problem in str(error.value), str(error.value)
+
+
+def test_broken_npz_files_name_the_file_and_the_problem(tmp_path):
+    good = tmp_path / "good.npz"
+    save_demonstrations_npz(make_dataset(), good, include_infos=False)
+    data = good.read_bytes()
+
+    (tmp_path / "truncated.npz").write_bytes(data[: len(data) // 2])
+    _expect_file_error(tmp_path / "truncated.npz", "truncated or corrupt (BadZipFile")
+    (tmp_path / "empty.npz").write_bytes(b"")
+    _expect_file_error(tmp_path / "empty.npz", "the file is empty (0 bytes)")
+    # damage the compressed data but keep the zip directory: the entry cannot be decompressed
+    damaged = bytearray(data)
+    damaged[60:100] = b"x" * 40
+    (tmp_path / "damaged.npz").write_bytes(bytes(damaged))
+    _expect_file_error(tmp_path / "damaged.npz", "cannot be read, the file is truncated or corrupt")
+
+    arrays = _arrays()
+    del arrays["terminated"]
+    np.savez(tmp_path / "no_terminated.npz", **arrays)
+    _expect_file_error(tmp_path / "no_terminated.npz", "missing entry 'terminated'")
+    np.savez(tmp_path / "no_format.npz", **{k: v for k, v in _arrays().items() if k != "format"})
+    _expect_file_error(tmp_path / "no_format.npz", "missing entry 'format'")
+    np.savez(tmp_path / "bad_json.npz", **_arrays(), infos=np.array(["{}", "{}", "{}", "not json", "{}"]))
+    _expect_file_error(tmp_path / "bad_json.npz", "infos of episode 1, step 1 are not valid JSON")
+    np.savez(tmp_path / "scalar_lengths.npz", **{**_arrays(), "lengths": np.array(5)})
+    _expect_file_error(tmp_path / "scalar_lengths.npz", "lengths must be a 1-d array of whole numbers")
+    np.savez(tmp_path / "scalar_acts.npz", **{**_arrays(), "acts": np.array(0)})
+    _expect_file_error(tmp_path / "scalar_acts.npz", "acts has a scalar but lengths sum to 5")
+    np.save(tmp_path / "single.npy", np.zeros(3))
+    _expect_file_error(tmp_path / "single.npy", "is a single .npy array")
+    (tmp_path / "text.npz").write_text("hello")
+    _expect_file_error(tmp_path / "text.npz", "is not a .npz file (no zip header)")
+    # DemonstrationFileError is a ValueError: code that caught ValueError still does
+    with pytest.raises(ValueError) as error:
+        load_demonstrations(tmp_path / "truncated.npz")
+    # and it survives pickling (process pools send errors back that way)
+    import pickle
+
+    copy = pickle.loads(pickle.dumps(error.value))
+    assert type(copy) is DemonstrationFileError and str(copy) == str(error.value) and copy.path == error.value.path
+
+
+def test_a_dict_source_says_what_is_accepted():
+    episode = make_episode(3)
+    with pytest.raises(TypeError, match=r"from a dict \(keys \['acts', 'obs'\]\): expected a list of Episode") as error:
+        load_demonstrations({"obs": episode.obs, "acts": episode.acts})
+    assert "looks like a single episode: pass [Episode(" in str(error.value)
+    with pytest.raises(TypeError, match=r"from a dict \(keys \['a'\]\).*\.npz file$"):
+        load_demonstrations({"a": 1})
+
+
+def test_image_layout_errors_say_transpose_with_the_axes():
+    space = spaces.Box(0, 255, (3, 8, 6), dtype=np.uint8)  # channel-first (C, H, W), as SB3 sees images
+    rng = np.random.default_rng(0)
+    hwc = rng.integers(0, 256, (3, 8, 6, 3), dtype=np.uint8)  # 2 steps of channel-last frames
+    episode = Episode(obs=hwc, acts=np.array([0, 1]), rews=np.zeros(2), terminated=True)
+    with pytest.raises(ValueError, match=r"transpose them, np\.transpose\(obs, \(0, 3, 1, 2\)\)") as error:
+        validate_demonstrations([episode], space, ACT_SPACE)
+    assert "reshape to" not in str(error.value) and "do not reshape" in str(error.value)
+    # the suggested axes give the right pixels: frame t, channel c, row h, column w
+    fixed = np.transpose(hwc, (0, 3, 1, 2))
+    assert fixed[1, 2, 5, 4] == hwc[1, 5, 4, 2]
+    validate_demonstrations([dataclasses.replace(episode, obs=fixed)], space, ACT_SPACE)
+
+    whc = np.transpose(hwc, (0, 2, 1, 3))  # width-first frames (W, H, C)
+    with pytest.raises(ValueError, match=r"np\.transpose\(obs, \(0, 3, 2, 1\)\)"):
+        validate_demonstrations([dataclasses.replace(episode, obs=whc)], space, ACT_SPACE)
+    assert np.array_equal(np.transpose(whc, (0, 3, 2, 1)), fixed)
+
+    flat = hwc.reshape(3, -1)  # flattened observations do need a reshape
+    with pytest.raises(ValueError, match=r"reshape to \(3, 3, 8, 6\)"):
+        validate_demonstrations([dataclasses.replace(episode, obs=flat)], space, ACT_SPACE)
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# Values beyond float32
+# ------------------------------------------------------------------------------------------------------------------
+
+
+def test_values_beyond_float32_are_refused():
+    float32_max = float(np.finfo(np.float32).max)  # 3.4028234663852886e38
+    episodes = make_dataset()
+    episodes[1] = dataclasses.replace(episodes[1], rews=np.array([1e39]))  # float64, as np.asarray gives it
+    with pytest.raises(ValueError, match=r"demonstrations\[1\]\.rews has 1e\+39 at step 0, beyond the range of float32"):
+        validate_demonstrations(episodes, OBS_SPACE, ACT_SPACE)
+    assert episodes[1].rews.dtype == np.float64  # nothing was cast
+
+    episodes = make_dataset()
+    obs = episodes[2].obs.astype(np.float64)
+    obs[3, 1] = -1e39
+    episodes[2] = dataclasses.replace(episodes[2], obs=obs)
+    with pytest.raises(ValueError, match=r"demonstrations\[2\]\.obs has -1e\+39 at step 3, beyond the range of float32"):
+        validate_demonstrations(episodes, OBS_SPACE, ACT_SPACE)
+    # a float64 observation space holds it
+    validate_demonstrations(episodes, spaces.Box(-np.inf, np.inf, (2,), np.float64), ACT_SPACE)
+    assert episodes[2].obs[3, 1] == -1e39
+
+    dict_episode = Episode(
+        obs={"pos": np.array([[0.0], [2e39]])}, acts=np.array([0]), rews=np.array([float32_max]), terminated=True
+    )
+    dict_space = spaces.Dict({"pos": spaces.Box(-np.inf, np.inf, (1,), np.float32)})
+    with pytest.raises(ValueError, match=r"demonstrations\[0\]\.obs\['pos'\] has 2e\+39 at step 1"):
+        validate_demonstrations([dict_episode], dict_space, ACT_SPACE)
+
+    box_actions = spaces.Box(-np.inf, np.inf, (2,), np.float64)  # SB3's buffers store float64 actions as float32
+    box_episode = Episode(obs=np.zeros((3, 2)), acts=np.array([[0.0, 0.0], [0.0, 5e38]]), rews=np.zeros(2), terminated=True)
+    with pytest.raises(ValueError, match=r"demonstrations\[0\]\.acts has 5e\+38 at step 1"):
+        validate_demonstrations([box_episode], OBS_SPACE, box_actions)
+
+    # the largest float32 itself is fine, and stays finite once cast
+    edge = Episode(obs=np.full((2, 2), -float32_max), acts=np.array([1]), rews=np.array([float32_max]), terminated=True)
+    validate_demonstrations([edge], OBS_SPACE, ACT_SPACE)
+    assert np.isfinite(edge.rews).all() and np.isfinite(edge.obs).all() and edge.rews.dtype == np.float32
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# Atomic writes
+# ------------------------------------------------------------------------------------------------------------------
+
+
+def _save_many(path: str, worker: int, repeats: int) -> None:
+    """Write ``repeats`` times a 200 kB file made of ``worker`` bytes (a module-level function, for processes)."""
+    from sb3_forger.demonstrations import write_file_atomically
+
+    payload = bytes([worker]) * 200_000
+    for _ in range(repeats):
+        write_file_atomically(path, lambda file: file.write(payload))
+
+
+def _assert_one_complete_version(path, n_workers: int) -> None:
+    data = path.read_bytes()
+    assert len(data) == 200_000 and data[0] < n_workers and data == bytes([data[0]]) * 200_000
+    assert _listing(path.parent) == [path.name]  # no temporary file left behind
+
+
+def test_concurrent_processes_saving_to_one_path_all_succeed(tmp_path):
+    import concurrent.futures
+    import multiprocessing
+
+    path = tmp_path / "shared.bin"
+    n_workers = 8
+    context = multiprocessing.get_context("spawn")  # fresh interpreters: no lock inherited mid-use
+    with concurrent.futures.ProcessPoolExecutor(n_workers, mp_context=context) as pool:
+        results = [pool.submit(_save_many, str(path), worker, 10) for worker in range(n_workers)]
+        for result in results:
+            result.result(timeout=120)  # re-raises a failed save
+    _assert_one_complete_version(path, n_workers)
+
+
+def test_concurrent_threads_saving_to_one_path_all_succeed(tmp_path):
+    import threading
+
+    path = tmp_path / "shared.bin"
+    errors: List[BaseException] = []
+
+    def run(worker: int) -> None:
+        try:
+            _save_many(str(path), worker, 20)
+        except BaseException as err:  # noqa: B036 - reported below
+            errors.append(err)
+
+    threads = [threading.Thread(target=run, args=(worker,)) for worker in range(16)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert errors == []
+    _assert_one_complete_version(path, 16)
+
+
+def test_atomic_write_leaves_the_process_umask_alone(tmp_path, monkeypatch):
+    import stat
+
+    def forbidden(mask):
+        # the umask is process-wide: setting it, even for an instant, changes the files other threads create
+        raise AssertionError(f"os.umask({mask:o}) called while saving")
+
+    previous = os.umask(0o027)
+    try:
+        with monkeypatch.context() as patched:
+            patched.setattr(os, "umask", forbidden)
+            save_demonstrations_npz(make_dataset(), tmp_path / "d.npz")
+    finally:
+        os.umask(previous)
+    assert stat.S_IMODE(os.stat(tmp_path / "d.npz").st_mode) == 0o640  # 0o666 less the umask, as open() gives
