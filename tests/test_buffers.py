@@ -232,8 +232,18 @@ def test_bytes_per_image_transition_close_to_one_observation():
 # ---------------------------------------------------------------------------- mixture
 
 
-def _mixed_buffer(demo_priorities, agent_priorities, alpha=1.0):
-    buffer = ForgERReplayBuffer(100, BOX, spaces.Discrete(2), device="cpu", n_step=2, gamma=0.9, alpha=alpha, seed=0)
+def _mixed_buffer(demo_priorities, agent_priorities, alpha=1.0, importance_weights="buffer"):
+    buffer = ForgERReplayBuffer(
+        100,
+        BOX,
+        spaces.Discrete(2),
+        device="cpu",
+        n_step=2,
+        gamma=0.9,
+        alpha=alpha,
+        seed=0,
+        importance_weights=importance_weights,
+    )
     n_demo = len(demo_priorities)
     episode = SimpleNamespace(
         obs=np.arange(n_demo + 1, dtype=np.float32)[:, None],
@@ -261,10 +271,10 @@ def test_demo_share_per_batch_is_exact(demo_ratio, expected_demo):
         np.testing.assert_array_equal(batch.margin_weights.numpy(), batch.from_demo.astype(np.float32))
 
 
-def test_importance_weights_use_the_mixture_probability():
+def test_mixture_importance_weights_use_the_mixture_probability():
     demo_p = [1.0, 3.0]
     agent_p = [2.0, 2.0, 4.0]
-    buffer = _mixed_buffer(demo_p, agent_p)
+    buffer = _mixed_buffer(demo_p, agent_p, importance_weights="mixture")
     beta = 0.5
     batch = buffer.sample(64, demo_ratio=0.25, beta=beta)
     # hand computation: P(demo i) = 0.25 * p_i / 4, P(agent j) = 0.75 * p_j / 8
@@ -277,6 +287,17 @@ def test_importance_weights_use_the_mixture_probability():
     np.testing.assert_allclose(batch.weights.numpy(), expected, rtol=1e-6)
     # the smallest mixture probability (demo item 0: 1/16) gets weight 1
     assert set(np.round(expected, 6)) >= {1.0}
+
+
+def test_buffer_importance_weights_correct_each_store_for_its_own_priorities():
+    buffer = _mixed_buffer([1.0, 3.0], [2.0, 2.0, 4.0])
+    beta = 0.5
+    batch = buffer.sample(64, demo_ratio=0.25, beta=beta)
+    # hand computation: N_b * p_i / sum_b p, demo (N 2, mass 4): 0.5, 1.5; agent (N 3, mass 8): 0.75, 0.75, 1.5
+    inverse = {True: {0: 0.5, 1: 1.5}, False: {0: 0.75, 1: 0.75, 2: 1.5}}
+    values = np.array([inverse[bool(demo)][int(i)] for i, demo in zip(batch.indices, batch.from_demo)])
+    # the largest weight is demo item 0's 0.5 ** -0.5
+    np.testing.assert_allclose(batch.weights.numpy(), values**-beta / 0.5**-beta, rtol=1e-6)
 
 
 def test_dqfd_mixture_follows_priority_mass():

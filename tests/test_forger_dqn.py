@@ -50,7 +50,9 @@ class TableQ(th.nn.Module):
 
 def test_loss_terms_match_hand_computation():
     env = gym.make("CartPole-v1")
-    model = ForgERDQN("MlpPolicy", env, n_step=2, margin=0.4, lambda_nstep=0.5, lambda_margin=2.0, l2_coef=0.01)
+    model = ForgERDQN(
+        "MlpPolicy", env, n_step=2, margin=0.4, lambda_nstep=0.5, lambda_margin=2.0, l2_coef=0.01, margin_normalization="demo"
+    )
     online = [[1.0, 2.0], [0.5, 3.0], [4.0, 1.0], [0.0, 0.0]]
     target = [[10.0, 20.0], [30.0, 40.0], [50.0, 60.0], [0.0, 0.0]]
     model.q_net, model.q_net_target = TableQ(online), TableQ(target)

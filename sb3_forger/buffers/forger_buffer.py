@@ -8,8 +8,21 @@ store's. Two mixtures cover the paper's methods:
 * DQfD (``demo_ratio=None``): ``w_demo`` is the demonstrations' share of the total priority mass, which is
   exactly sampling from one prioritized buffer holding both kinds of data.
 
-Importance-sampling weights use each item's true probability under that mixture,
-``P(i) = w_buffer * p_i / sum_buffer(p)``, so they stay correct whatever the split of the batch.
+Importance-sampling weights (``importance_weights``):
+
+* ``"buffer"`` (ForgER's default): an item's weight corrects only for prioritization inside its own store,
+  ``(N_b * p_i / sum_b p) ** -beta``, so that in expectation the loss is ``w * (demonstration loss) + (1 - w) *
+  (agent loss)``: the forgetting schedule sets the demonstrations' share of the gradient, not only of the batch;
+* ``"mixture"``: the weight uses the item's probability under the whole mixture, ``P(i) = w_b * p_i / sum_b p``,
+  ``(N * P(i)) ** -beta``. At ``beta = 1`` the expected gradient is then the uniform average over both stores
+  whatever ``w`` is, which undoes the schedule (kept for the ablation).
+
+In DQfD's single-buffer mixture both formulas are standard PER weights over one buffer. Weights are divided by the
+batch maximum.
+
+Rewards can be multiplied by a ``reward_scale`` (the same for both stores) and normalised by a ``VecNormalize``
+wrapper; both act on each reward before the n-step sum, so the n-step return stays a discounted sum of the
+1-step rewards the loss sees.
 """
 
 from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Tuple, Union
@@ -23,6 +36,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_forger.buffers.transition_store import SINGLE_KEY, PrioritizedTransitionStore, as_obs_dict, from_obs_dict
 
 TensorObs = Union[th.Tensor, Dict[str, th.Tensor]]
+IMPORTANCE_WEIGHTS = ("buffer", "mixture")
 
 
 class ForgERReplaySamples(NamedTuple):
@@ -65,7 +79,13 @@ class ForgERReplayBuffer(ReplayBuffer):
     :param eps_agent: Priority constant of agent transitions.
     :param eps_demo: Priority constant (bonus) of demonstration transitions.
     :param seed: Seed of the sampling random generator (saved with the buffer).
+    :param importance_weights: ``"buffer"`` (correct for prioritization inside each store) or ``"mixture"``
+        (correct for the item's probability under the whole mixture), see the module docstring.
     """
+
+    # defaults for buffers pickled before these attributes existed
+    importance_weights: str = "buffer"
+    transitions_added: int = 0
 
     def __init__(
         self,
@@ -82,14 +102,21 @@ class ForgERReplayBuffer(ReplayBuffer):
         eps_agent: float = 1e-4,
         eps_demo: float = 1.0,
         seed: Optional[int] = None,
+        importance_weights: str = "buffer",
     ) -> None:
         if not isinstance(action_space, spaces.Discrete):
             raise ValueError(
                 f"ForgERReplayBuffer needs a Discrete action space, got {action_space}: map continuous actions "
                 "to a discrete set with an ActionWrapper."
             )
+        if importance_weights not in IMPORTANCE_WEIGHTS:
+            raise ValueError(f"importance_weights={importance_weights!r} is not one of {list(IMPORTANCE_WEIGHTS)}.")
         # skip ReplayBuffer.__init__: its arrays would duplicate the stores below
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device=device, n_envs=n_envs)
+        # as SB3's ReplayBuffer: buffer_size is the total over envs, each env gets its share of the slots
+        self.buffer_size = max(buffer_size // n_envs, 1)
+        self.importance_weights = importance_weights
+        self.transitions_added = 0
         self.optimize_memory_usage = optimize_memory_usage
         self.handle_timeout_termination = handle_timeout_termination
         self.n_step = n_step
@@ -140,23 +167,58 @@ class ForgERReplayBuffer(ReplayBuffer):
         done: np.ndarray,
         infos: List[Dict[str, Any]],
     ) -> None:
-        """Store one agent transition per env (SB3's ``ReplayBuffer.add`` signature)."""
+        """
+        Store one agent transition per env (SB3's ``ReplayBuffer.add`` signature).
+
+        :raises ValueError: If a reward or observation is not finite (NaN or infinite), before anything is stored.
+        """
+        reward = np.asarray(reward).reshape(self.n_envs)
         done = np.asarray(done, dtype=bool).reshape(self.n_envs)
+        self._check_finite("reward", reward)
+        self._check_finite("observation", obs)
+        self._check_finite("next observation", next_obs)
         truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=bool)
         self.agent.add(
             as_obs_dict(obs),
             as_obs_dict(next_obs),
             np.asarray(action).reshape(self.n_envs),
-            np.asarray(reward).reshape(self.n_envs),
+            reward,
             terminated=done & ~truncated,
             episode_end=done,
         )
+        self.transitions_added += 1
         self.pos, self.full = self.agent.pos, self.agent.full
+
+    def _check_finite(self, what: str, values: Union[np.ndarray, Dict[str, np.ndarray]]) -> None:
+        for key, array in as_obs_dict(values).items():  # type: ignore[arg-type]
+            array = np.asarray(array)
+            if not np.issubdtype(array.dtype, np.inexact):
+                continue  # integer and boolean data (images, discrete observations) are always finite
+            finite = np.isfinite(array.reshape(self.n_envs, -1)).all(axis=1)
+            if not finite.all():
+                env_index = int(np.flatnonzero(~finite)[0])
+                part = f" ({key!r})" if self.dict_observations else ""
+                raise ValueError(
+                    f"The env returned a non-finite {what}{part} in env {env_index} at its step {self.transitions_added + 1} "
+                    "of this buffer: NaN or infinite values would reach the Q-network. Fix the env, or wrap it to "
+                    "clip or replace such values before training."
+                )
+
+    def truncate_pending_episodes(self) -> None:
+        """
+        End every env's unfinished episode at its last stored transition, as a time-limit truncation.
+
+        Called before the env is reset outside of an episode end (a new ``learn()``): the reset observation then
+        overwrites the slot that held the last transition's next observation, so that observation is kept as the
+        episode's final observation and n-step windows stop there, bootstrapping from it.
+        """
+        self.agent.truncate_pending()
 
     def reset(self) -> None:
         """Empty the agent store (demonstrations stay)."""
         self.agent = self._new_store(self.buffer_size + 1, self.n_envs, self.eps_agent)
         self.pos, self.full = 0, False
+        self.transitions_added = 0
 
     def size(self) -> int:
         """Number of agent transitions per env, as SB3's ``ReplayBuffer.size``."""
@@ -190,6 +252,7 @@ class ForgERReplayBuffer(ReplayBuffer):
         env: Optional[VecNormalize] = None,
         demo_ratio: Optional[float] = None,
         beta: float = 0.6,
+        reward_scale: float = 1.0,
     ) -> ForgERReplaySamples:
         """
         Draw a stratified prioritized batch from the demonstration/agent mixture.
@@ -198,6 +261,7 @@ class ForgERReplayBuffer(ReplayBuffer):
         :param env: A ``VecNormalize`` wrapper to normalise observations and rewards with, if any.
         :param demo_ratio: Demo share of the batch (ForgER), or None for DQfD's single-buffer mixture.
         :param beta: Importance-sampling exponent.
+        :param reward_scale: Factor applied to every reward (after ``env``'s normalization) before the n-step sums.
         :return: The batch.
         """
         w_demo = self.demo_weight(demo_ratio)
@@ -213,21 +277,31 @@ class ForgERReplayBuffer(ReplayBuffer):
             parts.append((self.demo, strata[:n_demo] / w_demo, w_demo))
         if n_demo < batch_size:
             parts.append((self.agent, (strata[n_demo:] - w_demo) / (1.0 - w_demo), 1.0 - w_demo))
+        # "buffer" weights correct each store for its own prioritization; "mixture" weights (and DQfD's one buffer,
+        # where both are the same) use the probability under the whole mixture, scaled by the total count
+        per_buffer = self.importance_weights == "buffer" and demo_ratio is not None
+        total_transitions = self.num_demo_transitions + self.agent.num_transitions()
+        # VecNormalize clips each reward, so it acts before the n-step sum; the scale is linear and acts after it
+        reward_transform = env.normalize_reward if env is not None and env.norm_reward else None
         # rows: r_t, 1-step discount, n-step return, n-step discount (written by the stores), margin weight, IS weight
         scalars = np.empty((6, batch_size), dtype=np.float32)
-        indices, probabilities, blocks, actions = [], [], [], []
+        indices, inverse_weights, blocks, actions = [], [], [], []
         column = 0
         for store, fractions, share in parts:
             store_indices = store.sample_indices(fractions)
             slots, envs = store.split(store_indices)
             indices.append(store_indices)
-            probabilities.append(share * store.priorities(store_indices) / store.total_priority)
-            blocks.append(store.gather_into(slots, envs, scalars[:4], column)[1])
+            probability_in_store = store.priorities(store_indices) / store.total_priority
+            count = store.num_transitions() if per_buffer else share * total_transitions
+            inverse_weights.append(count * probability_in_store)
+            blocks.append(store.gather_into(slots, envs, scalars[:4], column, reward_transform)[1])
             actions.append(store.actions[slots, envs])
             scalars[4, column : column + len(slots)] = store.margin_weight[slots, envs]
             column += len(slots)
-        weights = np.concatenate(probabilities) ** (-beta)
+        weights = np.concatenate(inverse_weights) ** (-beta)
         scalars[5] = weights / weights.max()
+        if reward_scale != 1.0:
+            scalars[[0, 2]] *= np.float32(reward_scale)
 
         # per key (3 * batch, ...) rows s, s', s+n; with two stores, each store's rows are regrouped by kind
         observations = {
@@ -242,8 +316,6 @@ class ForgERReplayBuffer(ReplayBuffer):
         }
         if env is not None:
             observations = as_obs_dict(env.normalize_obs(from_obs_dict(observations, self.dict_observations)))
-            scalars[0] = env.normalize_reward(scalars[0])
-            scalars[2] = env.normalize_reward(scalars[2])
         # one tensor per key for s, s' and s+n, split into views: the loss evaluates s' and s+n in one forward pass
         obs_tensors = {key: th.as_tensor(value, device=self.device).split(batch_size) for key, value in observations.items()}
         obs, next_obs, nstep_obs = (

@@ -17,7 +17,7 @@ bootstrap term is dropped only on a true termination: a time-limit truncation bo
 observation.
 """
 
-from typing import Dict, NamedTuple, Sequence, Tuple, Union
+from typing import Callable, Dict, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from gymnasium import spaces
@@ -251,6 +251,24 @@ class PrioritizedTransitionStore:
             self.tree.update_range(start, stop, self.max_priority**self.alpha)
             self._advance(length)
 
+    def truncate_pending(self) -> None:
+        """
+        Mark the newest transition of every env whose episode is still running as an episode end (a truncation,
+        which bootstraps), its next observation, pending at the write head, kept as the final observation.
+
+        After this the slot of the write head may be overwritten by an unrelated observation (an env reset).
+        """
+        if self.num_transitions() == 0:
+            return
+        last = (self.pos - 1) % self.buffer_size
+        running = np.flatnonzero(~self.episode_end[last])
+        if running.size == 0:
+            return
+        self.episode_end[last, running] = True
+        self.terminated[last, running] = False
+        pending = {key: arr[self.pos, running] for key, arr in self.observations.items()}
+        self._store_final_observations(np.full(running.size, last), running, pending)
+
     def _advance(self, steps: int) -> None:
         self.pos += steps
         if self.pos >= self.buffer_size:
@@ -327,7 +345,12 @@ class PrioritizedTransitionStore:
         )
 
     def gather_into(
-        self, slots: np.ndarray, envs: np.ndarray, targets: np.ndarray, column: int
+        self,
+        slots: np.ndarray,
+        envs: np.ndarray,
+        targets: np.ndarray,
+        column: int,
+        reward_transform: Optional[Callable[[np.ndarray], np.ndarray]] = None,
     ) -> Tuple[np.ndarray, ObsArrays]:
         """
         The work of :meth:`gather`, writing the scalar targets into columns of a caller's array, so a batch drawn
@@ -338,6 +361,8 @@ class PrioritizedTransitionStore:
         :param targets: float32 array of shape (4, total), C-contiguous; rows ``r_t``, the 1-step discount,
             the n-step return and the n-step bootstrap discount of item ``i`` are written to column ``column + i``.
         :param column: First column to write.
+        :param reward_transform: Applied to every reward of the windows before they are summed (e.g. a
+            ``VecNormalize`` reward normalization), element-wise on an array of rewards.
         :return: The window lengths, shape (batch,), and per key the observations as ``(3 * batch, ...)``:
             ``s_t`` of every item, then the next observations, then the n-step bootstrap observations.
         """
@@ -345,7 +370,7 @@ class PrioritizedTransitionStore:
         envs = np.ascontiguousarray(envs, dtype=np.int64)
         n = slots.shape[0]
         kernels = sum_tree._c
-        if kernels is not None:
+        if kernels is not None and reward_transform is None:
             lengths = np.empty(n, dtype=np.int64)
             rows = np.empty(3 * n, dtype=np.int64)
             final_rows = np.empty(3 * n, dtype=np.int64)
@@ -355,7 +380,9 @@ class PrioritizedTransitionStore:
                 final_rows,
             )  # fmt: skip
         else:
-            lengths, rows, final_rows = self._nstep_windows_numpy(slots, envs, targets[:, column : column + n])
+            lengths, rows, final_rows = self._nstep_windows_numpy(
+                slots, envs, targets[:, column : column + n], reward_transform
+            )
         replaced = final_rows >= 0
         observations = {}
         for key, arr in self.observations.items():
@@ -366,13 +393,20 @@ class PrioritizedTransitionStore:
         return lengths, observations
 
     def _nstep_windows_numpy(
-        self, slots: np.ndarray, envs: np.ndarray, targets: np.ndarray
+        self,
+        slots: np.ndarray,
+        envs: np.ndarray,
+        targets: np.ndarray,
+        reward_transform: Optional[Callable[[np.ndarray], np.ndarray]] = None,
     ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        # the reference implementation of the compiled nstep_windows kernel (same outputs)
+        # the reference implementation of the compiled nstep_windows kernel (same outputs), which also serves
+        # transformed rewards: the kernel reads the stored ones
         window = (slots[:, None] + self._step_offsets) % self.buffer_size
         env_column = envs[:, None]
         ends = self.episode_end[window, env_column]
         rewards = self.rewards[window, env_column]
+        if reward_transform is not None:
+            rewards = np.asarray(reward_transform(rewards), dtype=np.float32).reshape(rewards.shape)
         available = (self.pos - slots) % self.buffer_size  # transitions from t up to the write head
         inside = ((np.cumsum(ends, axis=1) - ends) == 0) & (self._step_offsets < available[:, None])
         lengths = inside.sum(axis=1)

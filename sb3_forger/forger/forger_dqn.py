@@ -13,9 +13,10 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import configure_logger, polyak_update
 
-from sb3_forger.buffers.forger_buffer import ForgERReplayBuffer, ForgERReplaySamples, TensorObs
+from sb3_forger.buffers.forger_buffer import IMPORTANCE_WEIGHTS, ForgERReplayBuffer, ForgERReplaySamples, TensorObs
+from sb3_forger.buffers.transition_store import DivergenceError
 from sb3_forger.datasets import ensure_dataset, is_dataset_name
-from sb3_forger.demonstrations import load_demonstrations, match_image_layout, validate_demonstrations
+from sb3_forger.demonstrations import load_demonstrations, match_image_layout, validate_demonstrations, write_file_atomically
 from sb3_forger.forger.policies import CnnPolicy, ForgERPolicy, MlpPolicy, MultiInputPolicy
 from sb3_forger.schedules import DemoRatioSchedule, parse_demo_ratio
 
@@ -71,7 +72,8 @@ class ForgERDQN(DQN):
     :param gradient_steps: How many gradient steps to do after each rollout (-1: as many as env steps collected)
     :param replay_buffer_class: Must be None or a subclass of :class:`ForgERReplayBuffer`
     :param replay_buffer_kwargs: Extra keyword arguments for the replay buffer
-    :param optimize_memory_usage: Accepted for compatibility; observations are always stored once
+    :param optimize_memory_usage: Must stay False: the buffer already stores every observation once (SB3's flag
+        would make its ``learn()`` reach for arrays this buffer does not have)
     :param target_update_interval: Update the target network every ``target_update_interval`` environment
         steps (forging) or gradient steps (imitating)
     :param exploration_fraction: Fraction of the training period over which epsilon decays linearly (used when
@@ -93,11 +95,25 @@ class ForgERDQN(DQN):
     :param lambda_nstep: Weight of the n-step TD loss
     :param lambda_margin: Weight of the large-margin loss
     :param margin: Expert margin ``l(a_E, a)`` for ``a != a_E``
-    :param margin_normalization: ``"demo"`` averages the margin loss over the demonstration samples of the
-        batch, so its strength does not fade with the demo share; ``"batch"`` averages over the whole batch
+    :param margin_normalization: ``"batch"`` sums the margin loss over the batch's demonstration samples and divides
+        by the batch size, as DQfD's loss over a mixed minibatch: its weight falls with the demo share and is 0 at
+        share 0. ``"demo"`` averages over the demonstration samples only, so imitation keeps full strength until the
+        share reaches exactly 0
+    :param reward_scale: Factor on every reward (demonstrations and agent data alike) in the loss, so that Q-values,
+        and with them the margin, are on a known scale. ``"auto"``: one over the largest absolute discounted
+        return-to-go in the demonstrations (1 without demonstrations), which puts the demonstrator's Q-values in
+        [-1, 1], the scale of DQfD's clipped rewards for which the paper's margin of 0.4 was set; the imitating phase
+        then pulls as hard whatever the env's reward scale. Greedy actions do not depend on it; ``q_net`` outputs are in
+        the scaled units
+    :param importance_weights: ``"buffer"``: importance weights correct only for prioritization inside each buffer,
+        so the forgetting schedule's share is the demonstrations' share of the loss. ``"mixture"``: they correct for
+        each item's probability under the whole mixture, which at ``beta = 1`` cancels the schedule (an ablation).
+        ``dqfd`` mode has one buffer and uses standard PER weights either way
     :param l2_coef: Weight of the L2 penalty on the online network's parameters
     :param prioritized_alpha: Priority exponent alpha
-    :param prioritized_beta0: Initial importance-sampling exponent, annealed linearly to 1 over training
+    :param prioritized_beta0: Initial importance-sampling exponent, annealed linearly to 1 over the forging phase
+    :param prioritized_beta_timesteps: Forging env steps (over all ``learn()`` calls, kept across save/load) over
+        which beta reaches 1; None: the ``total_timesteps`` of the first ``learn()``
     :param eps_agent: Priority constant of agent transitions
     :param eps_demo: Priority constant (bonus) of demonstration transitions
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
@@ -149,10 +165,13 @@ class ForgERDQN(DQN):
         lambda_nstep: float = 1.0,
         lambda_margin: float = 1.0,
         margin: float = 0.4,
-        margin_normalization: str = "demo",
+        margin_normalization: str = "batch",
+        reward_scale: Union[float, str] = "auto",
+        importance_weights: str = "buffer",
         l2_coef: float = 1e-5,
         prioritized_alpha: float = 0.4,
         prioritized_beta0: float = 0.6,
+        prioritized_beta_timesteps: Optional[int] = None,
         eps_agent: float = 1e-4,
         eps_demo: float = 1.0,
         stats_window_size: int = 100,
@@ -171,14 +190,24 @@ class ForgERDQN(DQN):
         self.lambda_margin = lambda_margin
         self.margin = margin
         self.margin_normalization = margin_normalization
+        self.reward_scale = reward_scale
+        self.importance_weights = importance_weights
         self.l2_coef = l2_coef
         self.prioritized_alpha = prioritized_alpha
         self.prioritized_beta0 = prioritized_beta0
+        self.prioritized_beta_timesteps = prioritized_beta_timesteps
         self.eps_agent = eps_agent
         self.eps_demo = eps_demo
         self.exploration_decay = exploration_decay
         self.demo_ratio = parse_demo_ratio(demo_ratio)
         self.replay_buffer_class = replay_buffer_class  # type: ignore[assignment]
+        self.optimize_memory_usage = optimize_memory_usage
+        # SB3's own arguments that ForgER reads in ways SB3 does not check; the ForgER ones are checked in _check_settings
+        _check_range("buffer_size", buffer_size, 1, None, "an integer >= 1 (agent transitions over all envs)", integer=True)
+        self.buffer_size = buffer_size
+        _check_range("batch_size", batch_size, 1, None, "an integer >= 1", integer=True)
+        _check_range("gamma", gamma, 0.0, 1.0, "a number in [0, 1]")
+        _check_range("target_update_interval", target_update_interval, 1, None, "an integer >= 1", integer=True)
         # everything a user can get wrong is checked before any model is built
         self._check_settings()
         # SB3 restarts num_timesteps and _episode_num at every learn(reset_num_timesteps=True): these offsets
@@ -186,6 +215,8 @@ class ForgERDQN(DQN):
         self._episodes_offset = 0
         self._timesteps_offset = 0
         self.pretrain_steps_done = 0
+        self._beta_horizon: Optional[int] = prioritized_beta_timesteps
+        self._demo_reward_scale = 1.0  # the "auto" reward scale, computed from the demonstrations when they are set
 
         super().__init__(
             policy,
@@ -226,8 +257,35 @@ class ForgERDQN(DQN):
         """
         self.demo_ratio = parse_demo_ratio(self.demo_ratio)
         _check_choice("buffer_mode", self.buffer_mode, BUFFER_MODES, "'forger' for ForgER's two buffers, 'dqfd' for DQfD")
-        _check_choice("margin_normalization", self.margin_normalization, MARGIN_NORMALIZATIONS, "'demo' or 'batch'")
-        _check_range("n_step", self.n_step, 1, None, "an integer >= 1 (the paper uses 10)", integer=True)
+        _check_choice("margin_normalization", self.margin_normalization, MARGIN_NORMALIZATIONS, "'batch' or 'demo'")
+        _check_choice("importance_weights", self.importance_weights, IMPORTANCE_WEIGHTS, "'buffer' or 'mixture'")
+        if self.reward_scale != "auto":
+            _check_range("reward_scale", self.reward_scale, 0.0, None, "'auto' or a positive number", strict=True)
+        # a window longer than the agent buffer could never be filled (and n_step=10**9 would exhaust memory)
+        _check_range(
+            "n_step",
+            self.n_step,
+            1,
+            self.buffer_size,
+            f"an integer in [1, buffer_size={self.buffer_size}] (the paper uses 10)",
+            integer=True,
+        )
+        for name in ("lambda_nstep", "lambda_margin", "l2_coef"):
+            _check_range(name, getattr(self, name), 0.0, None, "a finite number >= 0")
+        if self.prioritized_beta_timesteps is not None:
+            _check_range(
+                "prioritized_beta_timesteps",
+                self.prioritized_beta_timesteps,
+                1,
+                None,
+                "an integer >= 1, or None",
+                integer=True,
+            )
+        if self.optimize_memory_usage:
+            raise ValueError(
+                "optimize_memory_usage=True is not supported and not needed: ForgERReplayBuffer already stores every "
+                "observation once. Leave it False."
+            )
         _check_range("pretrain_steps", self.pretrain_steps, 0, None, "an integer >= 0", integer=True)
         _check_range("margin", self.margin, 0.0, None, "a non-negative number (the paper uses 0.4)")
         _check_range("prioritized_alpha", self.prioritized_alpha, 0.0, None, "a number >= 0 (the paper uses 0.4)")
@@ -257,6 +315,7 @@ class ForgERDQN(DQN):
                 eps_agent=self.eps_agent,
                 eps_demo=self.eps_demo,
                 seed=self.seed,
+                importance_weights=self.importance_weights,
                 **self.replay_buffer_kwargs,
             )
         super()._setup_model()
@@ -284,7 +343,7 @@ class ForgERDQN(DQN):
         :param exclude: Name of parameters that should be excluded in addition to the default ones
         :param include: Name of parameters that might be excluded but should be included anyway
         """
-        _write_atomically(path, "zip", lambda target: super(ForgERDQN, self).save(target, exclude=exclude, include=include))
+        _save_atomically(path, "zip", lambda file: super(ForgERDQN, self).save(file, exclude=exclude, include=include))
 
     def save_replay_buffer(self, path: Union[str, pathlib.Path, io.BufferedIOBase]) -> None:
         """
@@ -293,7 +352,34 @@ class ForgERDQN(DQN):
 
         :param path: Path to the file (``.pkl`` is added when it has no suffix), or a file-like object.
         """
-        _write_atomically(path, "pkl", lambda target: super(ForgERDQN, self).save_replay_buffer(target))
+        _save_atomically(path, "pkl", lambda file: super(ForgERDQN, self).save_replay_buffer(file))
+
+    def load_replay_buffer(self, path: Union[str, pathlib.Path, io.BufferedIOBase], truncate_last_traj: bool = True) -> None:
+        """
+        Load a buffer saved with :meth:`save_replay_buffer` (a pickle: load only files from a trusted source). It is
+        refused before it replaces the current one unless it was saved by a model with the same number of envs and
+        the same spaces.
+
+        :param path: Path to the pickled buffer, or a file-like object.
+        :param truncate_last_traj: Unused (SB3's flag for ``optimize_memory_usage``); the buffer's unfinished
+            episodes are ended as truncations when the next ``learn()`` resets the env.
+        """
+        current = self.replay_buffer
+        super().load_replay_buffer(path, truncate_last_traj=False)
+        loaded = self.replay_buffer
+        problem = None
+        if not isinstance(loaded, ForgERReplayBuffer):
+            problem = f"it holds a {type(loaded).__name__}, not a ForgERReplayBuffer"
+        elif loaded.n_envs != self.n_envs:
+            problem = f"it was saved with n_envs={loaded.n_envs} and this model has n_envs={self.n_envs}"
+        elif loaded.observation_space != self.observation_space or loaded.action_space != self.action_space:
+            problem = "its observation or action space differs from this model's"
+        if problem is not None:
+            self.replay_buffer = current
+            raise ValueError(
+                f"Cannot load the replay buffer {path!r}: {problem}. Load it into a model built like the one that saved it."
+            )
+        loaded.importance_weights = self.importance_weights
 
     def set_demonstrations(self, demonstrations: DemonstrationSource) -> None:
         """
@@ -318,6 +404,12 @@ class ForgERDQN(DQN):
         else:
             self.demonstrations = os.path.abspath(os.fsdecode(demonstrations)) if is_path else episodes  # type: ignore[arg-type]
         self.replay_buffer.set_demonstrations(episodes)
+        self._demo_reward_scale = demonstration_reward_scale(episodes, self.gamma)
+
+    @property
+    def effective_reward_scale(self) -> float:
+        """The factor on every reward in the loss: ``reward_scale``, or the value ``"auto"`` resolved to."""
+        return self._demo_reward_scale if self.reward_scale == "auto" else float(self.reward_scale)
 
     def _ensure_demonstrations(self) -> None:
         """Load, validate and store the demonstrations unless the buffer already holds them."""
@@ -342,8 +434,14 @@ class ForgERDQN(DQN):
         return self.demo_ratio.value(episodes=self.num_episodes, timesteps=self.forging_timesteps)
 
     def current_beta(self) -> float:
-        """Importance-sampling exponent, annealed linearly from ``prioritized_beta0`` to 1 over training."""
-        return self.prioritized_beta0 + (1.0 - self.prioritized_beta0) * (1.0 - self._current_progress_remaining)
+        """
+        Importance-sampling exponent, annealed linearly from ``prioritized_beta0`` to 1 over the forging phase's env
+        steps (all ``learn()`` calls together, see ``prioritized_beta_timesteps``); ``prioritized_beta0`` while imitating.
+        """
+        if not self._beta_horizon:
+            return self.prioritized_beta0
+        progress = min(self.forging_timesteps / self._beta_horizon, 1.0)
+        return self.prioritized_beta0 + (1.0 - self.prioritized_beta0) * progress
 
     # ------------------------------------------------------------------ loss
     def compute_loss(
@@ -381,6 +479,7 @@ class ForgERDQN(DQN):
         # large margin: max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E), with l = margin for every a != a_E and 0 for a_E
         q_with_margin = (q + self.margin).scatter(1, batch.actions.unsqueeze(1), q_taken.unsqueeze(1))
         margin_gap = q_with_margin.max(dim=1).values - q_taken
+        # "batch": DQfD's mean over the mixed batch, so the term fades with the demo share; "demo": over demo items only
         margin_samples = batch.margin_weights.sum().clamp(min=1.0) if self.margin_normalization == "demo" else batch_size
         loss_e = (batch.weights * batch.margin_weights * margin_gap).sum() / margin_samples
 
@@ -423,13 +522,20 @@ class ForgERDQN(DQN):
         if self.policy.noisy:
             self.policy.reset_noise()
         batch = self.replay_buffer.sample(
-            batch_size, env=self._vec_normalize_env, demo_ratio=demo_ratio, beta=self.current_beta()
+            batch_size,
+            env=self._vec_normalize_env,
+            demo_ratio=demo_ratio,
+            beta=self.current_beta(),
+            reward_scale=self.effective_reward_scale,
         )
         loss, loss_terms, td_errors = self.compute_loss(batch, include_l2=False)
         terms: StepTerms = dict(loss_terms)
         self.policy.optimizer.zero_grad()
         self.backward(loss)
-        th.nn.utils.clip_grad_norm_(self._q_net_parameters(), self.max_grad_norm)
+        grad_norm = th.nn.utils.clip_grad_norm_(self._q_net_parameters(), self.max_grad_norm)
+        # checked before the step, so a diverged update never reaches the weights
+        if not bool(th.isfinite(loss)) or not bool(th.isfinite(grad_norm)):
+            raise DivergenceError(_non_finite_report(loss_terms, grad_norm))
         self.policy.optimizer.step()
         self.replay_buffer.update_priorities(batch, td_errors.cpu().numpy())
         terms["demo_fraction_sampled"] = float(batch.from_demo.mean())
@@ -535,8 +641,14 @@ class ForgERDQN(DQN):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> Tuple[int, BaseCallback]:
+        if reset_num_timesteps or self._last_obs is None:
+            # SB3 resets the env now: the episodes in the buffer end here, or the reset observation would become the
+            # next observation of their last transition
+            self.replay_buffer.truncate_pending_episodes()
         if reset_num_timesteps:
             self._episodes_offset, self._timesteps_offset = self.num_episodes, self.forging_timesteps
+        if self._beta_horizon is None:
+            self._beta_horizon = total_timesteps
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         self._ensure_demonstrations()
         remaining = self.pretrain_steps - self.pretrain_steps_done
@@ -563,21 +675,54 @@ class ForgERDQN(DQN):
         )
 
 
-def _write_atomically(path: Union[str, pathlib.Path, io.BufferedIOBase], suffix: str, write: Callable[[Any], None]) -> None:
+def _save_atomically(path: Union[str, pathlib.Path, io.BufferedIOBase], suffix: str, write: Callable[[Any], None]) -> None:
+    # SB3 adds the suffix to a path without one; a file-like object belongs to the caller and is written directly
     if not isinstance(path, (str, os.PathLike)):
-        write(path)  # a file-like object: the caller owns it
+        write(path)
         return
     final = pathlib.Path(path)
     if not final.suffix:
         final = final.with_suffix(f".{suffix}")
-    final.parent.mkdir(parents=True, exist_ok=True)
-    partial = final.with_name(f".{final.name}.partial")
-    try:
-        write(partial)
-        os.replace(partial, final)
-    finally:
-        if partial.exists():
-            partial.unlink()
+    write_file_atomically(final, write)
+
+
+def demonstration_reward_scale(episodes: Sequence[Any], gamma: float) -> float:
+    """
+    ``reward_scale="auto"``: one over the largest absolute discounted return-to-go of any demonstration transition,
+    so that the demonstrator's returns, and the Q-values that estimate them, lie in [-1, 1]; 1 when that is 0 (no
+    rewards) or there are no transitions.
+
+    :param episodes: Validated episodes (``rews`` per episode).
+    :param gamma: Discount factor.
+    :return: The reward scale.
+    """
+    magnitudes = []
+    for episode in episodes:
+        rewards = np.asarray(episode.rews, dtype=np.float64)
+        if rewards.size == 0:
+            continue
+        # G_t = r_t + gamma * G_{t+1}, once per set of demonstrations (a closed form with gamma ** t underflows on
+        # long episodes)
+        returns_to_go = np.empty_like(rewards)
+        running = 0.0
+        for t in range(rewards.size - 1, -1, -1):
+            running = rewards[t] + gamma * running
+            returns_to_go[t] = running
+        magnitudes.append(np.abs(returns_to_go))
+    if not magnitudes:
+        return 1.0
+    largest = float(np.max(np.concatenate(magnitudes)))
+    return 1.0 / largest if largest > 0 and np.isfinite(largest) else 1.0
+
+
+def _non_finite_report(terms: Dict[str, th.Tensor], grad_norm: th.Tensor) -> str:
+    bad = [name for name, value in terms.items() if not bool(th.isfinite(value))]
+    if not bool(th.isfinite(grad_norm)):
+        bad.append("gradient norm")
+    return (
+        f"Non-finite {', '.join(bad)} in a gradient step; the update was not applied and the weights are unchanged. "
+        "The Q-network diverged: lower the learning rate, scale or clip the rewards (reward_scale), or lower max_grad_norm."
+    )
 
 
 @contextlib.contextmanager

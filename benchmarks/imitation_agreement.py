@@ -1,0 +1,160 @@
+"""
+How well the imitating phase imitates: agreement with the demonstrated actions and greedy return right after
+``pretrain(k)``, next to behavioural cloning (BC) trained with the same network, optimizer, batch size and number of
+gradient steps on the same demonstrations.
+
+    python benchmarks/imitation_agreement.py                        # the quickstart's demonstrations, seeds 0 and 1
+    python benchmarks/imitation_agreement.py --settings default paper --seeds 0 1 2
+
+Settings: ``default`` (ForgERDQN's defaults: ``reward_scale="auto"``), ``paper`` (``reward_scale=1``, the margin
+and weights at the paper's values, which assume rewards clipped to [-1, 1]). The demonstrations are 20 episodes of
+gymnasium's LunarLander heuristic with epsilon 0.2 random actions (the quickstart's). Results are appended run by run
+to ``--out`` (JSON).
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import Any, Dict, List, Sequence
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from sb3_forger import ForgERDQN
+from sb3_forger.demonstrations import Episode, collect_episodes, demonstrations_summary, write_file_atomically
+from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
+
+SETTINGS: Dict[str, Dict[str, Any]] = {
+    "default": {},
+    "paper": {"reward_scale": 1.0},
+}
+# the quickstart's ForgERDQN settings that the imitating phase uses
+QUICKSTART = dict(
+    learning_rate=6.3e-4,
+    batch_size=64,
+    buffer_size=50_000,
+    target_update_interval=1_000,
+    policy_kwargs=dict(net_arch=[256, 256]),
+)
+
+
+def agreement(predict: Any, episodes: Sequence[Episode]) -> float:
+    """Share of demonstration steps whose demonstrated action the greedy policy also takes."""
+    obs = np.concatenate([np.asarray(episode.obs)[:-1] for episode in episodes])
+    acts = np.concatenate([np.asarray(episode.acts) for episode in episodes])
+    return float(np.mean(predict(obs) == acts))
+
+
+def greedy_return(predict: Any, env_id: str, n_episodes: int, seed: int) -> float:
+    """Mean return of the greedy policy over episodes seeded ``seed * 1000 + i``."""
+    env = gym.make(env_id)
+    returns = []
+    for i in range(n_episodes):
+        obs, _ = env.reset(seed=seed * 1000 + i)
+        done, total = False, 0.0
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(int(predict(obs[None])[0]))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    env.close()
+    return float(np.mean(returns))
+
+
+def train_bc(episodes: Sequence[Episode], n_actions: int, steps: int, seed: int) -> Any:
+    """Cross-entropy BC with the quickstart's network ([256, 256], ReLU), Adam and batch size; returns ``predict``."""
+    th.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    obs = th.as_tensor(np.concatenate([np.asarray(e.obs)[:-1] for e in episodes]), dtype=th.float32)
+    acts = th.as_tensor(np.concatenate([np.asarray(e.acts) for e in episodes]), dtype=th.long)
+    net = th.nn.Sequential(
+        th.nn.Linear(obs.shape[1], 256), th.nn.ReLU(), th.nn.Linear(256, 256), th.nn.ReLU(), th.nn.Linear(256, n_actions)
+    )
+    optimizer = th.optim.Adam(net.parameters(), lr=QUICKSTART["learning_rate"])
+    for _ in range(steps):
+        rows = th.as_tensor(rng.integers(0, len(acts), QUICKSTART["batch_size"]))
+        loss = th.nn.functional.cross_entropy(net(obs[rows]), acts[rows])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+    def predict(batch: np.ndarray) -> np.ndarray:
+        with th.no_grad():
+            return net(th.as_tensor(batch, dtype=th.float32)).argmax(dim=1).numpy()
+
+    return predict
+
+
+def quickstart_demonstrations(env_id: str) -> List[Episode]:
+    """The quickstart's demonstrations: 20 heuristic episodes with epsilon 0.2, seed 0."""
+    env = gym.make(env_id)
+    return collect_episodes(env, LunarLanderExpert(epsilon=0.2, seed=0), 20, seed=0)
+
+
+def main(argv: Sequence[str] = ()) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--settings", nargs="+", choices=sorted(SETTINGS), default=["default", "paper"])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--steps", type=int, default=5_000, help="gradient steps of pretrain and of BC")
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "imitation_agreement.json"))
+    args = parser.parse_args(list(argv) or None)
+
+    env_id = lunar_lander_env_id()
+    episodes = quickstart_demonstrations(env_id)
+    result: Dict[str, Any] = {
+        "env": env_id,
+        "demonstrations": {
+            "source": "LunarLander heuristic, epsilon 0.2, 20 episodes, seed 0",
+            **demonstrations_summary(episodes),
+        },
+        "steps": args.steps,
+        "eval_episodes": args.eval_episodes,
+        "runs": [],
+    }
+
+    def record(run: Dict[str, Any]) -> None:
+        result["runs"].append(run)
+        print(json.dumps(run), flush=True)
+        text = json.dumps(result, indent=1)
+        write_file_atomically(args.out, lambda file: file.write(text.encode()))
+
+    for seed in args.seeds:
+        started = time.time()
+        bc = train_bc(episodes, 4, args.steps, seed)
+        record(
+            dict(
+                method="bc",
+                seed=seed,
+                agreement=agreement(bc, episodes),
+                greedy_return=greedy_return(bc, env_id, args.eval_episodes, seed),
+                seconds=time.time() - started,
+            )
+        )
+        for name in args.settings:
+            started = time.time()
+            model = ForgERDQN("MlpPolicy", env_id, demonstrations=episodes, seed=seed, **QUICKSTART, **SETTINGS[name])
+            model.pretrain(args.steps)
+
+            def predict(batch: np.ndarray, model: ForgERDQN = model) -> np.ndarray:
+                return model.predict(batch, deterministic=True)[0]
+
+            record(
+                dict(
+                    method=f"forger:{name}",
+                    settings=SETTINGS[name],
+                    reward_scale=model.effective_reward_scale,
+                    seed=seed,
+                    agreement=agreement(predict, episodes),
+                    greedy_return=greedy_return(predict, env_id, args.eval_episodes, seed),
+                    seconds=time.time() - started,
+                )
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
