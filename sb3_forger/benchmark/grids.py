@@ -11,14 +11,18 @@ What the benchmark runs: grids of runs, each run one (experiment, environment, d
   a fixed share 0.1, BC and GAIL (the on-policy stand-in for POfD);
 - ``classic``: CartPole, MountainCar and Acrobot with high- and low-tier demonstrations; ForgER, DQfD and DQN.
 
+``ablation`` runs each lever of the loss alone (the reward scale that lets the margin imitate, the per-buffer
+importance weights with the batch-normalized margin) and neither, on the LunarLander tiers.
+
 ``smoke`` is a grid of a few tiny CartPole runs that finishes in minutes (tests and a first check of a set-up).
 Runs are ordered seed by seed, so a grid stopped half-way has every cell at a similar number of seeds.
 """
 
 import dataclasses
+import functools
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
-from sb3_forger.benchmark.methods import METHODS
+from sb3_forger.benchmark.methods import METHODS, loss_settings
 
 __all__ = ["GRIDS", "NO_DEMOS", "Cell", "RunSpec", "grid_runs"]
 
@@ -76,10 +80,22 @@ class RunSpec:
         )
 
     def to_dict(self) -> Dict[str, Any]:
-        """The spec as stored in the run's file (JSON types only)."""
+        """
+        The spec as stored in the run's file (JSON types only). ForgER-family runs also store their loss variant
+        (:func:`sb3_forger.benchmark.methods.loss_settings`), so a run made with another loss is never counted as done.
+        """
         cell = dataclasses.asdict(self.cell)
         cell["overrides"] = dict(self.cell.overrides)
-        return {"grid": self.grid, "seed": self.seed, **cell}
+        spec = {"grid": self.grid, "seed": self.seed, **cell}
+        if METHODS[self.cell.method].family == "forger":
+            spec["loss"] = _loss_settings(self.cell.method, self.cell.env, self.cell.overrides)
+        return spec
+
+
+@functools.lru_cache(maxsize=None)
+def _loss_settings(method: str, env: str, overrides: Tuple[Tuple[str, Any], ...]) -> Dict[str, Any]:
+    # a grid's status reads every spec: the yaml entry is read once per (method, env, overrides)
+    return loss_settings(METHODS[method], env, dict(overrides))
 
 
 def _cells(
@@ -105,7 +121,7 @@ _PAPER: List[Cell] = (
         "tiers",
         [("LunarLander-v2", ("lunarlander-high", "lunarlander-medium", "lunarlander-low"), 30_000, 3_000)],
         ("forger", "forger-d500", "forger-d2500", "forget-at-once", "constant-0.5", "dqfd", "sqil", "bc"),
-        plain_methods=("dqn",),
+        plain_methods=("dqn", "forger-no-demos"),
     )
     + _cells(
         "classic",
@@ -115,7 +131,7 @@ _PAPER: List[Cell] = (
             ("Acrobot-v1", ("acrobot-high", "acrobot-low"), 30_000, 3_000),
         ],
         ("forger", "dqfd"),
-        plain_methods=("dqn",),
+        plain_methods=("dqn", "forger-no-demos"),
     )
     + _cells(
         "discretization",
@@ -139,7 +155,15 @@ _SMOKE: List[Cell] = _cells(
     overrides=(("pretrain_steps", 200),),
 )
 
-GRIDS: Dict[str, List[Cell]] = {"paper": _PAPER, "smoke": _SMOKE}
+# each lever of the loss alone on the LunarLander tiers; the paper grid's `forger` is both levers, and the runs of
+# `forger` with the earlier loss (benchmarks/results/paper-loss1) are neither (the same as `forger-neither-fix`)
+_ABLATION: List[Cell] = _cells(
+    "tiers",
+    [("LunarLander-v2", ("lunarlander-high", "lunarlander-medium", "lunarlander-low"), 30_000, 3_000)],
+    ("forger-imitation-fix", "forger-weights-fix", "forger-neither-fix"),
+)
+
+GRIDS: Dict[str, List[Cell]] = {"paper": _PAPER, "ablation": _ABLATION, "smoke": _SMOKE}
 """Grids by name."""
 
 

@@ -26,6 +26,9 @@ from sb3_forger.datasets import ensure_dataset
 from sb3_forger.tiers import make_env, read_metadata, resolve_env
 
 __all__ = [
+    "IMITATING_FAMILIES",
+    "LOSS_SETTINGS",
+    "LOSS_VERSION",
     "METHODS",
     "EvaluationCurve",
     "Method",
@@ -65,6 +68,13 @@ class Method:
 
 _DROP = object()  # an override that removes the key from the base settings
 
+IMITATING_FAMILIES = ("forger", "bc")
+"""Method families whose runs record ``agreement_after_imitation``."""
+LOSS_VERSION = 2
+"""Version of the ForgER family's loss: 2 has ``reward_scale``, per-buffer weights and beta over the whole forging."""
+LOSS_SETTINGS = ("importance_weights", "margin_normalization", "reward_scale")
+"""The ForgERDQN settings that select the loss's variant, recorded in every ForgER-family run's spec."""
+
 METHODS: Dict[str, Method] = {
     method.name: method
     for method in (
@@ -75,6 +85,27 @@ METHODS: Dict[str, Method] = {
         Method("constant-0.5", "Constant share 0.5", "forger", {"demo_ratio": "constant(0.5)"}),
         Method("constant-0.1", "Constant share 0.1", "forger", {"demo_ratio": "constant(0.1)"}),
         Method("dqfd", "DQfD", "forger", {"buffer_mode": "dqfd", "demo_ratio": _DROP}),
+        # ForgERDQN's replay machinery (prioritized n-step double DQN) without demonstrations
+        Method("forger-no-demos", "ForgERDQN without demonstrations", "forger", {"pretrain_steps": 0}, needs_demos=False),
+        # the ablation of the two levers: the margin's scale (reward_scale) and the importance weights
+        Method(
+            "forger-neither-fix",
+            "ForgER, mixture weights, margin over demo items, unscaled rewards",
+            "forger",
+            {"importance_weights": "mixture", "margin_normalization": "demo", "reward_scale": 1.0},
+        ),
+        Method(
+            "forger-imitation-fix",
+            "ForgER, scaled rewards only (mixture weights, margin over demo items)",
+            "forger",
+            {"importance_weights": "mixture", "margin_normalization": "demo"},
+        ),
+        Method(
+            "forger-weights-fix",
+            "ForgER, per-buffer weights and batch margin only (unscaled rewards)",
+            "forger",
+            {"reward_scale": 1.0},
+        ),
         Method("dqn", "DQN (rl-zoo settings, no demonstrations)", "dqn", needs_demos=False),
         Method("sqil", "SQIL (imitation)", "sqil"),
         Method("bc", "BC (imitation)", "bc", offline=True),
@@ -214,17 +245,61 @@ class EvaluationCurve:
         self.venv.close()
 
 
-class _EvalEvery(BaseCallback):
-    """Evaluate at the start of training (after any imitating phase), every ``eval_freq`` steps and at the end."""
+def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
+    """
+    The loss variant a ForgER-family run trains with: :data:`LOSS_SETTINGS` as ForgERDQN resolves them (its defaults,
+    the env's yaml entry, the method's and the cell's overrides) and :data:`LOSS_VERSION`.
 
-    def __init__(self, curve: EvaluationCurve, eval_freq: int) -> None:
+    :param method: A method of the ``"forger"`` family.
+    :param env: The yaml key.
+    :param overrides: The cell's overrides.
+    :return: JSON-ready settings.
+    """
+    import inspect
+
+    from sb3_forger import ForgERDQN
+
+    defaults = inspect.signature(ForgERDQN.__init__).parameters
+    settings = forger_hyperparams(env, {**method.overrides, **(overrides or {})})
+    return {"version": LOSS_VERSION, **{name: settings.get(name, defaults[name].default) for name in LOSS_SETTINGS}}
+
+
+def imitation_agreement(policy: Any, demos_path: str) -> float:
+    """
+    Share of the demonstrations' steps whose action ``policy``'s greedy action matches.
+
+    :param policy: Anything with SB3's ``predict``.
+    :param demos_path: The dataset.
+    :return: The agreement, in [0, 1].
+    """
+    from sb3_forger.demonstrations import load_demonstrations
+
+    matches, steps = 0, 0
+    for episode in load_demonstrations(demos_path):
+        actions, _ = policy.predict(np.asarray(episode.obs)[:-1], deterministic=True)
+        matches += int(np.sum(np.asarray(actions).reshape(-1) == np.asarray(episode.acts).reshape(-1)))
+        steps += len(episode.acts)
+    return matches / max(steps, 1)
+
+
+class _EvalEvery(BaseCallback):
+    """
+    Evaluate at the start of training (after any imitating phase), every ``eval_freq`` steps and at the end; at the
+    start, also measure the agreement with the demonstrations when ``demos_path`` is given.
+    """
+
+    def __init__(self, curve: EvaluationCurve, eval_freq: int, demos_path: Optional[str] = None) -> None:
         super().__init__()
         self.curve = curve
         self.eval_freq = eval_freq
         self.next_eval = eval_freq
+        self.demos_path = demos_path
+        self.agreement: Optional[float] = None
 
     def _on_training_start(self) -> None:
         self.curve.evaluate(self.model, self.num_timesteps)
+        if self.demos_path is not None:
+            self.agreement = imitation_agreement(self.model, self.demos_path)
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self.next_eval:
@@ -358,7 +433,9 @@ def train_and_evaluate(
     :param eval_episodes: Episodes per evaluation.
     :param data_dir: Folder of the demonstration datasets (default :func:`sb3_forger.datasets.data_dir`).
     :param overrides: Hyperparameters replacing those of the ForgER family (other methods ignore them).
-    :return: ``config`` (the settings used), ``curve`` (evaluation points), ``demo_return`` and ``wall_seconds``.
+    :return: ``config`` (the settings used), ``curve`` (evaluation points), ``demo_return``, ``wall_seconds`` and,
+        for methods that learn from demonstrations, ``agreement_after_imitation`` (the greedy policy's agreement with
+        the demonstrated actions at the curve's first point: after the imitating phase, or for BC after training).
     """
     import torch as th
 
@@ -375,12 +452,15 @@ def train_and_evaluate(
     venv = DummyVecEnv([make_env_fn(env, seed)])
     start = time.time()
     try:
-        config, trained = _train(method, env, venv, demos_path, seed, budget, curve, eval_freq, overrides or {})
+        config, trained, agreement = _train(method, env, venv, demos_path, seed, budget, curve, eval_freq, overrides or {})
     finally:
         venv.close()
         curve.close()
     del trained
-    return {"config": config, "curve": curve.points, "demo_return": demo_return, "wall_seconds": time.time() - start}
+    result = {"config": config, "curve": curve.points, "demo_return": demo_return, "wall_seconds": time.time() - start}
+    if agreement is not None:
+        result["agreement_after_imitation"] = agreement
+    return result
 
 
 def _train(
@@ -393,8 +473,8 @@ def _train(
     curve: EvaluationCurve,
     eval_freq: int,
     overrides: Mapping[str, Any],
-) -> Tuple[Dict[str, Any], Any]:
-    callback = _EvalEvery(curve, eval_freq)
+) -> Tuple[Dict[str, Any], Any, Optional[float]]:
+    callback = _EvalEvery(curve, eval_freq, demos_path if method.needs_demos and method.family in IMITATING_FAMILIES else None)
     if method.family == "forger":
         from sb3_forger import ForgERDQN
 
@@ -402,14 +482,14 @@ def _train(
         settings = forger_hyperparams(env, {**method.overrides, **overrides, "demonstrations": _DROP})
         model = ForgERDQN(env=venv, demonstrations=demos_path, seed=seed, verbose=0, **settings)
         model.learn(budget, callback=callback)
-        return settings, model
+        return settings, model, callback.agreement
     if method.family == "dqn":
         from stable_baselines3 import DQN
 
         settings = zoo_dqn_hyperparams(env)
         dqn = DQN(env=venv, seed=seed, verbose=0, **settings)
         dqn.learn(budget, callback=callback)
-        return settings, dqn
+        return settings, dqn, None
 
     from imitation.util import logger as imitation_logger
 
@@ -433,7 +513,7 @@ def _train(
         )
         bc.train(n_batches=settings["n_batches"], progress_bar=False, log_interval=10**9)
         curve.evaluate(bc.policy, 0)
-        return settings, bc
+        return settings, bc, imitation_agreement(bc.policy, demos_path)
     if method.family == "sqil":
         from imitation.algorithms.sqil import SQIL
 
@@ -448,7 +528,7 @@ def _train(
             custom_logger=quiet,
         )
         sqil.train(total_timesteps=budget, callback=callback)
-        return settings, sqil
+        return settings, sqil, None
     if method.family == "gail":
         settings = dict(GAIL_SETTINGS)
         env_fns = [make_env_fn(env, seed + i) for i in range(settings["n_envs"])]
@@ -466,5 +546,5 @@ def _train(
         if curve.points[-1]["timesteps"] < learner.num_timesteps:
             curve.evaluate(learner, learner.num_timesteps)
         trainer.venv.close()
-        return settings, trainer
+        return settings, trainer, None
     raise ValueError(f"unknown method family {method.family!r}")

@@ -33,7 +33,7 @@ from types import FrameType
 from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tuple
 
 from sb3_forger.benchmark.grids import RunSpec
-from sb3_forger.benchmark.methods import METHODS, train_and_evaluate
+from sb3_forger.benchmark.methods import IMITATING_FAMILIES, METHODS, train_and_evaluate
 from sb3_forger.demonstrations import library_versions, to_jsonable, write_file_atomically
 
 __all__ = [
@@ -115,6 +115,9 @@ def execute_run(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]
         "demo_return": result["demo_return"],
         "curve": curve,
         "final_return": curve[-1]["mean"],
+        **(
+            {"agreement_after_imitation": result["agreement_after_imitation"]} if "agreement_after_imitation" in result else {}
+        ),
         "mean_curve_return": float(sum(point["mean"] for point in curve) / len(curve)),
         "wall_seconds": result["wall_seconds"],
         "versions": library_versions(),
@@ -150,8 +153,10 @@ def _is_complete(record: Dict[str, Any], spec: Any) -> bool:
     Whether a run file of this format holds what a finished run always writes, so that the report can use it.
 
     Every finished record has a finite ``final_return``; the learning-curve runs of :func:`execute_run` (a
-    :class:`RunSpec`) also a non-empty ``curve``, from which the report draws. Other specs (the Crafter runs, scored
-    on a pool of evaluation episodes) have no curve.
+    :class:`RunSpec`) also a non-empty ``curve``, from which the report draws, and those of methods that imitate
+    (the ForgER family and BC, with demonstrations) the ``agreement_after_imitation`` the report sets side by side
+    (runs written before it was measured are run again). Other specs (the Crafter runs, scored on a pool of
+    evaluation episodes) have no curve.
 
     :param record: The decoded file, of format :data:`RUN_FORMAT`.
     :param spec: The run it should hold.
@@ -161,7 +166,11 @@ def _is_complete(record: Dict[str, Any], spec: Any) -> bool:
         return False
     if isinstance(spec, RunSpec):
         curve = record.get("curve")
-        return isinstance(curve, list) and len(curve) > 0
+        if not (isinstance(curve, list) and len(curve) > 0):
+            return False
+        method = METHODS[spec.cell.method]
+        if method.needs_demos and method.family in IMITATING_FAMILIES:
+            return _finite_number(record.get("agreement_after_imitation"))
     return True
 
 
