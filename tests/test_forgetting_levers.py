@@ -221,3 +221,25 @@ def test_several_envs_fill_the_agent_buffer_to_its_total_size():
     model = ForgERDQN("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4), learning_starts=0, buffer_size=400, n_step=2)
     model.learn(2000)
     assert model.replay_buffer.agent.num_transitions() == 400
+
+
+# ---------------------------------------------------------------------------- the imitating phase imitates
+
+
+@pytest.mark.slow
+def test_the_imitating_phase_agrees_with_the_demonstrations_as_often_as_bc():
+    # the quickstart's demonstrations and settings (benchmarks/imitation_agreement.py); BC there is an independent
+    # cross-entropy learner with the same network, optimizer, batch size and number of gradient steps
+    from benchmark_scripts import load_benchmark_script
+
+    script = load_benchmark_script("imitation_agreement")
+    env_id = script.lunar_lander_env_id()
+    episodes = script.quickstart_demonstrations(env_id)
+    forger, bc = [], []
+    for seed in (0, 1):
+        bc.append(script.agreement(script.train_bc(episodes, 4, 5000, seed), episodes))
+        model = ForgERDQN("MlpPolicy", env_id, demonstrations=episodes, seed=seed, **script.QUICKSTART)
+        model.pretrain(5000)
+        forger.append(script.agreement(lambda obs, model=model: model.predict(obs, deterministic=True)[0], episodes))
+    # with reward_scale=1.0 (the paper's unscaled loss) the TD terms drown the margin: 56% against BC's 79% (measured)
+    assert np.mean(forger) >= np.mean(bc)
