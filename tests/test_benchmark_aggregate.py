@@ -30,6 +30,7 @@ from sb3_forger.benchmark.aggregate import (
 
 REPORT_SCRIPT = benchmark_script_path("report")
 REPS = 500  # enough for the checks below, and fast
+CURRENT_LOSS = {"version": 2, "importance_weights": "buffer", "margin_normalization": "batch", "reward_scale": "auto"}
 
 
 def make_run(
@@ -43,8 +44,14 @@ def make_run(
     demo_mean: float = 150.0,
     eval_freq: int = 1000,
     n_episodes: int = 5,
+    loss: Any = "current",
+    agreement: Optional[float] = None,
 ) -> Dict[str, Any]:
-    """A run file's content; its curve rises linearly to ``final`` unless ``curve_means`` is given."""
+    """
+    A run file's content; its curve rises linearly to ``final`` unless ``curve_means`` is given. ForgER-family runs
+    record ``loss`` in their spec (``"current"``: :data:`CURRENT_LOSS`; ``None``: nothing, as the runs of the earlier
+    loss); ``agreement`` is stored as ``agreement_after_imitation`` when given.
+    """
     offline = method == "bc"
     means = [final] if offline else list(curve_means if curve_means is not None else np.linspace(final - 100.0, final, 4))
     curve = [
@@ -55,8 +62,8 @@ def make_run(
         }
         for i, m in enumerate(means)
     ]
-    demos = None if method == "dqn" else demos
-    return {
+    demos = None if method in ("dqn", "forger-no-demos") else demos
+    run: Dict[str, Any] = {
         "format": RUN_FORMAT,
         "run_id": f"{experiment}/{env}/{demos}/{method}/seed{seed}",
         "grid": "test",
@@ -77,6 +84,11 @@ def make_run(
         "versions": {},
         "finished_at": f"2026-12-14T05:{seed:02d}:00Z",
     }
+    if method in aggregate.FORGER_FAMILY and loss is not None:
+        run["spec"] = {"loss": dict(CURRENT_LOSS) if loss == "current" else dict(loss)}
+    if agreement is not None:
+        run["agreement_after_imitation"] = agreement
+    return run
 
 
 def write_runs(root: Path, runs: Sequence[Dict[str, Any]]) -> None:
@@ -283,7 +295,7 @@ def _fake_grid() -> List[Dict[str, Any]]:
         make_run(m, 0, 10.0, experiment="classic", env="CartPole-v1", demos="cartpole-high") for m in ("forger", "dqfd")
     ]
     # the runner stores the cell, protocol included, under "spec"
-    runs += [{**run, "spec": {"eval_freq": 1000, "eval_episodes": 5, "budget": 3000}} for run in classic]
+    runs += [{**run, "spec": {**run["spec"], "eval_freq": 1000, "eval_episodes": 5, "budget": 3000}} for run in classic]
     return runs
 
 
@@ -311,7 +323,7 @@ def test_report_end_to_end(tmp_path: Path) -> None:
     assert "| ForgER (linear) (`forger`) | 3 | 205.0 [" in tables
     assert "(final return; forgetting the demonstrations beats keeping them as DQfD does): ForgER (IQM 205.0 [" in report
     assert "not run yet (no runs of constant share 0.5)" in report
-    assert "## Seeds per cell" in report and "| tiers | LunarLander-v2 | — | `dqn` | 0, 1 | 2 |" in report
+    assert "## Seeds per cell" in report and "| tiers | LunarLander-v2 | — | `dqn` | — | 0, 1 | 2 |" in report
     # the protocol comes from the runs: 1000-step spacing, 5 episodes per point, budget 3000
     assert "every 1,000 steps (curve spacing), 5 episodes per point, 4 points" in report and "3,000" in report
     assert "every 1,000 steps (eval_freq), 5 episodes per point, 4 points" in report
@@ -347,3 +359,325 @@ def test_report_end_to_end(tmp_path: Path) -> None:
     again = (out / "REPORT.md").read_text()
     assert "Edited by hand." in again and "appended junk" not in again
     assert again.replace("Edited by hand.", "The medium tier is still running.") == report
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Loss versions: cell selection, the loss column, the imitating phase, the ablation, the separation statements
+# ---------------------------------------------------------------------------------------------------------------
+
+V1 = None  # make_run(loss=V1): a ForgER-family run of the earlier loss, which records no loss
+
+
+def test_loss_lists_match_the_methods() -> None:
+    from sb3_forger.benchmark.methods import LOSS_SETTINGS, LOSS_VERSION, METHODS
+
+    assert set(aggregate.FORGER_FAMILY) == {name for name, method in METHODS.items() if method.family == "forger"}
+    assert aggregate.CURRENT_LOSS_VERSION == LOSS_VERSION
+    assert aggregate.LOSS_SETTING_NAMES == LOSS_SETTINGS
+    assert set(aggregate.METHOD_ORDER) >= set(METHODS)  # every method has its place in the tables
+
+
+def test_loss_version_and_label() -> None:
+    current = make_run("forger", 0, 1.0)
+    assert aggregate.loss_version(current) == 2 and aggregate.loss_label(current) == "v2 (buffer, batch, auto)"
+    weights = make_run("forger-weights-fix", 0, 1.0, loss={**CURRENT_LOSS, "reward_scale": 1.0})
+    assert aggregate.loss_label(weights) == "v2 (buffer, batch, 1)"
+    earlier = make_run("dqfd", 0, 1.0, loss=V1)
+    assert aggregate.loss_version(earlier) == 1 and aggregate.loss_label(earlier) == "v1 (earlier loss)"
+    for method in ("bc", "sqil", "gail", "dqn"):
+        unchanged = make_run(method, 0, 1.0)
+        assert aggregate.loss_version(unchanged) is None and aggregate.loss_label(unchanged) == "—"
+
+
+def test_load_runs_rejects_malformed_loss_and_agreement(tmp_path: Path) -> None:
+    good = make_run("forger", 0, 1.0, agreement=0.5)
+    bad_loss = {**make_run("forger", 1, 1.0), "spec": {"loss": {"version": "2"}}}
+    bad_agreement = make_run("forger", 2, 1.0, agreement=1.5)
+    write_runs(tmp_path, [good, bad_loss, bad_agreement])
+    with pytest.warns(BenchmarkResultWarning) as record:
+        runs = load_runs(str(tmp_path))
+    assert [r["seed"] for r in runs] == [0]
+    messages = " ".join(str(w.message) for w in record)
+    assert "integer 'version'" in messages and "'agreement_after_imitation' is 1.5" in messages
+
+
+def test_select_cells_prefers_the_current_loss_and_never_mixes() -> None:
+    current = [make_run("forger", s, v) for s, v in ((0, 300.0), (1, 310.0))]  # current loss, seeds 0 and 1
+    current += [make_run("bc", s, 90.0 + s) for s in range(3)]
+    earlier = [make_run("forger", s, 100.0 + s, loss=V1) for s in range(5)]  # earlier loss, seeds 0..4
+    earlier += [make_run("dqfd", s, v, loss=V1) for s, v in enumerate([100.0, 110.0, 120.0])]
+    runs = aggregate.select_cells(current, earlier, current_source="paper", earlier_source="paper-loss1")
+    cells = {m: [(r["seed"], r["_source"]) for r in runs if r["method"] == m] for m in ("forger", "dqfd", "bc")}
+    # the forger cell keeps only its two current-loss seeds: none of the five earlier-loss seeds joins them
+    assert cells == {
+        "forger": [(0, "paper"), (1, "paper")],
+        "dqfd": [(0, "paper-loss1"), (1, "paper-loss1"), (2, "paper-loss1")],
+        "bc": [(0, "paper"), (1, "paper"), (2, "paper")],
+    }
+    tables = tables_of(runs)
+    rows = {r["method"]: r for r in tables["final_return"]}
+    # 2 seeds: int(0.25 * 2) = 0 cut, so the IQM is the mean (300 + 310) / 2; dqfd (100 + 110 + 120) / 3
+    assert rows["forger"]["iqm"] == pytest.approx(305.0) and rows["forger"]["n_seeds"] == 2
+    assert rows["dqfd"]["iqm"] == pytest.approx(110.0)
+    assert (rows["forger"]["loss"], rows["dqfd"]["loss"], rows["bc"]["loss"]) == (
+        "v2 (buffer, batch, auto)",
+        "v1 (earlier loss)",
+        "—",
+    )
+    assert (rows["forger"]["loss_version"], rows["dqfd"]["loss_version"], rows["bc"]["loss_version"]) == (2, 1, None)
+    assert (rows["forger"]["source"], rows["dqfd"]["source"]) == ("paper", "paper-loss1")
+    lines = aggregate.markdown_group_table(("tiers", "LunarLander-v2", "lunarlander-high"), tables).splitlines()
+    assert lines[0] == "| method | seeds | final return IQM [95% CI] | mean-over-curve IQM [95% CI] | loss |"
+    forger_line = next(line for line in lines if "(`forger`)" in line)
+    assert forger_line.startswith("| ForgER (linear) (`forger`) | 2 | 305.0 [") and forger_line.endswith(
+        "| v2 (buffer, batch, auto) |"
+    )
+    assert next(line for line in lines if "(`dqfd`)" in line).endswith("| v1 (earlier loss) |")
+    assert next(line for line in lines if "(`bc`)" in line).endswith("| — |")
+    # a claim that sets a current-loss cell against an earlier-loss one says so
+    sentence = _claim(runs, "dqfd").sentence
+    assert "ForgER (IQM 305.0 [" in sentence and "], 2 seeds) beats DQfD (110.0 [" in sentence
+    assert "], 3 seeds, earlier loss v1): not decided" in sentence
+
+
+def test_select_cells_drops_older_runs_in_the_same_folder() -> None:
+    mixed = [make_run("forger", 0, 300.0), make_run("forger", 1, 100.0, loss=V1)]
+    with pytest.warns(BenchmarkResultWarning, match="1 run.* of an older loss in 'paper' left out"):
+        runs = aggregate.select_cells(mixed, [], current_source="paper", earlier_source="paper-loss1")
+    assert [(r["seed"], aggregate.loss_version(r)) for r in runs] == [(0, 2)]
+    # only earlier-loss runs in the current folder, more of them in the earlier one: one folder, never both
+    runs = aggregate.select_cells(
+        [make_run("forger", 0, 1.0, loss=V1)], [make_run("forger", s, 2.0, loss=V1) for s in range(3)], "a", "b"
+    )
+    assert [(r["seed"], r["_source"]) for r in runs] == [(0, "a")]
+    with pytest.raises(ValueError, match="different names"):
+        aggregate.select_cells([], [], "paper", "paper")
+
+
+def test_imitation_table() -> None:
+    high = ("tiers", "LunarLander-v2", "lunarlander-high")
+    runs = [make_run("forger", s, v, agreement=a) for s, v, a in ((0, 200.0, 0.5), (1, 210.0, 0.7), (2, 220.0, 0.9))]
+    runs += [make_run("dqfd", s, 100.0 + 10 * s, loss=V1) for s in range(3)]
+    # BC: its one point is its final return; seed 2 ran before the agreement was recorded
+    runs += [make_run("bc", s, 90.0 + s, agreement=a) for s, a in ((0, 0.6), (1, 0.8), (2, None))]
+    runs += [make_run("forger-no-demos", s, 0.0) for s in range(2)]  # no demonstrations: no imitating phase
+    runs += [make_run("forger", 0, 50.0, demos="lunarlander-low", agreement=0.25)]
+    rows = tables_of(runs)["final_return"]
+    entries = aggregate.imitation_rows(rows, high)
+    assert [e["method"] for e in entries] == ["forger", "dqfd", "bc"]
+    forger, dqfd, bc = entries
+    # first points: make_run's curve starts 100 below the final return -> (100 + 110 + 120) / 3
+    assert forger["agreement"] == pytest.approx(0.7) and forger["first_return"] == pytest.approx(110.0)
+    assert dqfd["agreement"] is None and dqfd["first_return"] == pytest.approx(10.0)  # (0 + 10 + 20) / 3
+    assert bc["agreement"] == pytest.approx(0.7) and bc["agreement_seeds"] == 2 and bc["first_return"] == pytest.approx(91.0)
+    assert aggregate.markdown_imitation_table(entries).splitlines() == [
+        "| method | loss | seeds | agreement after imitation | greedy return at the first point |",
+        "|---|---|---:|---:|---:|",
+        "| ForgER (linear) (`forger`) | v2 (buffer, batch, auto) | 3 | 70.0% | 110.0 |",
+        "| DQfD (`dqfd`) | v1 (earlier loss) | 3 | not measured | 10.0 |",
+        "| bc (`bc`) | — | 3 | 70.0% (2 of 3 seeds) | 91.0 |",
+    ]
+    low = aggregate.imitation_rows(rows, ("tiers", "LunarLander-v2", "lunarlander-low"))
+    assert [(e["method"], e["n_seeds"]) for e in low] == [("forger", 1), ("bc", 0)]
+    assert aggregate.markdown_imitation_table(low).splitlines()[-1] == "| BC (`bc`) | — | 0 | not run yet | not run yet |"
+    assert aggregate.imitation_rows(rows, ("tiers", "LunarLander-v2", None)) == []
+
+
+def _ablation_fixture() -> Dict[str, List[Dict[str, Any]]]:
+    weights_loss = {**CURRENT_LOSS, "reward_scale": 1.0}
+    imitation_loss = {**CURRENT_LOSS, "importance_weights": "mixture", "margin_normalization": "demo"}
+    neither_loss = {**imitation_loss, "reward_scale": 1.0}
+    three = (0, 1, 2)
+    current = [make_run("forger", s, 300.0 + 10 * s, agreement=0.95) for s in three]  # high: both
+    current += [make_run("forger", s, 100.0 + 10 * s, demos="lunarlander-low", agreement=0.9) for s in three]  # low: both
+    earlier = [make_run("forger", s, 50.0 + 10 * s, loss=V1) for s in three]  # high: replaced by forger-neither-fix
+    earlier += [make_run("forger", s, -10.0 + 10 * s, demos="lunarlander-medium", loss=V1) for s in three]
+    earlier += [make_run("forger", s, 300.0 + 10 * s, demos="lunarlander-low", loss=V1) for s in three]
+    ablation = [make_run("forger-neither-fix", s, 100.0 + 10 * s, loss=neither_loss, agreement=0.3) for s in three]
+    ablation += [make_run("forger-imitation-fix", s, 200.0 + 10 * s, loss=imitation_loss, agreement=0.9) for s in three]
+    ablation += [make_run("forger-weights-fix", s, 100.0 + 10 * s, loss=weights_loss, agreement=0.4) for s in three]
+    ablation += [
+        make_run("forger-imitation-fix", s, 0.0, demos="lunarlander-low", loss=imitation_loss, agreement=0.8) for s in (0, 1)
+    ]
+    return {"current": current, "earlier": earlier, "ablation": ablation}
+
+
+def test_ablation_arms_and_sentences() -> None:
+    runs = _ablation_fixture()
+    rows = aggregate.ablation_table(
+        runs["current"],
+        runs["earlier"],
+        runs["ablation"],
+        reps=REPS,
+        backend="numpy",
+        current_source="paper",
+        earlier_source="paper-loss1",
+        ablation_source="ablation",
+    )
+    table = {(r["demos"].split("-")[1], r["arm"]): r for r in rows}
+    assert [(r["demos"].split("-")[1], r["arm"]) for r in rows] == [
+        (tier, arm) for tier in ("high", "medium", "low") for arm in ("neither", "imitation", "weights", "both")
+    ]
+    summary = {
+        key: (r["method"], r["source"], r["n_seeds"], None if r["agreement"] is None else round(r["agreement"], 9))
+        for key, r in table.items()
+    }
+    assert summary[("high", "neither")] == ("forger-neither-fix", "ablation", 3, 0.3)  # not the earlier-loss forger
+    assert summary[("high", "imitation")] == ("forger-imitation-fix", "ablation", 3, 0.9)
+    assert summary[("high", "weights")] == ("forger-weights-fix", "ablation", 3, 0.4)
+    assert summary[("high", "both")] == ("forger", "paper", 3, 0.95)
+    assert summary[("medium", "neither")] == ("forger", "paper-loss1", 3, None)  # no forger-neither-fix there yet
+    assert summary[("medium", "imitation")] == ("forger-imitation-fix", None, 0, None)
+    assert summary[("medium", "both")] == ("forger", None, 0, None)  # the earlier-loss runs are never "both"
+    # three seeds: the IQM is the plain mean
+    assert [table[("high", arm)]["iqm"] for arm in ("neither", "imitation", "weights", "both")] == pytest.approx(
+        [110.0, 210.0, 110.0, 310.0]
+    )
+    assert table[("high", "both")]["mean"] == pytest.approx(310.0)
+    assert table[("high", "weights")]["loss"] == "v2 (buffer, batch, 1)"
+    assert table[("medium", "neither")]["loss"] == "v1 (earlier loss)"
+
+    high = aggregate.ablation_sentences([r for r in rows if r["demos"] == "lunarlander-high"])
+    # scores 100..120 against 200..220: every bootstrap interval lies within its scores, so the intervals separate
+    assert high == [
+        "The reward scale alone (neither → imitation fix only): final-return IQM +100.0 (110.0 → 210.0; means 110.0 → "
+        "210.0), the intervals separate (higher); agreement after imitation 30.0% → 90.0%.",
+        "The weights fix alone (neither → weights fix only): final-return IQM +0.0 (110.0 → 110.0; means 110.0 → "
+        "110.0), the intervals overlap; agreement after imitation 30.0% → 40.0%.",
+        "The reward scale on top of the weights fix (weights fix only → both): final-return IQM +200.0 (110.0 → 310.0; "
+        "means 110.0 → 310.0), the intervals separate (higher); agreement after imitation 40.0% → 95.0%.",
+        "The weights fix on top of the reward scale (imitation fix only → both): final-return IQM +100.0 (210.0 → "
+        "310.0; means 210.0 → 310.0), the intervals separate (higher); agreement after imitation 90.0% → 95.0%.",
+        "Both changes together (neither → both): final-return IQM +200.0 (110.0 → 310.0; means 110.0 → 310.0), the "
+        "intervals separate (higher); agreement after imitation 30.0% → 95.0%.",
+    ]
+    medium = aggregate.ablation_sentences([r for r in rows if r["demos"] == "lunarlander-medium"])
+    assert medium[0] == (
+        "The reward scale alone (neither → imitation fix only): not measured yet (*imitation fix only* not run yet)."
+    )
+    assert medium[2] == (
+        "The reward scale on top of the weights fix (weights fix only → both): not measured yet (*weights fix only* and "
+        "*both* not run yet)."
+    )
+    low = aggregate.ablation_sentences([r for r in rows if r["demos"] == "lunarlander-low"])
+    # earlier loss 300..320 against the current loss 100..120: lower, intervals apart
+    assert low[4] == (
+        "Both changes together (neither → both): final-return IQM -200.0 (310.0 → 110.0; means 310.0 → 110.0), the "
+        "intervals separate (lower); agreement after imitation not measured → 90.0%."
+    )
+    # the imitation fix has two seeds there: its interval is not compared
+    assert "too few seeds to compare the intervals (fewer than 3 on a side)" in low[0]
+    with pytest.raises(ValueError, match="lack the arms"):
+        aggregate.ablation_sentences(rows[:2])
+
+
+def test_separation_statements() -> None:
+    runs = [make_run("forger", s, 300.0 + 10 * s) for s in range(3)]
+    runs += [make_run("dqfd", s, 100.0 + 10 * s) for s in range(3)]  # below ForgER's scores: separated
+    runs += [make_run("constant-0.5", s, 300.0 + 10 * s) for s in range(3)]  # the same scores: overlap
+    runs += [make_run("forget-at-once", s, 0.0 + s, loss=V1) for s in range(3)]  # earlier loss: not compared
+    runs += [make_run("forger", s, 50.0, demos="lunarlander-medium", loss=V1) for s in range(3)]
+    cartpole = {"experiment": "classic", "env": "CartPole-v1", "demos": "cartpole-high"}
+    runs += [make_run("forger", s, 10.0 + s, **cartpole) for s in range(3)]
+    runs += [make_run("dqfd", s, 100.0 + 10 * s, **cartpole) for s in range(3)]  # above ForgER: lower
+    acrobot = {"experiment": "classic", "env": "Acrobot-v1", "demos": "acrobot-high"}
+    runs += [make_run("forger", s, 10.0 + s, **acrobot) for s in range(2)]
+    runs += [make_run("dqfd", s, 100.0 + s, **acrobot) for s in range(3)]
+    rows = tables_of(runs)["final_return"]
+    statements = {(s["env"], s["demos"]): s for s in aggregate.separation_statements(rows)}
+    status = {key: [(c["baseline"], c["status"]) for c in s["comparisons"]] for key, s in statements.items()}
+    assert status[("LunarLander-v2", "lunarlander-high")] == [
+        ("dqfd", "above"),
+        ("constant-0.5", "overlap"),
+        ("forget-at-once", "not_current"),
+    ]
+    assert status[("CartPole-v1", "cartpole-high")] == [("dqfd", "below")]  # classic claims name DQfD only
+    assert status[("Acrobot-v1", "acrobot-high")] == [("dqfd", "too_few_seeds")]
+    assert status[("LunarLander-v2", "lunarlander-medium")] == [] and status[("LunarLander-v2", "lunarlander-low")] == []
+    by_key = {(r["demos"], r["method"]): r for r in rows}
+
+    def interval(demos: str, method: str) -> str:
+        row = by_key[(demos, method)]
+        return f"{row['iqm']:.1f} [{row['ci_low']:.1f}, {row['ci_high']:.1f}]"
+
+    assert statements[("LunarLander-v2", "lunarlander-high")]["sentence"] == (
+        "LunarLander-v2, high demos (final return, current loss only): ForgER (IQM "
+        f"{interval('lunarlander-high', 'forger')}, 3 seeds) separates from DQfD ({interval('lunarlander-high', 'dqfd')}, "
+        "3 seeds): higher; does not separate from constant share 0.5 "
+        f"({interval('lunarlander-high', 'constant-0.5')}, 3 seeds): the intervals overlap; is not compared with "
+        "forget-at-once: its cell has only earlier-loss (v1) runs."
+    )
+    assert interval("lunarlander-high", "forger").startswith("310.0 [") and interval("lunarlander-high", "dqfd").startswith(
+        "110.0 ["
+    )
+    assert statements[("CartPole-v1", "cartpole-high")]["sentence"].endswith("3 seeds): lower.")
+    assert statements[("LunarLander-v2", "lunarlander-medium")]["sentence"] == (
+        "LunarLander-v2, medium demos (final return, current loss only): not compared yet: ForgER has only runs of the "
+        "earlier loss (v1)."
+    )
+    assert statements[("LunarLander-v2", "lunarlander-low")]["sentence"].endswith("not compared yet: ForgER has no runs.")
+
+
+def test_report_with_earlier_loss_and_ablation(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    results, out = tmp_path / "results" / "paper", tmp_path / "out"
+    fixture = _ablation_fixture()
+    current = fixture["current"] + [make_run("bc", s, 90.0 + s) for s in range(3)]
+    current += [make_run("forger-no-demos", s, 20.0) for s in range(2)]
+    earlier = fixture["earlier"] + [make_run("dqfd", s, 100.0 + 10 * s, loss=V1) for s in range(3)]
+    write_runs(results, current)
+    write_runs(tmp_path / "results" / "paper-loss1", earlier)  # found beside --results by default
+    write_runs(tmp_path / "results" / "ablation", fixture["ablation"])
+    out.mkdir()
+    args = ["--results", str(results), "--out", str(out), "--reps", "200", "--backend", "numpy"]
+    assert _report_module().main(args) == 0
+    report = (out / "REPORT.md").read_text()
+    tables = (results / "tables.md").read_text()
+    summary = json.loads((results / "summary.json").read_text())
+
+    # from the earlier loss: the medium tier's forger and the high tier's dqfd (3 + 3); its high and low forger runs
+    # are replaced by the current loss's
+    assert f"17 runs: 11 from `{results}` and 6 run with the earlier loss from" in report
+    assert "**cells marked v1 were run with the earlier loss**" in report and "\n\n\n" not in report
+    # the high tier's forger cell is the current loss's 3 seeds (300..320), not the earlier loss's (50..70)
+    assert re.search(r"\| ForgER \(linear\) \(`forger`\) \| 3 \| 310\.0 \[.*\| v2 \(buffer, batch, auto\) \|", report)
+    assert re.search(r"\| DQfD \(`dqfd`\) \| 3 \| 110\.0 \[.*\| v1 \(earlier loss\) \|", report)
+    assert "(`forger-no-demos`) (no demos) | 2 | 20.0 [" in report
+    assert "| ForgER (linear) (`forger`) | v2 (buffer, batch, auto) | 3 | 95.0% | 210.0 |" in report  # imitating phase
+    assert "| DQfD (`dqfd`) | v1 (earlier loss) | 3 | not measured | 10.0 |" in report
+    assert "| tiers | LunarLander-v2 | lunarlander-high | `dqfd` | v1 (earlier loss) | 0, 1, 2 | 3 |" in report
+    assert "| tiers | LunarLander-v2 | lunarlander-medium | `forger` | v1 (earlier loss) | 0, 1, 2 | 3 |" in report
+    assert "ForgER (IQM 310.0 [" in report and "separates from DQfD" not in report  # DQfD's cell is the earlier loss
+    assert "is not compared with DQfD: its cell has only earlier-loss (v1) runs" in report
+    ablation = tmp_path / "results" / "ablation"
+    assert f"| high | imitation fix only | `forger-imitation-fix` in `{ablation}` | v2 (mixture, demo, auto) | 3 |" in report
+    assert f"| medium | neither | `forger` in `{tmp_path / 'results' / 'paper-loss1'}` | v1 (earlier loss) | 3 |" in report
+    not_run = "| medium | imitation fix only | `forger-imitation-fix` | — | 0 | not run yet | not run yet | not run yet |"
+    assert not_run in report
+    assert "- The reward scale alone (neither → imitation fix only): final-return IQM +100.0 (110.0 → 210.0;" in report
+    assert "### Ablation of the two changes (LunarLander tiers)" in tables and "Imitating phase:" in tables
+
+    assert summary["earlier_results"] == str(tmp_path / "results" / "paper-loss1")
+    assert summary["ablation_results"] == str(ablation)
+    # current: forger high and low, forger-no-demos; earlier: forger medium, dqfd high
+    assert summary["loss_counts"] == {"forger_family_cells": 5, "current": 3, "earlier": 2}
+    assert "../paper-loss1/runs/tiers/LunarLander-v2/lunarlander-high/dqfd/seed0.json" in summary["generated_from"]
+    assert not any("lunarlander-high/forger/" in p and "paper-loss1" in p for p in summary["generated_from"])
+    assert len(summary["ablation"]) == 12 and {s["demos"] for s in summary["separation"]} >= {"lunarlander-high"}
+
+    # a folder given on purpose must exist, and must not be the results folder itself
+    for option, folder in (("--earlier-results", tmp_path / "nowhere"), ("--ablation-results", tmp_path / "nowhere")):
+        with pytest.raises(SystemExit) as stop:
+            _report_module().main([*args, option, str(folder)])
+        assert stop.value.code == 2
+    with pytest.raises(SystemExit):
+        _report_module().main([*args, "--earlier-results", str(results)])
+
+
+def test_plot_legend_gives_the_loss() -> None:
+    from sb3_forger.benchmark.plots import legend_label
+
+    earlier = [make_run("dqfd", s, 1.0, loss=V1) for s in range(3)]
+    assert legend_label("dqfd", earlier) == "DQfD (3 seeds, loss v1)"
+    assert legend_label("forger", [make_run("forger", 0, 1.0)]) == "ForgER (linear) (1 seed, loss v2)"
+    assert legend_label("bc", [make_run("bc", s, 1.0) for s in range(2)]) == "bc (2 seeds)"  # not a ForgER loss

@@ -18,6 +18,13 @@ interval lies above B's, is *reversed* if A's whole interval lies below B's, and
 constant. Non-overlap of two 95% intervals is stricter than a 5% test, so "not resolved" does not mean "no
 difference". A claim is only decided when both sides have at least :data:`MIN_SEEDS_TO_DECIDE` seeds; with
 fewer, it is *too few seeds* and the sentence gives the point estimates only.
+
+ForgER's loss has versions (:func:`loss_version`): runs of the current loss record it in ``spec["loss"]``, runs of
+the earlier loss (version 1) were kept in a folder of their own. :func:`select_cells` takes each cell from one loss
+only (the current one as soon as it has a run), the tables say which (:func:`loss_label`), and
+:func:`separation_statements` compares cells of the current loss only. :func:`imitation_rows` sets the ForgER
+family's imitating phase beside BC, and :func:`ablation_table` with :func:`ablation_sentences` reports the ablation
+of the loss's two changes on the LunarLander tiers.
 """
 
 import dataclasses
@@ -33,16 +40,24 @@ from typing import Any, Dict, Iterable, List, Mapping, NamedTuple, Optional, Seq
 import numpy as np
 
 __all__ = [
+    "ABLATION_ARMS",
+    "ABLATION_CHANGES",
     "CLAIM_RULES",
+    "CURRENT_LOSS_VERSION",
     "DEMONSTRATOR",
+    "FORGER_FAMILY",
+    "LOSS_SETTING_NAMES",
     "METRICS",
     "PAPER_GROUPS",
     "RUN_FORMAT",
+    "SEPARATION_BASELINES",
     "BenchmarkResultWarning",
     "Claim",
     "ClaimResult",
     "ClaimRule",
     "Interval",
+    "ablation_sentences",
+    "ablation_table",
     "aggregate_curve",
     "align_curves",
     "bootstrap_backend",
@@ -50,14 +65,21 @@ __all__ = [
     "cell_table",
     "claims",
     "evaluate_claims",
+    "format_agreement",
     "group_keys",
     "group_runs",
+    "imitation_rows",
     "interval_estimate",
     "iqm",
     "load_runs",
+    "loss_label",
+    "loss_version",
+    "markdown_imitation_table",
     "markdown_tables",
     "method_sort_key",
     "paper_claims",
+    "select_cells",
+    "separation_statements",
     "short_name",
     "tier_name",
 ]
@@ -86,6 +108,10 @@ METHOD_ORDER = (
     "constant-0.5",
     "constant-0.1",
     "dqfd",
+    "forger-no-demos",
+    "forger-imitation-fix",
+    "forger-weights-fix",
+    "forger-neither-fix",
     "dqn",
     "sqil",
     "bc",
@@ -99,12 +125,39 @@ SHORT_NAMES = {
     "constant-0.5": "constant share 0.5",
     "constant-0.1": "constant share 0.1",
     "dqfd": "DQfD",
+    "forger-no-demos": "ForgERDQN without demonstrations",
+    "forger-imitation-fix": "ForgER with the reward scale only",
+    "forger-weights-fix": "ForgER with the weights fix only",
+    "forger-neither-fix": "ForgER with neither fix",
     "dqn": "DQN",
     "sqil": "SQIL",
     "bc": "BC",
     "gail": "GAIL",
     DEMONSTRATOR: "the demonstrator",
 }
+
+#: The methods trained by ForgERDQN (family ``"forger"`` of :data:`sb3_forger.benchmark.methods.METHODS`): their
+#: loss changed with loss version 2. Listed here rather than imported, so that reading run files needs neither torch
+#: nor gymnasium; a test checks that the two lists agree.
+FORGER_FAMILY = (
+    "forger",
+    "forger-d500",
+    "forger-d2500",
+    "forget-at-once",
+    "constant-0.5",
+    "constant-0.1",
+    "dqfd",
+    "forger-no-demos",
+    "forger-imitation-fix",
+    "forger-weights-fix",
+    "forger-neither-fix",
+)
+#: The loss version of the runs made with the current code (:data:`sb3_forger.benchmark.methods.LOSS_VERSION`).
+CURRENT_LOSS_VERSION = 2
+#: The ForgERDQN settings a version-2 run records in ``spec["loss"]``, in the order of its loss label.
+LOSS_SETTING_NAMES = ("importance_weights", "margin_normalization", "reward_scale")
+#: The loss label of methods that do not train with ForgER's loss (BC, SQIL, GAIL, DQN): reported as they are.
+NO_FORGER_LOSS = "—"
 
 Key = Tuple[str, str, Optional[str], str]  # (experiment, env, demos, method)
 GroupKey = Tuple[str, str, Optional[str]]  # (experiment, env, demos)
@@ -156,6 +209,15 @@ def _validate_run(run: Any) -> Optional[str]:
     demo_return = run.get("demo_return")
     if demo_return is not None and not (isinstance(demo_return, dict) and _finite_number(demo_return.get("mean"))):
         return "'demo_return' must be null or an object with a finite 'mean'"
+    agreement = run.get("agreement_after_imitation")
+    if agreement is not None and not (_finite_number(agreement) and 0.0 <= agreement <= 1.0):
+        return f"'agreement_after_imitation' is {agreement!r}, not a share in [0, 1]"
+    spec = run.get("spec")
+    if isinstance(spec, dict) and "loss" in spec:
+        loss = spec["loss"]
+        version = loss.get("version") if isinstance(loss, dict) else None
+        if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+            return f"spec['loss'] is {loss!r}: expected an object with an integer 'version' of at least 1"
     return None
 
 
@@ -296,6 +358,103 @@ def group_runs(runs: Iterable[Mapping[str, Any]], group: GroupKey) -> Dict[str, 
         if run["experiment"] == experiment and run["env"] == env and run.get("demos") in (demos, None):
             by_method[run["method"]].append(run)
     return {m: sorted(by_method[m], key=lambda r: r["seed"]) for m in sorted(by_method, key=method_sort_key)}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Loss versions
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def loss_version(run: Mapping[str, Any]) -> Optional[int]:
+    """
+    The version of ForgER's loss a run was trained with.
+
+    Runs of the current code record it in ``spec["loss"]["version"]``; ForgER-family runs without that record were
+    made with the earlier loss (version 1: importance weights of the mixture, margin loss averaged over the
+    demonstration items, unscaled rewards).
+
+    :param run: A run.
+    :return: The recorded version; 1 for a ForgER-family run that records none; ``None`` for methods that do not
+        train with ForgER's loss (BC, SQIL, GAIL, DQN).
+    """
+    spec = run.get("spec")
+    loss = spec.get("loss") if isinstance(spec, dict) else None
+    if isinstance(loss, dict) and isinstance(loss.get("version"), int):
+        return int(loss["version"])
+    return 1 if run["method"] in FORGER_FAMILY else None
+
+
+def _setting_text(value: Any) -> str:
+    if isinstance(value, bool) or value is None:
+        return str(value)
+    if isinstance(value, (int, float)):
+        return f"{value:g}"
+    return str(value)
+
+
+def loss_label(run: Mapping[str, Any]) -> str:
+    """
+    :param run: A run.
+    :return: ``"v2 (buffer, batch, auto)"`` (the version and its :data:`LOSS_SETTING_NAMES`: importance weights,
+        margin normalization, reward scale), ``"v1 (earlier loss)"``, or :data:`NO_FORGER_LOSS` for methods that do
+        not train with ForgER's loss.
+    """
+    version = loss_version(run)
+    if version is None:
+        return NO_FORGER_LOSS
+    if version == 1:
+        return "v1 (earlier loss)"
+    loss = run["spec"]["loss"]
+    settings = ", ".join(_setting_text(loss[name]) if name in loss else "not recorded" for name in LOSS_SETTING_NAMES)
+    return f"v{version} ({settings})"
+
+
+def _version_rank(run: Mapping[str, Any]) -> int:
+    version = loss_version(run)
+    return 0 if version is None else version
+
+
+def select_cells(
+    current: Iterable[Mapping[str, Any]],
+    earlier: Iterable[Mapping[str, Any]] = (),
+    current_source: str = "current",
+    earlier_source: str = "earlier",
+) -> List[Dict[str, Any]]:
+    """
+    The runs of each cell from one loss version and one folder: a cell never mixes seeds of two losses.
+
+    Per cell (:func:`cell_key`), the runs of the newest loss version (:func:`loss_version`) are kept, from
+    ``current`` if it holds runs of that version, else from ``earlier``; so a cell shows the current-loss runs as
+    soon as one exists and the earlier-loss runs until then. Methods that do not train with ForgER's loss come from
+    ``current`` when it has runs of them. Runs of an older version in the chosen folder are left out with a
+    :class:`BenchmarkResultWarning`.
+
+    :param current: Runs of the results folder being reported (``benchmarks/results/paper``).
+    :param earlier: Runs kept from the earlier loss (``benchmarks/results/paper-loss1``).
+    :param current_source: Name of ``current``'s folder, stored in each of its runs as ``_source``.
+    :param earlier_source: Name of ``earlier``'s folder, likewise.
+    :return: Copies of the chosen runs with ``_source`` set, sorted like :func:`load_runs`.
+    """
+    if current_source == earlier_source:
+        raise ValueError(f"the two folders need different names, both are {current_source!r}")
+    by_cell: Dict[Key, Dict[str, List[Mapping[str, Any]]]] = defaultdict(lambda: {current_source: [], earlier_source: []})
+    for source, runs in ((current_source, current), (earlier_source, earlier)):
+        for run in runs:
+            by_cell[cell_key(run)][source].append(run)
+    chosen: List[Dict[str, Any]] = []
+    for key, sources in by_cell.items():
+        newest = max(_version_rank(run) for runs in sources.values() for run in runs)
+        source = current_source if any(_version_rank(r) == newest for r in sources[current_source]) else earlier_source
+        kept = [run for run in sources[source] if _version_rank(run) == newest]
+        left_out = len(sources[source]) - len(kept)
+        if left_out:
+            warnings.warn(
+                f"cell {'/'.join(str(part) for part in key)}: {left_out} run(s) of an older loss in {source!r} left out, "
+                f"the cell keeps its {len(kept)} run(s) of loss version {newest}",
+                BenchmarkResultWarning,
+            )
+        chosen += [{**run, "_source": source} for run in kept]
+    return sorted(chosen, key=lambda r: (*_sortable(cell_key(r)), r["seed"]))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -536,6 +695,18 @@ def _demo_return(runs: Sequence[Mapping[str, Any]]) -> Optional[Dict[str, Any]]:
     }
 
 
+def _agreement(runs: Sequence[Mapping[str, Any]]) -> Tuple[Optional[float], int]:
+    """The mean ``agreement_after_imitation`` over the seeds that measured it, and how many did."""
+    found = [float(r["agreement_after_imitation"]) for r in runs if r.get("agreement_after_imitation") is not None]
+    return (float(np.mean(found)) if found else None), len(found)
+
+
+def _loss_of_cell(runs: Sequence[Mapping[str, Any]]) -> Tuple[Optional[int], str]:
+    """The loss version of a cell's runs (``None`` if none or several) and their labels joined."""
+    versions = {loss_version(r) for r in runs}
+    return (versions.pop() if len(versions) == 1 else None), " / ".join(sorted({loss_label(r) for r in runs}))
+
+
 def cell_table(
     runs: Iterable[Mapping[str, Any]],
     metric: str = "final_return",
@@ -555,8 +726,12 @@ def cell_table(
     :param confidence: Coverage of the interval.
     :param backend: See :func:`interval_estimate`.
     :return: Rows with ``experiment``, ``env``, ``demos``, ``method``, ``label``, ``metric``, ``n_seeds``,
-        ``seeds``, ``scores`` (per seed, in seed order), ``iqm``, ``ci_low``, ``ci_high``, ``offline`` and
-        ``demo_return`` (``{"mean", "std", "n_episodes"}`` or ``None``), sorted by cell.
+        ``seeds``, ``scores`` (per seed, in seed order), ``iqm``, ``ci_low``, ``ci_high``, ``offline``,
+        ``demo_return`` (``{"mean", "std", "n_episodes"}`` or ``None``), ``loss_version`` and ``loss`` (see
+        :func:`loss_version` and :func:`loss_label`), ``source`` (the runs' ``_source`` folder names joined, set by
+        :func:`select_cells`, else ``None``), ``agreement`` (mean ``agreement_after_imitation`` over the seeds that
+        measured it, else ``None``), ``agreement_seeds`` (how many did) and ``first_return`` (mean over seeds of the
+        curve's first point: after the imitating phase for the ForgER family), sorted by cell.
     """
     if metric not in METRICS:
         raise ValueError(f"metric must be one of {METRICS}, not {metric!r}")
@@ -569,6 +744,8 @@ def cell_table(
         scores = [float(r[metric]) for r in cell]
         estimate = interval_estimate(scores, reps=reps, seed=seed, confidence=confidence, backend=backend)
         experiment, env, demos, method = key
+        version, label = _loss_of_cell(cell)
+        agreement, agreement_seeds = _agreement(cell)
         rows.append(
             {
                 "experiment": experiment,
@@ -585,6 +762,12 @@ def cell_table(
                 "ci_high": estimate.high,
                 "offline": any(bool(r.get("offline")) for r in cell),
                 "demo_return": _demo_return(cell),
+                "loss_version": version,
+                "loss": label,
+                "source": " / ".join(sorted({str(r["_source"]) for r in cell if r.get("_source")})) or None,
+                "agreement": agreement,
+                "agreement_seeds": agreement_seeds,
+                "first_return": float(np.mean([r["curve"][0]["mean"] for r in cell])),
             }
         )
     return rows
@@ -623,7 +806,8 @@ def _lookup(rows: Mapping[Key, Mapping[str, Any]], group: GroupKey, method: str)
 
 def markdown_group_table(group: GroupKey, tables: Mapping[str, Sequence[Mapping[str, Any]]]) -> str:
     """
-    Markdown table of one group: methods as rows; seeds, final return and mean-over-curve IQMs with 95% CIs.
+    Markdown table of one group: methods as rows; seeds, final return and mean-over-curve IQMs with 95% CIs, and
+    the loss the cell was run with (:func:`loss_label`).
 
     :param group: ``(experiment, env, demos)``.
     :param tables: :func:`cell_table` rows by metric (both :data:`METRICS`).
@@ -632,8 +816,8 @@ def markdown_group_table(group: GroupKey, tables: Mapping[str, Sequence[Mapping[
     final, curve = _rows_by_key(tables["final_return"]), _rows_by_key(tables["mean_curve_return"])
     methods = sorted({m for (e, v, d, m) in final if (e, v) == group[:2] and d in (group[2], None)}, key=method_sort_key)
     lines = [
-        "| method | seeds | final return IQM [95% CI] | mean-over-curve IQM [95% CI] |",
-        "|---|---:|---|---|",
+        "| method | seeds | final return IQM [95% CI] | mean-over-curve IQM [95% CI] | loss |",
+        "|---|---:|---|---|---|",
     ]
     demo_return = None
     for method in methods:
@@ -643,7 +827,7 @@ def markdown_group_table(group: GroupKey, tables: Mapping[str, Sequence[Mapping[
         note += " (offline)" if row_final["offline"] else ""
         lines.append(
             f"| {row_final['label']} (`{method}`){note} | {row_final['n_seeds']} | {format_interval(row_final)} | "
-            f"{format_interval(row_curve)} |"
+            f"{format_interval(row_curve)} | {row_final['loss']} |"
         )
         demo_return = demo_return or row_final["demo_return"]
     if demo_return is not None:
@@ -730,12 +914,12 @@ class ClaimResult:
 
     def to_dict(self) -> Dict[str, Any]:
         """
-        :return: JSON-friendly form (cells as ``{method, n_seeds, iqm, ci_low, ci_high}``).
+        :return: JSON-friendly form (cells as ``{method, demos, n_seeds, iqm, ci_low, ci_high, loss}``).
         """
 
         def cell(row: Optional[Mapping[str, Any]]) -> Optional[Dict[str, Any]]:
             keys = ("method", "demos", "n_seeds", "iqm", "ci_low", "ci_high")
-            return None if row is None else {k: row[k] for k in keys}
+            return None if row is None else {**{k: row[k] for k in keys}, "loss": row.get("loss")}
 
         return {
             "experiment": self.claim.experiment,
@@ -793,6 +977,13 @@ PAPER_GROUPS: Dict[str, Tuple[Tuple[str, Optional[str]], ...]] = {
 }
 
 
+def _claim_groups(runs: Iterable[Mapping[str, Any]]) -> List[GroupKey]:
+    """The groups of :data:`PAPER_GROUPS` and the demonstration groups of those experiments found in ``runs``."""
+    groups = {(exp, env, demos) for exp, pairs in PAPER_GROUPS.items() for env, demos in pairs}
+    groups |= {g for g in group_keys(list(runs)) if g[0] in CLAIM_RULES and g[2] is not None}
+    return sorted(groups, key=_sortable)
+
+
 def paper_claims(runs: Iterable[Mapping[str, Any]] = ()) -> List[Claim]:
     """
     The claims of :data:`CLAIM_RULES` in every group of :data:`PAPER_GROUPS` and every demonstration group of those
@@ -801,13 +992,13 @@ def paper_claims(runs: Iterable[Mapping[str, Any]] = ()) -> List[Claim]:
     :param runs: Runs.
     :return: The claims, by group then rule order.
     """
-    groups = {(exp, env, demos) for exp, pairs in PAPER_GROUPS.items() for env, demos in pairs}
-    groups |= {g for g in group_keys(list(runs)) if g[0] in CLAIM_RULES and g[2] is not None}
-    return [Claim(*group, rule) for group in sorted(groups, key=_sortable) for rule in CLAIM_RULES[group[0]]]
+    return [Claim(*group, rule) for group in _claim_groups(runs) for rule in CLAIM_RULES[group[0]]]
 
 
 def _describe(row: Mapping[str, Any], first: bool) -> str:
     seeds = f"{row['n_seeds']} seed{'s' if row['n_seeds'] != 1 else ''}"
+    # a claim may set a cell of the earlier loss against one of the current loss while the grid is rerun: say so
+    seeds += ", earlier loss v1" if row.get("loss_version") == 1 else ""
     if row["n_seeds"] < 2:
         return f"{'IQM ' if first else ''}{_fmt(row['iqm'])}, {seeds}"
     return f"{'IQM ' if first else ''}{_fmt(row['iqm'])} [{_fmt(row['ci_low'])}, {_fmt(row['ci_high'])}], {seeds}"
@@ -906,3 +1097,311 @@ def claims(
     runs = list(runs)
     tables = {metric: cell_table(runs, metric, reps=reps, seed=seed, backend=backend) for metric in METRICS}
     return evaluate_claims(tables, paper_claims(runs))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The imitating phase
+# ----------------------------------------------------------------------------------------------------------------
+
+#: The method whose imitation the ForgER family's imitating phase is set beside.
+IMITATION_REFERENCE = "bc"
+
+
+def _imitation_entry(row: Optional[Mapping[str, Any]], group: GroupKey, method: str) -> Dict[str, Any]:
+    if row is None:
+        return {
+            "experiment": group[0],
+            "env": group[1],
+            "demos": group[2],
+            "method": method,
+            "label": SHORT_NAMES.get(method, method),
+            "loss": None,
+            "n_seeds": 0,
+            "agreement": None,
+            "agreement_seeds": 0,
+            "first_return": None,
+        }
+    keys = ("experiment", "env", "demos", "method", "label", "loss", "n_seeds", "agreement", "agreement_seeds")
+    return {**{k: row[k] for k in keys}, "first_return": row["first_return"]}
+
+
+def imitation_rows(final_rows: Iterable[Mapping[str, Any]], group: GroupKey) -> List[Dict[str, Any]]:
+    """
+    The imitating phase of one group: for each ForgER-family method with the group's demonstrations (DQfD
+    included), the greedy policy's agreement with the demonstrated actions and its return at the curve's first
+    point (after the imitating phase), each a mean over seeds; then BC on the same demonstrations.
+
+    :param final_rows: :func:`cell_table` rows (either metric; ``agreement`` and ``first_return`` are the same).
+    :param group: ``(experiment, env, demos)``.
+    :return: One entry per method (``method``, ``label``, ``loss``, ``n_seeds``, ``agreement`` (``None``: not
+        measured), ``agreement_seeds``, ``first_return``), BC last (with ``n_seeds`` 0 when it has no runs); empty
+        for a group without demonstrations or without a ForgER-family cell.
+    """
+    if group[2] is None:
+        return []
+    rows = {r["method"]: r for r in final_rows if (r["experiment"], r["env"], r["demos"]) == group}
+    family = sorted((m for m in rows if m in FORGER_FAMILY), key=method_sort_key)
+    if not family:
+        return []
+    return [_imitation_entry(rows[m], group, m) for m in family] + [
+        _imitation_entry(rows.get(IMITATION_REFERENCE), group, IMITATION_REFERENCE)
+    ]
+
+
+def format_agreement(entry: Mapping[str, Any]) -> str:
+    """
+    :param entry: An :func:`imitation_rows` entry (or a :func:`cell_table` row).
+    :return: ``"72.3%"``, ``"72.3% (3 of 5 seeds)"`` when some seeds did not measure it, ``"not measured"`` (runs
+        of the earlier loss, BC runs made before it was recorded) or ``"not run yet"``.
+    """
+    if entry["n_seeds"] == 0:
+        return "not run yet"
+    if entry["agreement"] is None:
+        return "not measured"
+    measured, n = entry["agreement_seeds"], entry["n_seeds"]
+    partial = f" ({measured} of {n} seeds)" if measured < n else ""
+    return f"{100.0 * entry['agreement']:.1f}%{partial}"
+
+
+def markdown_imitation_table(entries: Sequence[Mapping[str, Any]]) -> str:
+    """
+    :param entries: :func:`imitation_rows` of one group.
+    :return: Its markdown table (empty string for no entries).
+    """
+    if not entries:
+        return ""
+    lines = [
+        "| method | loss | seeds | agreement after imitation | greedy return at the first point |",
+        "|---|---|---:|---:|---:|",
+    ]
+    for entry in entries:
+        first = "not run yet" if entry["n_seeds"] == 0 else _fmt(entry["first_return"])
+        lines.append(
+            f"| {entry['label']} (`{entry['method']}`) | {entry['loss'] or NO_FORGER_LOSS} | {entry['n_seeds']} | "
+            f"{format_agreement(entry)} | {first} |"
+        )
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The ablation of the loss's two changes
+# ----------------------------------------------------------------------------------------------------------------
+
+#: The arms of the ablation: key, name, and the method of the ablation grid (``both`` is the paper grid's ``forger``
+#: with the current loss; ``neither`` falls back on the paper grid's ``forger`` runs of the earlier loss).
+ABLATION_ARMS: Tuple[Tuple[str, str, str], ...] = (
+    ("neither", "neither", "forger-neither-fix"),
+    ("imitation", "imitation fix only", "forger-imitation-fix"),
+    ("weights", "weights fix only", "forger-weights-fix"),
+    ("both", "both", "forger"),
+)
+#: What the ablation's sentences compare: the change, the arm without it and the arm with it.
+ABLATION_CHANGES: Tuple[Tuple[str, str, str], ...] = (
+    ("the reward scale alone", "neither", "imitation"),
+    ("the weights fix alone", "neither", "weights"),
+    ("the reward scale on top of the weights fix", "weights", "both"),
+    ("the weights fix on top of the reward scale", "imitation", "both"),
+    ("both changes together", "neither", "both"),
+)
+
+
+def _ablation_groups(ablation: Sequence[Mapping[str, Any]]) -> List[GroupKey]:
+    groups = {("tiers", env, demos) for env, demos in PAPER_GROUPS["tiers"]}
+    groups |= {g for g in group_keys(ablation) if g[0] == "tiers" and g[2] is not None}
+    return sorted(groups, key=_sortable)
+
+
+def ablation_table(
+    current: Iterable[Mapping[str, Any]],
+    earlier: Iterable[Mapping[str, Any]] = (),
+    ablation: Iterable[Mapping[str, Any]] = (),
+    reps: int = DEFAULT_REPS,
+    seed: int = DEFAULT_SEED,
+    confidence: float = DEFAULT_CONFIDENCE,
+    backend: str = "auto",
+    current_source: str = "current",
+    earlier_source: str = "earlier",
+    ablation_source: str = "ablation",
+) -> List[Dict[str, Any]]:
+    """
+    The ablation of the loss's two changes on the LunarLander tiers, one row per tier and arm (:data:`ABLATION_ARMS`):
+
+    - ``neither``: ``forger-neither-fix`` of the ablation grid when that tier has runs of it, else the paper grid's
+      ``forger`` runs of the earlier loss (loss version 1, the same loss);
+    - ``imitation`` (reward scale only) and ``weights`` (per-buffer weights and batch margin only): the ablation
+      grid's ``forger-imitation-fix`` and ``forger-weights-fix``;
+    - ``both``: the paper grid's ``forger`` with the current loss (:data:`CURRENT_LOSS_VERSION`).
+
+    :param current: Runs of the paper grid's results folder.
+    :param earlier: Runs of the earlier loss's folder.
+    :param ablation: Runs of the ablation grid's folder.
+    :param reps: Bootstrap resamples.
+    :param seed: Seed of the resampling.
+    :param confidence: Coverage of the interval.
+    :param backend: See :func:`interval_estimate`.
+    :param current_source: Name of ``current``'s folder, for the rows' ``source``.
+    :param earlier_source: Name of ``earlier``'s folder.
+    :param ablation_source: Name of ``ablation``'s folder.
+    :return: Rows with ``experiment``, ``env``, ``demos``, ``arm``, ``arm_label``, ``method``, ``source`` (folder
+        name, ``None`` when not run), ``loss``, ``n_seeds``, ``seeds``, ``scores`` (final returns), ``iqm``,
+        ``ci_low``, ``ci_high`` (as :func:`cell_table`), ``mean`` (plain mean of the final returns), ``agreement``
+        and ``agreement_seeds``, by tier then arm.
+    """
+    current, earlier, ablation = list(current), list(earlier), list(ablation)
+
+    def of(runs: Sequence[Mapping[str, Any]], group: GroupKey, method: str) -> List[Mapping[str, Any]]:
+        return sorted((r for r in runs if cell_key(r) == (*group, method)), key=lambda r: r["seed"])
+
+    rows = []
+    for group in _ablation_groups(ablation):
+        for arm, arm_label, method in ABLATION_ARMS:
+            source: Optional[str] = ablation_source
+            if arm == "both":
+                chosen = [r for r in of(current, group, "forger") if loss_version(r) == CURRENT_LOSS_VERSION]
+                source = current_source
+            else:
+                chosen = of(ablation, group, method)
+            if arm == "neither" and not chosen:
+                # forger-neither-fix is the earlier loss run by the current code: until it has run, the paper grid's
+                # runs of the earlier loss stand for it
+                chosen = [r for r in of(earlier, group, "forger") if loss_version(r) == 1]
+                if chosen:
+                    method, source = "forger", earlier_source
+            scores = [float(r["final_return"]) for r in chosen]
+            estimate = interval_estimate(scores, reps=reps, seed=seed, confidence=confidence, backend=backend)
+            agreement, agreement_seeds = _agreement(chosen)
+            rows.append(
+                {
+                    "experiment": group[0],
+                    "env": group[1],
+                    "demos": group[2],
+                    "arm": arm,
+                    "arm_label": arm_label,
+                    "method": method,
+                    "source": source if chosen else None,
+                    "loss": _loss_of_cell(chosen)[1] if chosen else None,
+                    "n_seeds": len(chosen),
+                    "seeds": [r["seed"] for r in chosen],
+                    "scores": scores,
+                    "iqm": estimate.point,
+                    "ci_low": estimate.low,
+                    "ci_high": estimate.high,
+                    "mean": float(np.mean(scores)) if scores else math.nan,
+                    "agreement": agreement,
+                    "agreement_seeds": agreement_seeds,
+                }
+            )
+    return rows
+
+
+def _signed(value: float) -> str:
+    return "n/a" if not math.isfinite(value) else f"{value:+.1f}"
+
+
+def _interval_comparison(a: Mapping[str, Any], b: Mapping[str, Any]) -> str:
+    """``b`` against ``a`` by the report's rule: separate (higher or lower), overlap, or too few seeds to say."""
+    if min(a["n_seeds"], b["n_seeds"]) < MIN_SEEDS_TO_DECIDE:
+        return f"too few seeds to compare the intervals (fewer than {MIN_SEEDS_TO_DECIDE} on a side)"
+    verdict = _verdict(b["ci_low"], b["ci_high"], a["ci_low"], a["ci_high"])
+    return {"held": "the intervals separate (higher)", "reversed": "the intervals separate (lower)"}.get(
+        verdict, "the intervals overlap"
+    )
+
+
+def ablation_sentences(rows: Sequence[Mapping[str, Any]]) -> List[str]:
+    """
+    What each change of the loss did in one tier, from its :func:`ablation_table` rows: per
+    :data:`ABLATION_CHANGES`, the difference of final-return IQMs (and of means), whether the intervals separate,
+    and the agreement after imitation of the two arms.
+
+    :param rows: The four :func:`ablation_table` rows of one tier.
+    :return: One sentence per change.
+    """
+    by_arm = {row["arm"]: row for row in rows}
+    missing_arms = sorted({arm for arm, _, _ in ABLATION_ARMS} - set(by_arm))
+    if missing_arms:
+        raise ValueError(f"ablation rows of one tier lack the arms {missing_arms}: pass all four rows of ablation_table")
+    sentences = []
+    for what, without, with_ in ABLATION_CHANGES:
+        a, b = by_arm[without], by_arm[with_]
+        name = f"{what[0].upper()}{what[1:]} ({a['arm_label']} → {b['arm_label']})"
+        not_run = [f"*{row['arm_label']}*" for row in (a, b) if row["n_seeds"] == 0]
+        if not_run:
+            sentences.append(f"{name}: not measured yet ({' and '.join(not_run)} not run yet).")
+            continue
+        sentences.append(
+            f"{name}: final-return IQM {_signed(b['iqm'] - a['iqm'])} ({_fmt(a['iqm'])} → {_fmt(b['iqm'])}; means "
+            f"{_fmt(a['mean'])} → {_fmt(b['mean'])}), {_interval_comparison(a, b)}; agreement after imitation "
+            f"{format_agreement(a)} → {format_agreement(b)}."
+        )
+    return sentences
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Does the current-loss ForgER separate from its baselines?
+# ----------------------------------------------------------------------------------------------------------------
+
+#: The baselines the current-loss ForgER is set against (each where its experiment's claims name it, or it has runs).
+SEPARATION_BASELINES = ("dqfd", "constant-0.5", "constant-0.1", "forget-at-once")
+
+
+def separation_statements(
+    final_rows: Iterable[Mapping[str, Any]], groups: Optional[Sequence[GroupKey]] = None
+) -> List[Dict[str, Any]]:
+    """
+    Per group, whether the final-return interval of ForgER with the current loss separates from those of DQfD,
+    the fixed shares and forget-at-once, by the claims' rule (:func:`evaluate_claim`), using only cells whose runs
+    were all made with the current loss (:data:`CURRENT_LOSS_VERSION`) on both sides.
+
+    :param final_rows: :func:`cell_table` rows of ``final_return`` (of :func:`select_cells`' runs).
+    :param groups: The groups (default: those of :func:`paper_claims`).
+    :return: Per group ``experiment``, ``env``, ``demos``, ``forger`` (its row or ``None``), ``comparisons`` (per
+        baseline ``baseline``, ``status``: ``"above"``, ``"below"``, ``"overlap"``, ``"too_few_seeds"``,
+        ``"not_current"`` (only earlier-loss runs) or ``"not_run"``, and ``cell``) and ``sentence``.
+    """
+    final_rows = list(final_rows)
+    rows = _rows_by_key(final_rows)
+    out = []
+    for group in groups if groups is not None else _claim_groups(final_rows):
+        named = {rule.b for rule in CLAIM_RULES.get(group[0], ())}
+        baselines = [b for b in SEPARATION_BASELINES if b in named or (*group, b) in rows]
+        forger = rows.get((*group, "forger"))
+        prefix = f"{group_title(group)} (final return, current loss only):"
+        comparisons: List[Dict[str, Any]] = []
+        if forger is None or forger["loss_version"] != CURRENT_LOSS_VERSION:
+            why = "no runs" if forger is None else "only runs of the earlier loss (v1)"
+            sentence = f"{prefix} not compared yet: ForgER has {why}."
+        else:
+            clauses = []
+            for baseline in baselines:
+                row = _lookup(rows, group, baseline)
+                name = short_name(baseline)
+                if row is None:
+                    status, clause = "not_run", f"is not compared with {name}: not run yet"
+                elif row["loss_version"] != CURRENT_LOSS_VERSION:
+                    status, clause = "not_current", f"is not compared with {name}: its cell has only earlier-loss (v1) runs"
+                elif min(forger["n_seeds"], row["n_seeds"]) < MIN_SEEDS_TO_DECIDE:
+                    status = "too_few_seeds"
+                    clause = f"is not compared with {name} ({_describe(row, False)}): fewer than {MIN_SEEDS_TO_DECIDE} seeds"
+                else:
+                    verdict = _verdict(forger["ci_low"], forger["ci_high"], row["ci_low"], row["ci_high"])
+                    status = {"held": "above", "reversed": "below"}.get(verdict, "overlap")
+                    clause = {
+                        "above": f"separates from {name} ({_describe(row, False)}): higher",
+                        "below": f"separates from {name} ({_describe(row, False)}): lower",
+                        "overlap": f"does not separate from {name} ({_describe(row, False)}): the intervals overlap",
+                    }[status]
+                comparisons.append({"baseline": baseline, "status": status, "cell": row})
+                clauses.append(clause)
+            sentence = f"{prefix} ForgER ({_describe(forger, True)}) " + ("; ".join(clauses) or "has no baseline") + "."
+        out.append(
+            {
+                "experiment": group[0],
+                "env": group[1],
+                "demos": group[2],
+                "forger": forger,
+                "comparisons": comparisons,
+                "sentence": sentence,
+            }
+        )
+    return out

@@ -19,27 +19,47 @@ from sb3_forger.benchmark.aggregate import (
     DEFAULT_CONFIDENCE,
     DEFAULT_REPS,
     DEFAULT_SEED,
-    METHOD_ORDER,
     GroupKey,
     aggregate_curve,
     group_keys,
     group_runs,
     iqm,
+    loss_version,
     tier_name,
 )
 
-__all__ = ["method_color", "plot_all", "plot_filename", "plot_group", "plot_item_success"]
+__all__ = ["COLOR_ORDER", "legend_label", "method_color", "plot_all", "plot_filename", "plot_group", "plot_item_success"]
+
+COLOR_ORDER = (
+    "forger",
+    "forger-d500",
+    "forger-d2500",
+    "forget-at-once",
+    "constant-0.5",
+    "constant-0.1",
+    "dqfd",
+    "dqn",
+    "sqil",
+    "bc",
+    "gail",
+    # added later: at the end, so that the methods above keep the colours of the plots made before
+    "forger-no-demos",
+    "forger-imitation-fix",
+    "forger-weights-fix",
+    "forger-neither-fix",
+)
+"""The order in which methods take the colours of tab20."""
 
 
 def method_color(method: str) -> Any:
     """
     :param method: A method name.
-    :return: Its colour, the same in every plot (tab20 by :data:`METHOD_ORDER`, other methods after).
+    :return: Its colour, the same in every plot (tab20 by :data:`COLOR_ORDER`, other methods after).
     """
     from matplotlib import colormaps
 
     cmap = colormaps["tab20"]
-    index = METHOD_ORDER.index(method) if method in METHOD_ORDER else len(METHOD_ORDER) + sum(map(ord, method)) % 8
+    index = COLOR_ORDER.index(method) if method in COLOR_ORDER else len(COLOR_ORDER) + sum(map(ord, method)) % 8
     # even entries of tab20 are its saturated colours: use them first
     return cmap((2 * index) % 20 + (2 * index) // 20)
 
@@ -51,6 +71,18 @@ def plot_filename(group: GroupKey) -> str:
     """
     parts = [group[0], group[1], group[2] or "no-demos"]
     return "__".join(re.sub(r"[^A-Za-z0-9._-]+", "_", part) for part in parts) + ".png"
+
+
+def legend_label(method: str, runs: Sequence[Mapping[str, Any]]) -> str:
+    """
+    :param method: A method name.
+    :param runs: Its runs in the plot (one cell).
+    :return: ``"<label> (<n> seeds)"``, with the loss version for ForgER-family methods:
+        ``"DQfD (5 seeds, loss v1)"``.
+    """
+    versions = sorted({v for v in (loss_version(r) for r in runs) if v is not None})
+    loss = f", loss {'/'.join(f'v{v}' for v in versions)}" if versions else ""
+    return f"{runs[0].get('method_label') or method} ({len(runs)} seed{'s' if len(runs) != 1 else ''}{loss})"
 
 
 def plot_group(
@@ -83,7 +115,7 @@ def plot_group(
         if not runs:
             continue
         color = method_color(method)
-        label = f"{runs[0].get('method_label') or method} ({len(runs)} seed{'s' if len(runs) != 1 else ''})"
+        label = legend_label(method, runs)
         if any(r.get("offline") for r in runs):
             ax.axhline(
                 iqm([r["final_return"] for r in runs]), color=color, linestyle=":", linewidth=2.0, label=f"{label}, IQM"
