@@ -14,6 +14,7 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import platform
 import time
 from typing import Any, Dict, List
 
@@ -26,7 +27,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_forger import ForgERDQN, LinearForgetting
-from sb3_forger.demonstrations import collect_episodes, demonstrations_summary, save_demonstrations_npz
+from sb3_forger.demonstrations import collect_episodes, demonstrations_summary, library_versions, save_demonstrations_npz
 from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
 
 ENV_ID = lunar_lander_env_id()
@@ -184,8 +185,19 @@ def main() -> None:
 
     plot(results, summary["return_mean"], os.path.join(args.out, "quickstart.png"))
     with open(os.path.join(args.out, "quickstart.json"), "w") as handle:
-        json.dump({"env": ENV_ID, "args": vars(args), "demonstrations": summary, "results": results}, handle, indent=1)
+        record = {"env": ENV_ID, "args": vars(args), "demonstrations": summary, "results": results, "machine": machine()}
+        json.dump(record, handle, indent=1)
     print(f"\nwrote {args.out}/quickstart.png and {args.out}/quickstart.json ({(time.time() - start) / 60:.1f} min)")
+
+
+def machine() -> Dict[str, Any]:
+    """What a seeded run's numbers depend on besides the seed: the CPU and the library versions."""
+    cpu = platform.processor() or platform.machine()
+    if os.path.exists("/proc/cpuinfo"):
+        with open("/proc/cpuinfo") as handle:
+            names = [line.split(":", 1)[1].strip() for line in handle if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    return {"cpu": cpu, "platform": platform.platform(), "versions": library_versions()}
 
 
 if __name__ == "__main__":
