@@ -137,21 +137,9 @@ SHORT_NAMES = {
 }
 
 #: The methods trained by ForgERDQN (family ``"forger"`` of :data:`sb3_forger.benchmark.methods.METHODS`): their
-#: loss changed with loss version 2. Listed here rather than imported, so that reading run files needs neither torch
-#: nor gymnasium; a test checks that the two lists agree.
-FORGER_FAMILY = (
-    "forger",
-    "forger-d500",
-    "forger-d2500",
-    "forget-at-once",
-    "constant-0.5",
-    "constant-0.1",
-    "dqfd",
-    "forger-no-demos",
-    "forger-imitation-fix",
-    "forger-weights-fix",
-    "forger-neither-fix",
-)
+#: loss changed with loss version 2. They open METHOD_ORDER, up to DQN; taken from there rather than imported, so
+#: that reading run files needs neither torch nor gymnasium; a test checks that the two lists agree.
+FORGER_FAMILY = METHOD_ORDER[: METHOD_ORDER.index("dqn")]
 #: The loss version of the runs made with the current code (:data:`sb3_forger.benchmark.methods.LOSS_VERSION`).
 CURRENT_LOSS_VERSION = 2
 #: The ForgERDQN settings a version-2 run records in ``spec["loss"]``, in the order of its loss label.
