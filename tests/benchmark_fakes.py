@@ -10,7 +10,10 @@ from sb3_forger.benchmark.runner import RUN_FORMAT
 
 
 def fake_execute(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]:
-    """A record whose return is 100 * seed + budget / 100, without training anything."""
+    """
+    A record whose return is 100 * seed + budget / 100, without training anything; methods that imitate also report
+    an agreement of 0.5, as finished runs of theirs do.
+    """
     if spec.cell.method == "dqfd" and spec.seed == 1:
         raise RuntimeError("this run fails on purpose")
     value = 100.0 * spec.seed + spec.cell.budget / 100
@@ -22,6 +25,7 @@ def fake_execute(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any
         "seed": spec.seed,
         "curve": [{"timesteps": 0, "returns": [value], "mean": value}],
         "final_return": value,
+        **({"agreement_after_imitation": 0.5} if spec.cell.demos is not None else {}),
     }
 
 

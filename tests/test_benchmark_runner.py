@@ -53,8 +53,8 @@ def test_paper_grid_has_the_papers_comparisons():
 
 def test_demos_filter_keeps_methods_without_demos_by_the_name_none():
     runs = grid_runs("paper", [0], demos=["lunarlander-high", "none"])
-    # the high tier's 8 methods, DQN of the tier ablation, and DQN of the 3 classic envs
-    assert len(runs) == 8 + 1 + 3
+    # the high tier's 8 methods; DQN and ForgERDQN without demonstrations of the tier ablation and of the 3 classic envs
+    assert len(runs) == 8 + 2 + 2 * 3
     assert {run.cell.demos for run in runs} == {"lunarlander-high", None}
     with pytest.raises(ValueError, match="no demos \\['lunarlander-best'\\]"):
         grid_runs("paper", [0], demos=["lunarlander-best"])
@@ -355,6 +355,22 @@ def test_only_complete_run_files_count_as_done(tmp_path):
     with open(run_path(results, specs[7])) as file:
         assert json.load(file)["final_return"] == 700.0 + 6.0
     assert grid_status([specs[0], specs[1], specs[7]], results).done == [specs[0], specs[1], specs[7]]
+
+
+def test_runs_of_imitating_methods_need_their_agreement_after_imitation(tmp_path):
+    results = str(tmp_path)
+    forger, bc, dqn = spec("forger", 0), spec("bc", 0), RunSpec("test", Cell("smoke", "CartPole-v1", None, "dqn", 600, 300), 0)
+    # files written before the agreement was measured: the ForgER and BC runs are run again, DQN's is done
+    for run in (forger, bc, dqn):
+        record = fake_execute(run)
+        record.pop("agreement_after_imitation", None)
+        write_json(run_path(results, run), record)
+    status = grid_status([forger, bc, dqn], results)
+    assert status.done == [dqn] and status.todo == [forger, bc] and status.stale == []
+    write_json(run_path(results, forger), {**fake_execute(forger), "agreement_after_imitation": math.nan})
+    assert forger in grid_status([forger], results).todo
+    write_json(run_path(results, forger), fake_execute(forger))
+    assert grid_status([forger], results).done == [forger]
 
 
 def test_a_run_of_another_spec_kind_needs_a_final_return_but_no_curve(tmp_path):
