@@ -5,6 +5,12 @@ gradient steps on the same demonstrations.
 
     python benchmarks/imitation_agreement.py                        # the quickstart's demonstrations, seeds 0 and 1
     python benchmarks/imitation_agreement.py --settings default paper --seeds 0 1 2
+    python benchmarks/imitation_agreement.py --grid-datasets --seeds 0 # every dataset of the benchmark grid
+
+With ``--grid-datasets`` each demonstration dataset of the benchmark grid (CarRacing's excepted: its CNN imitating
+phase alone takes hours here) is measured with its environment's settings from ``zoo_hyperparams/forger_dqn.yml``
+(the imitating phase's length, network, learning rate, batch size and target period), and BC with the same network,
+learning rate, batch size and number of gradient steps.
 
 Settings: ``default`` (ForgERDQN's defaults: ``reward_scale="auto"``), ``paper`` (``reward_scale=1``, the margin
 and weights at the paper's values, which assume rewards clipped to [-1, 1]). The demonstrations are 20 episodes of
@@ -17,7 +23,7 @@ import json
 import os
 import sys
 import time
-from typing import Any, Dict, List, Sequence
+from typing import Any, Callable, Dict, List, Sequence, Tuple
 
 import gymnasium as gym
 import numpy as np
@@ -64,18 +70,29 @@ def greedy_return(predict: Any, env_id: str, n_episodes: int, seed: int) -> floa
     return float(np.mean(returns))
 
 
-def train_bc(episodes: Sequence[Episode], n_actions: int, steps: int, seed: int) -> Any:
-    """Cross-entropy BC with the quickstart's network ([256, 256], ReLU), Adam and batch size; returns ``predict``."""
+def train_bc(
+    episodes: Sequence[Episode],
+    n_actions: int,
+    steps: int,
+    seed: int,
+    net_arch: Sequence[int] = (256, 256),
+    learning_rate: float = QUICKSTART["learning_rate"],  # type: ignore[assignment]
+    batch_size: int = QUICKSTART["batch_size"],  # type: ignore[assignment]
+) -> Any:
+    """Cross-entropy BC with an MLP of ``net_arch`` (ReLU), Adam and the given batch size; returns ``predict``."""
     th.manual_seed(seed)
     rng = np.random.default_rng(seed)
     obs = th.as_tensor(np.concatenate([np.asarray(e.obs)[:-1] for e in episodes]), dtype=th.float32)
     acts = th.as_tensor(np.concatenate([np.asarray(e.acts) for e in episodes]), dtype=th.long)
-    net = th.nn.Sequential(
-        th.nn.Linear(obs.shape[1], 256), th.nn.ReLU(), th.nn.Linear(256, 256), th.nn.ReLU(), th.nn.Linear(256, n_actions)
-    )
-    optimizer = th.optim.Adam(net.parameters(), lr=QUICKSTART["learning_rate"])
+    layers: List[th.nn.Module] = []
+    width = obs.shape[1]
+    for units in net_arch:
+        layers += [th.nn.Linear(width, units), th.nn.ReLU()]
+        width = units
+    net = th.nn.Sequential(*layers, th.nn.Linear(width, n_actions))
+    optimizer = th.optim.Adam(net.parameters(), lr=learning_rate)
     for _ in range(steps):
-        rows = th.as_tensor(rng.integers(0, len(acts), QUICKSTART["batch_size"]))
+        rows = th.as_tensor(rng.integers(0, len(acts), batch_size))
         loss = th.nn.functional.cross_entropy(net(obs[rows]), acts[rows])
         optimizer.zero_grad()
         loss.backward()
@@ -94,14 +111,74 @@ def quickstart_demonstrations(env_id: str) -> List[Episode]:
     return collect_episodes(env, LunarLanderExpert(epsilon=0.2, seed=0), 20, seed=0)
 
 
+# the ForgERDQN settings of a yaml entry that the imitating phase uses
+IMITATION_KEYS = ("policy", "learning_rate", "batch_size", "gamma", "target_update_interval", "policy_kwargs", "n_step")
+
+
+def grid_datasets() -> List[Tuple[str, str]]:
+    """(env, dataset) pairs of the paper grid's cells with demonstrations, CarRacing's left out."""
+    from sb3_forger.benchmark.grids import GRIDS
+
+    pairs = {(cell.env, cell.demos) for cell in GRIDS["paper"] if cell.demos is not None and "CarRacing" not in cell.env}
+    return sorted(pairs)  # type: ignore[arg-type]
+
+
+def measure_grid(seeds: Sequence[int], record: Callable[[Dict[str, Any]], None]) -> None:
+    """The imitating phase against BC on every dataset of :func:`grid_datasets`, with the env's yaml settings."""
+    from sb3_forger.benchmark.methods import forger_hyperparams, make_env_fn
+    from sb3_forger.datasets import ensure_dataset
+    from sb3_forger.demonstrations import load_demonstrations
+
+    for env, dataset in grid_datasets():
+        settings = forger_hyperparams(env)
+        steps = int(settings["pretrain_steps"])
+        model_settings = {key: settings[key] for key in IMITATION_KEYS if key in settings}
+        episodes = load_demonstrations(ensure_dataset(dataset))
+        venv_factory = make_env_fn(env)
+        n_actions = int(venv_factory().action_space.n)  # type: ignore[attr-defined]
+        net_arch = dict(settings.get("policy_kwargs") or {}).get("net_arch", [64, 64])
+        for seed in seeds:
+            started = time.time()
+            bc = train_bc(episodes, n_actions, steps, seed, net_arch, settings["learning_rate"], settings["batch_size"])
+            record(dict(env=env, dataset=dataset, method="bc", seed=seed, steps=steps,
+                        agreement=agreement(bc, episodes), seconds=time.time() - started))  # fmt: skip
+            started = time.time()
+            model = ForgERDQN(env=venv_factory(), demonstrations=episodes, seed=seed, buffer_size=1000, **model_settings)
+            model.pretrain(steps)
+
+            def predict(batch: np.ndarray, model: ForgERDQN = model) -> np.ndarray:
+                return model.predict(batch, deterministic=True)[0]
+
+            record(dict(env=env, dataset=dataset, method="forger:default", seed=seed, steps=steps,
+                        reward_scale=model.effective_reward_scale, agreement=agreement(predict, episodes),
+                        seconds=time.time() - started))  # fmt: skip
+
+
 def main(argv: Sequence[str] = ()) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--settings", nargs="+", choices=sorted(SETTINGS), default=["default", "paper"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--steps", type=int, default=5_000, help="gradient steps of pretrain and of BC")
     parser.add_argument("--eval-episodes", type=int, default=10)
-    parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "imitation_agreement.json"))
+    parser.add_argument("--grid-datasets", action="store_true", help="every dataset of the benchmark grid instead")
+    parser.add_argument("--out", help="results file (default benchmarks/results/imitation_agreement[_grid].json)")
     args = parser.parse_args(list(argv) or None)
+    results_dir = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+    out = args.out or os.path.join(
+        results_dir, "imitation_agreement_grid.json" if args.grid_datasets else "imitation_agreement.json"
+    )
+
+    if args.grid_datasets:
+        grid_result: Dict[str, Any] = {"settings": "zoo_hyperparams/forger_dqn.yml", "runs": []}
+
+        def record_grid(run: Dict[str, Any]) -> None:
+            grid_result["runs"].append(run)
+            print(json.dumps(run), flush=True)
+            text = json.dumps(grid_result, indent=1)
+            write_file_atomically(out, lambda file: file.write(text.encode()))
+
+        measure_grid(args.seeds, record_grid)
+        return 0
 
     env_id = lunar_lander_env_id()
     episodes = quickstart_demonstrations(env_id)
@@ -120,7 +197,7 @@ def main(argv: Sequence[str] = ()) -> int:
         result["runs"].append(run)
         print(json.dumps(run), flush=True)
         text = json.dumps(result, indent=1)
-        write_file_atomically(args.out, lambda file: file.write(text.encode()))
+        write_file_atomically(out, lambda file: file.write(text.encode()))
 
     for seed in args.seeds:
         started = time.time()
