@@ -18,13 +18,14 @@ $(VENV)/.installed: $(VENV)/.installed-core
 	$(VENV)/bin/pip install -q -c constraints.txt -e ".[demos,box2d,zoo,plots,bench,ray,crafter,tests,dev]"
 	touch $@
 
-# The core (everything but what needs imitation) on the newest stable-baselines3 and gymnasium 1.x, without imitation.
+# The core (everything but what needs imitation) on the newest stable-baselines3 and gymnasium 1.x, without imitation,
+# with Minari (which needs numpy >= 2, so it is not on the default stack).
 $(VENV_LATEST)/.installed: setup.cfg setup.py
 	$(PYTHON) -m venv $(VENV_LATEST)
 	$(VENV_LATEST)/bin/pip install -q --upgrade pip
 	$(VENV_LATEST)/bin/pip install -q torch==2.13.0
 	$(VENV_LATEST)/bin/pip install -q --upgrade "stable-baselines3>=2.7" "gymnasium>=1.0"
-	$(VENV_LATEST)/bin/pip install -q -e ".[tests,box2d]"
+	$(VENV_LATEST)/bin/pip install -q -e ".[tests,box2d,minari]"
 	touch $@
 
 install: $(VENV)/.installed

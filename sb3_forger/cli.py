@@ -11,7 +11,10 @@ Examples::
     sb3-forger collect-demos --env CartPole-v1 --expert ppo_cartpole.zip --episodes 20 --out demos/cp-ppo
     sb3-forger collect-demos --env sb3_forger/CrafterObtainDiamond-v0 --quality high --episodes 20 \\
         --out demos/crafter-high.npz
+    sb3-forger collect-demos --env CartPole-v1 --quality medium --episodes 20 --format minari \\
+        --dataset-id sb3_forger/cartpole-medium-v0
     sb3-forger inspect-demos demos/ll-medium --plot ll-medium.png
+    sb3-forger inspect-demos minari:sb3_forger/cartpole-medium-v0
 """
 
 import argparse
@@ -53,7 +56,19 @@ def _build_parser() -> argparse.ArgumentParser:
         "--return-range", nargs=2, type=float, metavar=("LO", "HI"), help="explicit return band instead of --quality"
     )
     collect.add_argument("--episodes", type=int, required=True, help="number of episodes in the dataset")
-    collect.add_argument("--out", required=True, help="output folder (imitation format) or .npz path")
+    collect.add_argument("--out", help="output folder (imitation format) or .npz path (not with --format minari)")
+    collect.add_argument(
+        "--dataset-id",
+        help="with --format minari: the dataset id, (namespace/)name-v<version>, e.g. sb3_forger/cartpole-medium-v0, "
+        "written to the local Minari root ($MINARI_DATASETS_PATH or ~/.minari/datasets)",
+    )
+    collect.add_argument(
+        "--ref-episodes",
+        type=int,
+        default=10,
+        help="with --format minari: episodes of a random policy and of the noise-free expert whose mean returns are the "
+        "dataset's ref_min_score / ref_max_score, for minari.get_normalized_score (default 10; 0: none)",
+    )
     collect.add_argument("--seed", type=int, default=0, help="seed of the first reset and of the noise (default 0)")
     collect.add_argument("--noise", choices=NOISE_MODES, default="epsilon", help="how the expert is degraded")
     collect.add_argument("--expert", help="a saved Stable-Baselines3 model (.zip) to use instead of the scripted expert")
@@ -62,16 +77,16 @@ def _build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--max-tries", type=int, help="most episodes to record before giving up (default 20 x episodes)")
     collect.add_argument(
         "--format",
-        choices=("auto", "imitation", "npz"),
+        choices=("auto", "imitation", "npz", "minari"),
         default="auto",
-        help="imitation (HuggingFace datasets folder), npz (sb3_forger's file), auto: imitation if installed, npz for "
-        "Dict observations (Crafter)",
+        help="imitation (HuggingFace datasets folder), npz (sb3_forger's file), minari (a Minari dataset, --dataset-id; "
+        "needs sb3-forger[minari]), auto: imitation if installed, npz for Dict observations (Crafter)",
     )
     collect.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
     inspect = commands.add_parser("inspect-demos", help="print a dataset's metadata and return histogram")
-    inspect.add_argument("path", help="dataset folder or .npz file")
+    inspect.add_argument("path", help="dataset folder, .npz file, or minari:<dataset_id> (a local Minari dataset)")
     inspect.add_argument("--bins", type=int, default=10, help="histogram bins (default 10)")
     inspect.add_argument("--plot", metavar="PNG", help="also write the histogram as a PNG (needs matplotlib)")
     return parser
@@ -100,15 +115,53 @@ def _check_writable(path: str, option: str) -> None:
         raise _UsageError(f"{option} {path}: cannot write there, the folder {ancestor} is not writable")
 
 
-def _collect(args: argparse.Namespace) -> int:
-    from sb3_forger.tiers import collect_demonstrations
-
-    _check_writable(args.out, "--out")
+def _check_expert(args: argparse.Namespace) -> None:
     if args.expert is not None:
         if not os.path.isfile(args.expert):
             raise _UsageError(f"--expert {args.expert}: no such file (expected a saved Stable-Baselines3 model .zip)")
         if not zipfile.is_zipfile(args.expert):
             raise _UsageError(f"--expert {args.expert}: not a zip file (truncated or not a saved Stable-Baselines3 model)")
+
+
+def _collect_minari(args: argparse.Namespace) -> int:
+    from sb3_forger.minari_datasets import check_dataset_id, collect_minari_dataset
+
+    try:
+        check_dataset_id(args.dataset_id, "--dataset-id")
+    except ValueError as err:
+        raise _UsageError(str(err)) from err
+    _check_expert(args)
+    dataset, metadata = collect_minari_dataset(
+        args.env,
+        args.dataset_id,
+        args.episodes,
+        quality=args.quality,
+        return_range=tuple(args.return_range) if args.return_range else None,
+        noise=args.noise,
+        expert=args.expert,
+        expert_algo=args.expert_algo,
+        discretize=args.discretize,
+        seed=args.seed,
+        max_tries=args.max_tries,
+        ref_episodes=args.ref_episodes,
+        overwrite=args.overwrite,
+        progress_bar=not args.no_progress,
+    )
+    print(
+        f"wrote {metadata['n_episodes']} episodes ({metadata['n_transitions']} transitions, return "
+        f"{metadata['return_mean']:.1f} +- {metadata['return_std']:.1f}, {metadata['tries']} tries) to the Minari dataset "
+        f"{args.dataset_id} ({os.path.dirname(os.fspath(dataset.storage.data_path))}); read it as minari:{args.dataset_id}"
+    )
+    return 0
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from sb3_forger.tiers import collect_demonstrations
+
+    if args.format == "minari":
+        return _collect_minari(args)
+    _check_writable(args.out, "--out")
+    _check_expert(args)
     path, metadata = collect_demonstrations(
         args.env,
         args.out,
@@ -182,14 +235,28 @@ def _episode_returns(path: str, metadata: Optional[Dict[str, Any]], meta_path: s
 
 
 def _inspect(args: argparse.Namespace) -> int:
+    from sb3_forger.minari_datasets import is_minari_source
     from sb3_forger.tiers import dataset_paths
 
-    if not os.path.exists(args.path):
-        raise _UsageError(f"{args.path}: no such dataset (expected a dataset folder or a .npz file)")
-    if args.plot:
-        _check_writable(args.plot, "--plot")
-    meta_path = dataset_paths(args.path, "imitation" if os.path.isdir(args.path) else "npz")[1]
-    metadata = _read_metadata(args.path, meta_path)
+    metadata: Optional[Dict[str, Any]]
+    if is_minari_source(args.path):
+        from sb3_forger.minari_datasets import MINARI_PREFIX, check_dataset_id, describe_minari_dataset
+
+        try:
+            check_dataset_id(args.path[len(MINARI_PREFIX) :], f"{args.path}: the dataset id")
+        except ValueError as err:
+            raise _UsageError(str(err)) from err
+        if args.plot:
+            _check_writable(args.plot, "--plot")
+        metadata = describe_minari_dataset(args.path)
+        meta_path = os.path.join(metadata["minari"]["data_path"], "metadata.json")
+    else:
+        if not os.path.exists(args.path):
+            raise _UsageError(f"{args.path}: no such dataset (expected a dataset folder, a .npz file or minari:<dataset_id>)")
+        if args.plot:
+            _check_writable(args.plot, "--plot")
+        meta_path = dataset_paths(args.path, "imitation" if os.path.isdir(args.path) else "npz")[1]
+        metadata = _read_metadata(args.path, meta_path)
     returns = _episode_returns(args.path, metadata, meta_path)
     print(f"dataset: {args.path}")
     if metadata is None:
@@ -252,8 +319,23 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     parser = _build_parser()
     args = parser.parse_args(argv)
-    if args.command == "collect-demos" and args.episodes < 1:
-        parser.error("--episodes must be at least 1")
+    if args.command == "collect-demos":
+        if args.episodes < 1:
+            parser.error("--episodes must be at least 1")
+        if args.format == "minari":
+            if args.dataset_id is None:
+                parser.error(
+                    "--format minari needs --dataset-id (namespace/)name-v<version>, e.g. sb3_forger/cartpole-medium-v0"
+                )
+            if args.out is not None:
+                parser.error("--format minari writes to the local Minari root by --dataset-id: drop --out")
+            if args.ref_episodes < 0:
+                parser.error("--ref-episodes must be at least 0")
+        else:
+            if args.out is None:
+                parser.error("--out is required (or --format minari --dataset-id ID for a Minari dataset)")
+            if args.dataset_id is not None:
+                parser.error(f"--dataset-id is only for --format minari (this run writes --format {args.format} to --out)")
     if args.command == "inspect-demos" and args.bins < 1:
         parser.error("--bins must be at least 1")
     try:

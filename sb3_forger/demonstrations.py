@@ -782,7 +782,10 @@ def load_demonstrations(
     - a path to a folder written by ``imitation.data.serialize.save`` (needs ``pip install datasets``, which
       imitation brings);
     - a path to a ``.npz`` file written by :func:`save_demonstrations_npz`, or to one in imitation's legacy ``.npz``
-      format (with ``indices``).
+      format (with ``indices``);
+    - a :class:`minari.MinariDataset`, or ``"minari:<dataset_id>"`` for a dataset of the local Minari root (never
+      downloaded; see :func:`sb3_forger.minari_datasets.load_minari_demonstrations`, needs ``pip install
+      "sb3-forger[minari]"``).
 
     Files are read without building arbitrary objects: ``.npz`` entries with ``allow_pickle=False``, the infos of
     an imitation folder as JSON (the numpy arrays and numbers jsonpickle stores in them, such as SB3's
@@ -809,7 +812,13 @@ def load_demonstrations(
     """
     if not isinstance(trust_pickle, bool):
         raise TypeError(f"trust_pickle must be True or False, got {trust_pickle!r}")
-    if isinstance(source, (str, bytes, os.PathLike)):
+    from sb3_forger.minari_datasets import is_minari_source  # imports Minari only to read a Minari dataset
+
+    if is_minari_source(source):
+        from sb3_forger.minari_datasets import load_minari_demonstrations
+
+        episodes = load_minari_demonstrations(source, name)
+    elif isinstance(source, (str, bytes, os.PathLike)):
         path = os.fsdecode(source)
         if os.path.isdir(path):
             episodes = _load_folder(path, name, trust_pickle)

@@ -18,6 +18,7 @@ from sb3_forger.buffers.transition_store import DivergenceError
 from sb3_forger.datasets import ensure_dataset, is_dataset_name
 from sb3_forger.demonstrations import load_demonstrations, match_image_layout, validate_demonstrations, write_file_atomically
 from sb3_forger.forger.policies import CnnPolicy, ForgERPolicy, MlpPolicy, MultiInputPolicy
+from sb3_forger.minari_datasets import is_minari_source
 from sb3_forger.schedules import DemoRatioSchedule, parse_demo_ratio
 
 SelfForgERDQN = TypeVar("SelfForgERDQN", bound="ForgERDQN")
@@ -85,13 +86,18 @@ class ForgERDQN(DQN):
     :param max_grad_norm: The maximum value for the gradient clipping
     :param demonstrations: Demonstrations: a sequence of ``imitation`` ``TrajectoryWithRew`` (or
         :class:`sb3_forger.demonstrations.Episode`), a folder saved with ``imitation.data.serialize.save``,
-        a ``.npz`` file written by :func:`sb3_forger.demonstrations.save_demonstrations_npz`, or the name of a
-        dataset in :data:`sb3_forger.datasets.DATASETS` (``"lunarlander-high"``), recorded on first use
+        a ``.npz`` file written by :func:`sb3_forger.demonstrations.save_demonstrations_npz`, the name of a
+        dataset in :data:`sb3_forger.datasets.DATASETS` (``"lunarlander-high"``), recorded on first use, or a Minari
+        dataset: a ``minari.MinariDataset`` or ``"minari:<dataset_id>"`` from the local Minari root (see
+        :mod:`sb3_forger.minari_datasets`)
     :param pretrain_steps: Gradient steps of the imitating phase, run once at the start of the first ``learn()``
     :param demo_ratio: Forgetting schedule: share of each batch drawn from demonstrations. A
         :class:`sb3_forger.schedules.DemoRatioSchedule`, a number, or a string such as ``"linear(500)"``
     :param buffer_mode: ``"forger"`` (two buffers, scheduled share) or ``"dqfd"`` (one prioritized mixture)
-    :param n_step: Length of the n-step returns
+    :param n_step: Length of the n-step returns. ForgER always learns from both the 1-step and the n-step double-Q
+        targets, computed in its own buffers for demonstrations and agent data alike (``lambda_nstep`` weighs the
+        n-step term; 0 leaves 1-step targets only). This is not Stable-Baselines3's ``n_steps`` (SB3 >= 2.7), which
+        swaps the 1-step target for an n-step one through its ``NStepReplayBuffer``: ``n_steps`` is refused
     :param lambda_nstep: Weight of the n-step TD loss
     :param lambda_margin: Weight of the large-margin loss
     :param margin: Expert margin ``l(a_E, a)`` for ``a != a_E``
@@ -125,6 +131,8 @@ class ForgERDQN(DQN):
         debug messages
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run.
+    :param n_steps: Not supported: a ``ValueError`` points to ``n_step`` (see above). Accepted as an argument only to
+        give that error on every Stable-Baselines3 version rather than a bare ``TypeError``
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -180,8 +188,11 @@ class ForgERDQN(DQN):
         verbose: int = 0,
         seed: Optional[int] = None,
         device: Union[th.device, str] = "auto",
+        n_steps: Optional[int] = None,
         _init_setup_model: bool = True,
     ) -> None:
+        if n_steps is not None:
+            raise ValueError(_n_steps_refusal(n_steps))
         self.demonstrations = demonstrations
         self.pretrain_steps = pretrain_steps
         self.buffer_mode = buffer_mode
@@ -256,6 +267,10 @@ class ForgERDQN(DQN):
         because ``load(path, **kwargs)`` sets keyword arguments as attributes without calling the constructor.
         """
         self.demo_ratio = parse_demo_ratio(self.demo_ratio)
+        # SB3 >= 2.7 stores n_steps=1 (its default) on every off-policy model; load(path, n_steps=k) would set another
+        sb3_n_steps = getattr(self, "n_steps", None)
+        if sb3_n_steps not in (None, 1):
+            raise ValueError(_n_steps_refusal(sb3_n_steps))
         _check_choice("buffer_mode", self.buffer_mode, BUFFER_MODES, "'forger' for ForgER's two buffers, 'dqfd' for DQfD")
         _check_choice("margin_normalization", self.margin_normalization, MARGIN_NORMALIZATIONS, "'batch' or 'demo'")
         _check_choice("importance_weights", self.importance_weights, IMPORTANCE_WEIGHTS, "'buffer' or 'mixture'")
@@ -390,16 +405,27 @@ class ForgERDQN(DQN):
         if demonstrations is None:
             raise ValueError("set_demonstrations(None): pass demonstrations (episodes, a dataset folder or a .npz file).")
         source = demonstrations
-        is_name = is_dataset_name(demonstrations) and not os.path.exists(demonstrations)  # type: ignore[arg-type]
+        is_minari = is_minari_source(demonstrations)
+        is_name = not is_minari and is_dataset_name(demonstrations) and not os.path.exists(demonstrations)  # type: ignore[arg-type]
         if is_name:
             source = ensure_dataset(demonstrations, progress_bar=self.verbose >= 1)  # type: ignore[arg-type]
+        if is_minari:
+            from sb3_forger.minari_datasets import check_dataset_spaces, open_minari_dataset
+
+            # the dataset's recorded spaces first: a dataset of another environment is refused before it is read
+            source = open_minari_dataset(demonstrations)
+            check_dataset_spaces(source, self.observation_space, self.action_space)
         episodes = match_image_layout(load_demonstrations(source), self.observation_space)
         validate_demonstrations(episodes, self.observation_space, self.action_space)
         is_path = isinstance(demonstrations, (str, bytes)) or hasattr(demonstrations, "__fspath__")
         # a dataset name stays a name (it resolves on any machine); a path is kept absolute, so a saved model finds
         # its data from any working directory; in-memory data: keep the validated episodes, so a saved model
-        # carries them exactly once
-        if is_name:
+        # carries them exactly once; a whole Minari dataset of the local root is kept as "minari:<id>"
+        if is_minari:
+            from sb3_forger.minari_datasets import minari_source_to_store
+
+            self.demonstrations = minari_source_to_store(demonstrations, episodes)  # type: ignore[assignment]
+        elif is_name:
             self.demonstrations = demonstrations
         else:
             self.demonstrations = os.path.abspath(os.fsdecode(demonstrations)) if is_path else episodes  # type: ignore[arg-type]
@@ -745,6 +771,15 @@ def _progress(total: int, enabled: bool, description: str) -> Any:
     except ImportError:  # rich is optional
         from tqdm import tqdm
     return tqdm(total=total, desc=description)
+
+
+def _n_steps_refusal(n_steps: Any) -> str:
+    return (
+        f"n_steps={n_steps!r} is Stable-Baselines3's n-step replay (NStepReplayBuffer, SB3 >= 2.7), which ForgERDQN does "
+        "not use: pass ForgER's own n_step instead (e.g. n_step=10, the paper's), which learns from both the 1-step and "
+        "the n-step targets in its own buffers (lambda_nstep weighs the n-step term, 0 keeps 1-step targets only), and "
+        "leave n_steps out"
+    )
 
 
 def _check_choice(name: str, value: Any, choices: Sequence[str], fix: str) -> None:

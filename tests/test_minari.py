@@ -1,0 +1,409 @@
+"""Minari datasets in and out (``sb3_forger.minari_datasets``): newest stack only, Minari needs numpy >= 2."""
+
+import contextlib
+import io
+import os
+import re
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+minari = pytest.importorskip("minari")
+
+from minari.data_collector import EpisodeBuffer  # noqa: E402
+
+from sb3_forger import ForgERDQN  # noqa: E402
+from sb3_forger.cli import main  # noqa: E402
+from sb3_forger.demonstrations import (  # noqa: E402
+    TRUNCATION_KEY,
+    Episode,
+    load_demonstrations,
+    validate_demonstrations,
+)
+from sb3_forger.minari_datasets import (  # noqa: E402
+    INFOS_PER_ACTION,
+    check_dataset_spaces,
+    collect_minari_dataset,
+    load_minari_demonstrations,
+    save_minari_dataset,
+)
+
+pytestmark = [
+    pytest.mark.minari,
+    # Minari's advice when a dataset is written without an environment (the hand-built ones here)
+    pytest.mark.filterwarnings("ignore:`eval_env` is set to None", "ignore:env_spec is None"),
+]
+
+CARTPOLE_OBS = gym.make("CartPole-v1").observation_space
+DOCS = os.path.join(os.path.dirname(__file__), "..", "docs", "demonstrations.md")
+
+
+@pytest.fixture(autouse=True)
+def minari_root(tmp_path, monkeypatch):
+    """Every test gets its own empty Minari root."""
+    root = tmp_path / "minari_root"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    return root
+
+
+def _hand_built(dataset_id, buffers, observation_space=CARTPOLE_OBS, action_space=None):
+    """A dataset written with Minari's own API, as a third party would, not with sb3_forger's writer."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return minari.create_dataset_from_buffers(
+            dataset_id,
+            buffers,
+            observation_space=observation_space,
+            action_space=spaces.Discrete(2) if action_space is None else action_space,
+            jpeg_encoding=False,
+        )
+
+
+def _buffer(n_acts, terminated, truncated, obs=None, actions=None, infos=None):
+    last = np.arange(n_acts) == n_acts - 1
+    return EpisodeBuffer(
+        observations=np.arange((n_acts + 1) * 4, dtype=np.float32).reshape(n_acts + 1, 4) / 100 if obs is None else obs,
+        actions=np.arange(n_acts) % 2 if actions is None else actions,
+        rewards=np.arange(1, n_acts + 1, dtype=np.float64),
+        terminations=last & terminated,
+        truncations=last & truncated,
+        infos=infos,
+    )
+
+
+def _one_line_error(capsys, command):
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in captured.err, captured.err
+    assert lines[0].startswith(f"sb3-forger {command}: error: ")
+    return lines[0][len(f"sb3-forger {command}: error: ") :]
+
+
+# ------------------------------------------------------------------------------------------------ Minari in
+
+
+def test_episode_data_maps_onto_episodes():
+    # DataCollector's layout: infos have the reset info first (T+1 rows)
+    infos = {"step": np.arange(4), "inventory": {"wood": np.array([0, 0, 1, 2])}}
+    _hand_built("test/third-party-v0", [_buffer(3, True, False, infos=infos), _buffer(2, False, True)])
+    episodes = load_demonstrations("minari:test/third-party-v0")
+    assert [len(episode) for episode in episodes] == [3, 2]
+    first, second = episodes
+    np.testing.assert_array_equal(first.obs, np.arange(16, dtype=np.float32).reshape(4, 4) / 100)
+    np.testing.assert_array_equal(first.acts, [0, 1, 0])
+    assert first.rews.dtype == np.float32
+    np.testing.assert_array_equal(first.rews, [1.0, 2.0, 3.0])
+    assert first.terminated is True
+    # a truncated episode bootstraps its last state
+    assert second.terminated is False
+    # one info per action: the reset row (step 0, wood 0) is dropped
+    assert [int(info["step"]) for info in first.infos] == [1, 2, 3]
+    assert [int(info["inventory"]["wood"]) for info in first.infos] == [0, 1, 2]
+    assert first.infos[-1][TRUNCATION_KEY] is False
+    assert second.infos is None
+    validate_demonstrations(episodes, CARTPOLE_OBS, spaces.Discrete(2))
+
+
+def test_a_minari_dataset_object_and_a_filtered_one():
+    dataset = _hand_built("test/objects-v0", [_buffer(3, True, False), _buffer(5, False, True), _buffer(4, True, False)])
+    assert [len(episode) for episode in load_demonstrations(dataset)] == [3, 5, 4]
+    longer = dataset.filter_episodes(lambda episode: len(episode) > 3)
+    assert [len(episode) for episode in load_demonstrations(longer)] == [5, 4]
+
+
+def test_dict_observations_stay_dicts():
+    space = spaces.Dict({"image": spaces.Box(0, 255, (2, 2, 1), np.uint8), "inventory": spaces.Box(0, 9, (3,), np.int64)})
+    obs = {"image": np.arange(5 * 4, dtype=np.uint8).reshape(5, 2, 2, 1), "inventory": np.arange(15).reshape(5, 3) % 9}
+    _hand_built("test/dict-v0", [_buffer(4, True, False, obs=obs)], observation_space=space)
+    (episode,) = load_demonstrations("minari:test/dict-v0")
+    assert sorted(episode.obs) == ["image", "inventory"]
+    np.testing.assert_array_equal(episode.obs["image"], obs["image"])
+    np.testing.assert_array_equal(episode.obs["inventory"], obs["inventory"])
+    validate_demonstrations([episode], space, spaces.Discrete(2))
+
+
+def test_misaligned_data_gets_the_same_error_as_episodes():
+    # four observations for four actions: the final observation is missing
+    obs = np.zeros((4, 4), np.float32)
+    _hand_built("test/misaligned-v0", [_buffer(4, True, False, obs=obs)])
+    expected = "demonstrations[0].obs has 4 entries for 4 actions (expected 5): obs must have T+1 entries for T actions"
+    with pytest.raises(ValueError, match=re.escape(expected)):
+        load_demonstrations([Episode(obs=obs, acts=np.zeros(4, np.int64), rews=np.ones(4), terminated=True)])
+    with pytest.raises(ValueError, match=re.escape(expected)):
+        load_demonstrations("minari:test/misaligned-v0")
+    with pytest.raises(ValueError, match=re.escape(expected)):
+        ForgERDQN("MlpPolicy", "CartPole-v1", demonstrations="minari:test/misaligned-v0")
+
+
+def test_out_of_range_actions_are_refused_as_for_any_source():
+    _hand_built("test/bad-actions-v0", [_buffer(3, True, False, actions=np.array([0, 1, 2]))])
+    with pytest.raises(ValueError, match=re.escape("demonstrations[0].acts has action 2 at step 2, outside [0, 2)")):
+        ForgERDQN("MlpPolicy", "CartPole-v1", demonstrations="minari:test/bad-actions-v0")
+
+
+def test_a_termination_before_the_end_is_refused():
+    buffer = _buffer(4, False, False)
+    buffer = EpisodeBuffer(
+        observations=buffer.observations,
+        actions=buffer.actions,
+        rewards=buffer.rewards,
+        terminations=np.array([False, True, False, True]),
+        truncations=np.zeros(4, bool),
+    )
+    _hand_built("test/joined-v0", [buffer])
+    with pytest.raises(ValueError, match=re.escape("demonstrations[0]: terminations[1] is True before the last step (3)")):
+        load_demonstrations("minari:test/joined-v0")
+
+
+def test_infos_of_the_wrong_length_are_refused():
+    _hand_built("test/bad-infos-v0", [_buffer(3, True, False, infos={"x": np.arange(7)})])
+    with pytest.raises(ValueError, match=re.escape("demonstrations[0].infos['x'] has 7 entries for 3 actions: expected 3")):
+        load_demonstrations("minari:test/bad-infos-v0")
+
+
+def test_recorded_spaces_must_match_the_model(minari_root):
+    dataset = _hand_built("test/cartpole-v0", [_buffer(3, True, False)])
+    with pytest.raises(ValueError, match=re.escape("(its shape (4,) differs from (2,))")) as info:
+        ForgERDQN("MlpPolicy", "MountainCar-v0", demonstrations=dataset)
+    assert "was recorded with the observation space" in str(info.value)
+    # CartPole data recorded with 3 actions: every recorded action fits Discrete(2), the recorded space does not
+    _hand_built("test/three-actions-v0", [_buffer(3, True, False)], action_space=spaces.Discrete(3))
+    with pytest.raises(ValueError, match=re.escape("the action space Discrete(3) but the environment's is Discrete(2)")):
+        ForgERDQN("MlpPolicy", "CartPole-v1", demonstrations="minari:test/three-actions-v0")
+    # a channel-last image dataset fits a channel-first model space
+    image = spaces.Box(0, 255, (8, 6, 3), np.uint8)
+    _hand_built("test/images-v0", [_buffer(1, True, False, obs=np.zeros((2, 8, 6, 3), np.uint8))], observation_space=image)
+    check_dataset_spaces("minari:test/images-v0", spaces.Box(0, 255, (3, 8, 6), np.uint8), spaces.Discrete(2))
+
+
+def test_a_missing_id_is_never_downloaded(monkeypatch):
+    import minari.storage.hosting
+
+    def no_download(*args, **kwargs):
+        raise AssertionError("a download was attempted")
+
+    monkeypatch.setattr(minari.storage.hosting, "download_dataset", no_download)
+    monkeypatch.setattr(minari, "download_dataset", no_download)
+    _hand_built("test/present-v0", [_buffer(2, True, False)])
+    with pytest.raises(FileNotFoundError) as info:
+        load_demonstrations("minari:D4RL/door/human-v2")
+    message = str(info.value)
+    assert "No local Minari dataset 'D4RL/door/human-v2'" in message
+    assert "minari.list_local_datasets()): test/present-v0" in message
+    assert "`minari download D4RL/door/human-v2`" in message
+
+
+def test_without_minari_the_error_says_how_to_install_it(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "minari", None)  # what the default stack (numpy < 2) has: no minari
+    with pytest.raises(ImportError, match=re.escape('pip install "sb3-forger[minari]"')) as info:
+        load_demonstrations("minari:test/anything-v0")
+    assert "needs numpy >= 2 and Python >= 3.11" in str(info.value)
+
+
+def test_a_malformed_id_is_named():
+    with pytest.raises(ValueError, match=re.escape("'minari:no-version': the dataset id 'no-version' is not a Minari")):
+        load_demonstrations("minari:no-version")
+
+
+# ------------------------------------------------------------------------------------------------ Minari out
+
+
+def test_writer_flags_infos_and_dict_observations():
+    space = spaces.Dict({"pos": spaces.Box(-1, 1, (2,), np.float32), "cell": spaces.Discrete(5)})
+    episodes = [
+        Episode(
+            obs={"pos": np.zeros((3, 2), np.float32), "cell": np.array([0, 1, 4])},
+            acts=np.array([1, 0]),
+            rews=np.array([0.5, 1.5], np.float32),
+            terminated=True,
+            infos=[
+                {"inventory": {"wood": 1}, "name": "a", "blob": object()},
+                {"inventory": {"wood": 2}, "name": "b", "blob": object(), TRUNCATION_KEY: False, "late": 1},
+            ],
+        ),
+        Episode(
+            obs={"pos": np.ones((2, 2), np.float32), "cell": np.array([2, 3])},
+            acts=np.array([1]),
+            rews=np.array([-1.0], np.float32),
+            terminated=False,
+            infos=[{"inventory": {"wood": 0}, "name": "c", "blob": None, TRUNCATION_KEY: True}],
+        ),
+    ]
+    with pytest.raises(ValueError, match="give ref_min_score and ref_max_score together"):
+        save_minari_dataset(episodes, "test/written-v0", space, spaces.Discrete(2), ref_min_score=0.0)
+    dataset = save_minari_dataset(
+        episodes,
+        "test/written-v0",
+        space,
+        spaces.Discrete(2),
+        metadata={"note": "hand made"},
+        ref_min_score=-2.0,
+        ref_max_score=6.0,
+    )
+    # (2 - -2) / (6 - -2)
+    np.testing.assert_allclose(minari.get_normalized_score(dataset, np.array([2.0])), [0.5])
+    stored = list(dataset.iterate_episodes())
+    np.testing.assert_array_equal(stored[0].terminations, [False, True])
+    np.testing.assert_array_equal(stored[0].truncations, [False, False])
+    np.testing.assert_array_equal(stored[1].terminations, [False])
+    np.testing.assert_array_equal(stored[1].truncations, [True])
+    block = dataset.storage.metadata["sb3_forger"]
+    assert block["note"] == "hand made" and block["infos_rows"] == INFOS_PER_ACTION
+    assert block["infos_dropped"] == ["blob", "late"]
+    first, second = load_demonstrations("minari:test/written-v0")
+    np.testing.assert_array_equal(first.obs["cell"], [0, 1, 4])
+    np.testing.assert_array_equal(second.obs["pos"], np.ones((2, 2)))
+    assert (first.terminated, second.terminated) == (True, False)
+    assert [(int(info["inventory"]["wood"]), info["name"]) for info in first.infos] == [(1, "a"), (2, "b")]
+    assert (first.infos[-1][TRUNCATION_KEY], second.infos[-1][TRUNCATION_KEY]) == (False, True)
+
+
+def test_writer_refuses_an_existing_id_and_replaces_it_with_overwrite(minari_root):
+    episode = Episode(obs=np.zeros((3, 4), np.float32), acts=np.array([0, 1]), rews=np.ones(2), terminated=True)
+    save_minari_dataset([episode], "test/again-v0", CARTPOLE_OBS, spaces.Discrete(2))
+    with pytest.raises(FileExistsError, match="already exists"):
+        save_minari_dataset([episode, episode], "test/again-v0", CARTPOLE_OBS, spaces.Discrete(2))
+    assert minari.load_dataset("test/again-v0").total_episodes == 1
+    save_minari_dataset([episode, episode], "test/again-v0", CARTPOLE_OBS, spaces.Discrete(2), overwrite=True)
+    assert minari.load_dataset("test/again-v0").total_episodes == 2
+    # nothing left over from the replacement (a hidden backup is removed once the new dataset is written)
+    assert sorted(os.listdir(minari_root / "test")) == ["again-v0", "namespace_metadata.json"]
+
+
+def test_round_trip_collect_load_train_save_reload(tmp_path, capsys):
+    # the noise-free CartPole expert always balances for the 500-step limit: a band of [500, 500] gets truncated episodes
+    argv = ["collect-demos", "--env", "CartPole-v1", "--return-range", "500", "500", "--episodes", "2"]
+    argv += ["--format", "minari", "--dataset-id", "sb3_forger/cartpole-top-v0", "--ref-episodes", "2", "--no-progress"]
+    assert main(argv) == 0
+    assert "to the Minari dataset sb3_forger/cartpole-top-v0" in capsys.readouterr().out
+
+    dataset = minari.load_dataset("sb3_forger/cartpole-top-v0")
+    assert (dataset.total_episodes, dataset.total_steps) == (2, 1000)
+    assert dataset.env_spec.id == "CartPole-v1"
+    data = dataset[0]
+    assert not data.terminations.any() and data.truncations[-1]
+    metadata = dataset.storage.metadata
+    block = metadata["sb3_forger"]
+    assert block["return_band"] == [500.0, 500.0] and block["tier"] == "custom"
+    assert block["expert"].startswith("CartPoleExpert") and block["noise"]["mode"] == "epsilon"
+    assert block["env_id"] == "CartPole-v1" and block["storage"] == "minari"
+    assert block["episode_returns"] == [500.0, 500.0]
+    # the noise-free expert's reference is the time limit; uniformly random actions last a few dozen steps
+    assert metadata["ref_max_score"] == 500.0
+    assert 8.0 <= metadata["ref_min_score"] <= 100.0
+    normalized = minari.get_normalized_score(dataset, np.array([metadata["ref_min_score"], 500.0]))
+    np.testing.assert_allclose(normalized, [0.0, 1.0])
+
+    model = ForgERDQN(
+        "MlpPolicy", "CartPole-v1", demonstrations=dataset, pretrain_steps=5, learning_starts=10, batch_size=8, seed=0
+    )
+    assert model.demonstrations == "minari:sb3_forger/cartpole-top-v0"
+    assert model.replay_buffer.num_demo_transitions == 1000
+    model.learn(total_timesteps=20)
+    model.save(tmp_path / "model.zip")
+    loaded = ForgERDQN.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"))
+    assert loaded.demonstrations == "minari:sb3_forger/cartpole-top-v0"
+    loaded.learn(total_timesteps=10)
+    assert loaded.replay_buffer.num_demo_transitions == 1000
+
+    # inspect-demos reads the same dataset
+    assert main(["inspect-demos", "minari:sb3_forger/cartpole-top-v0"]) == 0
+    out = capsys.readouterr().out
+    assert "tier: custom" in out and "ref_max_score: 500.0" in out
+    assert "return histogram (2 episodes, mean 500.0, min 500.0, max 500.0)" in out
+
+
+def test_a_filtered_dataset_is_kept_as_episodes():
+    dataset = _hand_built("test/filtered-v0", [_buffer(3, True, False), _buffer(40, False, True)])
+    model = ForgERDQN("MlpPolicy", "CartPole-v1", demonstrations=dataset.filter_episodes(lambda episode: len(episode) > 3))
+    assert isinstance(model.demonstrations, list) and [len(episode) for episode in model.demonstrations] == [40]
+    model = ForgERDQN("MlpPolicy", "CartPole-v1", demonstrations=dataset)
+    assert model.demonstrations == "minari:test/filtered-v0"
+
+
+def test_discretized_tier_records_the_discrete_action_set():
+    pytest.importorskip("Box2D")
+    _, block = collect_minari_dataset(
+        "LunarLanderContinuous-v2",
+        "sb3_forger/llc-v0",
+        1,
+        return_range=(-1000, 1000),
+        discretize="lunar-lander-4",
+        ref_episodes=0,
+    )
+    dataset = minari.load_dataset("sb3_forger/llc-v0")
+    assert dataset.action_space == spaces.Discrete(4)
+    assert dataset.env_spec.kwargs["continuous"] is True
+    assert block["discretizer"]["name"] == "lunar-lander-4"
+    assert "ref_min_score" not in dataset.storage.metadata
+    (episode,) = load_minari_demonstrations(dataset)
+    validate_demonstrations([episode], dataset.observation_space, spaces.Discrete(4))
+
+
+# ------------------------------------------------------------------------------------------------ command line
+
+
+def test_cli_usage_errors(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["collect-demos", "--env", "CartPole-v1", "--episodes", "1", "--format", "minari"])
+    assert info.value.code == 2 and "--format minari needs --dataset-id" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(
+            [
+                "collect-demos",
+                "--env",
+                "CartPole-v1",
+                "--episodes",
+                "1",
+                "--format",
+                "minari",
+                "--dataset-id",
+                "a/b-v0",
+                "--out",
+                "x",
+            ]
+        )
+    assert "drop --out" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["collect-demos", "--env", "CartPole-v1", "--episodes", "1", "--dataset-id", "a/b-v0", "--out", "x"])
+    assert "--dataset-id is only for --format minari" in capsys.readouterr().err
+    assert main(["collect-demos", "--env", "CartPole-v1", "--episodes", "1", "--format", "minari", "--dataset-id", "a/b"]) == 2
+    assert "'a/b' is not a Minari dataset id" in _one_line_error(capsys, "collect-demos")
+    assert main(["inspect-demos", "minari:a/missing-v0"]) == 2
+    assert "minari:a/missing-v0: the dataset id 'a/missing-v0' is not" in _one_line_error(capsys, "inspect-demos")
+    assert main(["inspect-demos", "minari:ab/missing-v0"]) == 2
+    assert "No local Minari dataset 'ab/missing-v0'" in _one_line_error(capsys, "inspect-demos")
+
+
+def test_cli_refuses_an_existing_id_before_recording(capsys, monkeypatch):
+    _hand_built("sb3_forger/taken-v0", [_buffer(2, True, False)])
+
+    def no_recording(*args, **kwargs):
+        raise AssertionError("recorded although the dataset exists")
+
+    monkeypatch.setattr("sb3_forger.tiers.collect_demonstrations", no_recording)
+    argv = ["collect-demos", "--env", "CartPole-v1", "--quality", "low", "--episodes", "1", "--format", "minari"]
+    assert main([*argv, "--dataset-id", "sb3_forger/taken-v0"]) == 1
+    assert "'sb3_forger/taken-v0' already exists" in _one_line_error(capsys, "collect-demos")
+
+
+# ------------------------------------------------------------------------------------------------ docs
+
+
+def _docs_example() -> str:
+    with open(DOCS) as file:
+        text = file.read()
+    section = text.split("## From a Minari dataset", 1)[1]
+    return section.split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_docs_example_runs_as_written():
+    output = io.StringIO()
+    with contextlib.redirect_stdout(output):
+        exec(compile(_docs_example(), DOCS, "exec"), {"__name__": "docs_example"})
+    assert output.getvalue().splitlines() == ["[200.0, 400.0]", "[1.]", "minari:sb3_forger/cartpole-medium-v0"]
