@@ -14,15 +14,19 @@ from gymnasium import spaces
 minari = pytest.importorskip("minari")
 
 from minari.data_collector import EpisodeBuffer  # noqa: E402
+from test_hierarchical_forger import CHAIN, ITEMS, SMALL, expert, make_env  # noqa: E402
 
 from sb3_forger import ForgERDQN  # noqa: E402
 from sb3_forger.cli import main  # noqa: E402
 from sb3_forger.demonstrations import (  # noqa: E402
     TRUNCATION_KEY,
     Episode,
+    collect_episodes,
     load_demonstrations,
     validate_demonstrations,
 )
+from sb3_forger.hierarchy import extract_chain  # noqa: E402
+from sb3_forger.hierarchy.hierarchical_forger import HierarchicalForgER  # noqa: E402
 from sb3_forger.minari_datasets import (  # noqa: E402
     INFOS_PER_ACTION,
     check_dataset_spaces,
@@ -343,6 +347,118 @@ def test_discretized_tier_records_the_discrete_action_set():
     assert "ref_min_score" not in dataset.storage.metadata
     (episode,) = load_minari_demonstrations(dataset)
     validate_demonstrations([episode], dataset.observation_space, spaces.Discrete(4))
+
+
+# ------------------------------------------------------------------------------------------------ HierarchicalForgER
+
+
+class InventoryInfos(gym.Wrapper):
+    """The corridor with its inventory also in each step's info, as Crafter and MineRL report it (item -> count)."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        inventory = {item: int(count) for item, count in zip(ITEMS, obs["inventory"])}
+        return obs, reward, terminated, truncated, {**info, "inventory": inventory}
+
+
+def _corridor_episodes():
+    """Four 12-step episodes of the scripted expert: chop 2 wood, walk back, craft 1 plank (CHAIN)."""
+    env = InventoryInfos(make_env(12, random_start=True))
+    return env, collect_episodes(env, expert, 4, seed=0)
+
+
+def _hierarchy(demonstrations, **model_kwargs):
+    return HierarchicalForgER(
+        make_env(),
+        "extract",
+        demonstrations=demonstrations,
+        model_kwargs={**SMALL, **model_kwargs},
+        inventory_keys=ITEMS,
+        ignore=(),
+        seed=0,
+    )
+
+
+def _inventories(episode):
+    return [{item: int(count) for item, count in info["inventory"].items()} for info in episode.infos]
+
+
+def _assert_same_slices(hier, reference):
+    """Each subgoal's demonstration segments are those of the in-memory episodes, step for step."""
+    assert all(reference.subgoal_demonstrations)  # every subgoal has segments to compare
+    assert [len(segments) for segments in hier.subgoal_demonstrations] == [
+        len(segments) for segments in reference.subgoal_demonstrations
+    ]
+    for segments, expected in zip(hier.subgoal_demonstrations, reference.subgoal_demonstrations):
+        for segment, want in zip(segments, expected):
+            assert sorted(segment.obs) == sorted(want.obs)
+            for key in want.obs:
+                np.testing.assert_array_equal(segment.obs[key], want.obs[key])
+            np.testing.assert_array_equal(segment.acts, want.acts)
+            np.testing.assert_array_equal(segment.rews, want.rews)
+            assert segment.terminated == want.terminated
+
+
+def test_hierarchy_extracts_the_same_chain_from_a_written_dataset():
+    env, episodes = _corridor_episodes()
+    save_minari_dataset(episodes, "test/corridor-v0", env.observation_space, env.action_space)
+    loaded = load_demonstrations("minari:test/corridor-v0")
+    # the nested inventory infos come back one dict per action, counts intact
+    assert [_inventories(episode) for episode in loaded] == [_inventories(episode) for episode in episodes]
+    # the first episode starts at cell 3 (seed 0): right, chop, chop, left x3 to the table, craft (a wood becomes a
+    # plank), then no-ops to the 12-step limit
+    assert int(np.argmax(loaded[0].obs["pos"][0])) == 3
+    wood, plank = [0, 1, 2, 2, 2, 2, 1, 1, 1, 1, 1, 1], [0] * 6 + [1] * 6
+    assert _inventories(loaded[0]) == [{"wood": w, "plank": p} for w, p in zip(wood, plank)]
+    # the infos alone give the chain that the observations give
+    assert extract_chain(loaded, obs_key=None) == CHAIN
+    in_memory = _hierarchy(episodes)
+    hier = _hierarchy("minari:test/corridor-v0", pretrain_steps=5, learning_starts=5)
+    assert in_memory.chain == CHAIN and hier.chain == CHAIN
+    _assert_same_slices(hier, in_memory)
+    hier.learn(total_timesteps=30)
+    assert hier.num_timesteps == 30
+
+
+def test_hierarchy_takes_a_third_party_dataset_object():
+    env, episodes = _corridor_episodes()
+    # Minari's DataCollector layout: the reset info (an empty inventory) first, T+1 rows per key
+    buffers = []
+    for episode in episodes:
+        after = [[info["inventory"][item] for item in ITEMS] for info in episode.infos]
+        counts = np.array([[0] * len(ITEMS), *after])
+        last = np.arange(len(episode)) == len(episode) - 1
+        buffers.append(
+            EpisodeBuffer(
+                observations=episode.obs,
+                actions=episode.acts,
+                rewards=episode.rews,
+                terminations=last & episode.terminated,
+                truncations=last & (not episode.terminated),
+                infos={"inventory": {item: counts[:, j] for j, item in enumerate(ITEMS)}},
+            )
+        )
+    dataset = _hand_built("test/corridor-objects-v0", buffers, env.observation_space, env.action_space)
+    loaded = load_minari_demonstrations(dataset)
+    # the reset row is dropped: infos[t] is the inventory after step t
+    assert [_inventories(episode) for episode in loaded] == [_inventories(episode) for episode in episodes]
+    hier = _hierarchy(dataset, pretrain_steps=5, learning_starts=5)
+    assert hier.chain == CHAIN
+    _assert_same_slices(hier, _hierarchy(episodes))
+    hier.learn(total_timesteps=20)
+    assert hier.num_timesteps == 20
+
+
+def test_a_saved_hierarchy_finds_its_minari_dataset_again(tmp_path):
+    env, episodes = _corridor_episodes()
+    save_minari_dataset(episodes, "test/corridor-saved-v0", env.observation_space, env.action_space)
+    hier = _hierarchy("minari:test/corridor-saved-v0")
+    # kept as the id, as ForgERDQN keeps it, so that a saved hierarchy reads the dataset again from the Minari root
+    assert hier.demonstrations == "minari:test/corridor-saved-v0"
+    hier.save(tmp_path / "hier")
+    loaded = HierarchicalForgER.load(tmp_path / "hier", env=make_env())
+    assert loaded.demonstrations == "minari:test/corridor-saved-v0"
+    _assert_same_slices(loaded, hier)
 
 
 # ------------------------------------------------------------------------------------------------ command line

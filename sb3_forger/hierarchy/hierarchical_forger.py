@@ -67,6 +67,7 @@ from sb3_forger.hierarchy.subgoals import (
     extract_chain,
     slice_demonstrations,
 )
+from sb3_forger.minari_datasets import is_minari_source
 
 __all__ = ["HIERARCHY_FORMAT", "HierarchicalForgER", "SubgoalVecEnv"]
 
@@ -281,6 +282,8 @@ def _saved_source_path(
     """
     if saved is None:
         return None, False
+    if isinstance(saved, str) and is_minari_source(saved):
+        return saved, False  # a dataset of the local Minari root, read without pickle like any demonstrations
     if not isinstance(saved, str) or not saved:
         raise ValueError(f"{meta_path}: {key}={saved!r} must be None, a file name in the folder or an absolute path")
     if os.path.isabs(saved):
@@ -661,6 +664,8 @@ class HierarchicalForgER:
         # a path stays a path (absolute, so a saved hierarchy finds it from anywhere); in-memory data: the episodes
         if source is None:
             return None
+        if is_minari_source(source) and isinstance(source, str):
+            return source  # "minari:<id>" names a dataset of the local Minari root, not a path
         if isinstance(source, (str, bytes, os.PathLike)):
             return os.path.abspath(os.fsdecode(source))
         return episodes
