@@ -123,8 +123,11 @@ def grid_datasets() -> List[Tuple[str, str]]:
     return sorted(pairs)  # type: ignore[arg-type]
 
 
-def measure_grid(seeds: Sequence[int], record: Callable[[Dict[str, Any]], None]) -> None:
-    """The imitating phase against BC on every dataset of :func:`grid_datasets`, with the env's yaml settings."""
+def measure_grid(seeds: Sequence[int], record: Callable[[Dict[str, Any]], None], done: Sequence[Dict[str, Any]] = ()) -> None:
+    """
+    The imitating phase against BC on every dataset of :func:`grid_datasets`, with the env's yaml settings, dataset by
+    dataset and seed by seed; (dataset, seed) pairs already in ``done`` are skipped.
+    """
     from sb3_forger.benchmark.methods import forger_hyperparams, make_env_fn
     from sb3_forger.datasets import ensure_dataset
     from sb3_forger.demonstrations import load_demonstrations
@@ -138,6 +141,8 @@ def measure_grid(seeds: Sequence[int], record: Callable[[Dict[str, Any]], None])
         n_actions = int(venv_factory().action_space.n)  # type: ignore[attr-defined]
         net_arch = dict(settings.get("policy_kwargs") or {}).get("net_arch", [64, 64])
         for seed in seeds:
+            if sum(run["dataset"] == dataset and run["seed"] == seed for run in done) == 2:
+                continue
             started = time.time()
             bc = train_bc(episodes, n_actions, steps, seed, net_arch, settings["learning_rate"], settings["batch_size"])
             record(dict(env=env, dataset=dataset, method="bc", seed=seed, steps=steps,
@@ -169,7 +174,11 @@ def main(argv: Sequence[str] = ()) -> int:
     )
 
     if args.grid_datasets:
+        # a stopped measurement resumes: the pairs of the file so far are kept and not measured again
         grid_result: Dict[str, Any] = {"settings": "zoo_hyperparams/forger_dqn.yml", "runs": []}
+        if os.path.exists(out):
+            with open(out) as file:
+                grid_result = json.load(file)
 
         def record_grid(run: Dict[str, Any]) -> None:
             grid_result["runs"].append(run)
@@ -177,7 +186,7 @@ def main(argv: Sequence[str] = ()) -> int:
             text = json.dumps(grid_result, indent=1)
             write_file_atomically(out, lambda file: file.write(text.encode()))
 
-        measure_grid(args.seeds, record_grid)
+        measure_grid(args.seeds, record_grid, done=list(grid_result["runs"]))
         return 0
 
     env_id = lunar_lander_env_id()
