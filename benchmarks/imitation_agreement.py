@@ -133,6 +133,9 @@ def measure_grid(seeds: Sequence[int], record: Callable[[Dict[str, Any]], None],
     from sb3_forger.demonstrations import load_demonstrations
 
     for env, dataset in grid_datasets():
+        todo = [seed for seed in seeds if sum(run["dataset"] == dataset and run["seed"] == seed for run in done) < 2]
+        if not todo:
+            continue
         settings = forger_hyperparams(env)
         steps = int(settings["pretrain_steps"])
         model_settings = {key: settings[key] for key in IMITATION_KEYS if key in settings}
@@ -140,9 +143,7 @@ def measure_grid(seeds: Sequence[int], record: Callable[[Dict[str, Any]], None],
         venv_factory = make_env_fn(env)
         n_actions = int(venv_factory().action_space.n)  # type: ignore[attr-defined]
         net_arch = dict(settings.get("policy_kwargs") or {}).get("net_arch", [64, 64])
-        for seed in seeds:
-            if sum(run["dataset"] == dataset and run["seed"] == seed for run in done) == 2:
-                continue
+        for seed in todo:
             started = time.time()
             bc = train_bc(episodes, n_actions, steps, seed, net_arch, settings["learning_rate"], settings["batch_size"])
             record(dict(env=env, dataset=dataset, method="bc", seed=seed, steps=steps,

@@ -1,0 +1,38 @@
+"""benchmarks/imitation_agreement.py: the agreement measure, BC, and the grid measurement's resumption."""
+
+import numpy as np
+from benchmark_scripts import load_benchmark_script
+
+from sb3_forger.demonstrations import Episode
+
+script = load_benchmark_script("imitation_agreement")
+
+
+def test_agreement_counts_the_steps_whose_action_the_policy_takes():
+    episodes = [
+        Episode(np.arange(4, dtype=np.float32)[:, None], np.array([0, 1, 1]), np.zeros(3, np.float32), True),
+        Episode(np.arange(3, dtype=np.float32)[:, None], np.array([1, 0]), np.zeros(2, np.float32), True),
+    ]
+    # the policy takes action 1 everywhere: 3 of the 5 demonstrated actions are 1
+    assert script.agreement(lambda obs: np.ones(len(obs), int), episodes) == 3 / 5
+
+
+def test_bc_learns_a_rule_it_can_represent():
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(401, 2)).astype(np.float32)
+    acts = (obs[:-1, 0] > 0).astype(int)  # the sign of the first feature
+    episode = Episode(obs, acts, np.zeros(400, np.float32), True)
+    predict = script.train_bc([episode], 2, 500, seed=0, net_arch=[16], learning_rate=1e-2, batch_size=64)
+    assert script.agreement(predict, [episode]) > 0.95
+
+
+def test_the_grid_measurement_skips_what_its_file_already_holds(monkeypatch):
+    monkeypatch.setattr(script, "grid_datasets", lambda: [("CartPole-v1", "cartpole-low")])
+    done = [
+        {"dataset": "cartpole-low", "seed": 0, "method": "bc"},
+        {"dataset": "cartpole-low", "seed": 0, "method": "forger:default"},
+    ]
+    recorded = []
+    # nothing left to measure: no dataset is recorded or loaded, nothing trained
+    script.measure_grid([0], recorded.append, done=done)
+    assert recorded == []
