@@ -132,9 +132,16 @@ def _collect_minari(args: argparse.Namespace) -> int:
         raise _UsageError(str(err)) from err
     _check_expert(args)
     dataset, metadata = collect_minari_dataset(
-        args.env,
-        args.dataset_id,
-        args.episodes,
+        args.env, args.dataset_id, args.episodes, ref_episodes=args.ref_episodes, **_recording_settings(args)
+    )
+    folder = os.path.dirname(os.fspath(dataset.storage.data_path))
+    print(f"{_recorded(metadata)} to the Minari dataset {args.dataset_id} ({folder}); read it as minari:{args.dataset_id}")
+    return 0
+
+
+def _recording_settings(args: argparse.Namespace) -> Dict[str, Any]:
+    """The ``collect-demos`` options every output format records with."""
+    return dict(
         quality=args.quality,
         return_range=tuple(args.return_range) if args.return_range else None,
         noise=args.noise,
@@ -143,16 +150,16 @@ def _collect_minari(args: argparse.Namespace) -> int:
         discretize=args.discretize,
         seed=args.seed,
         max_tries=args.max_tries,
-        ref_episodes=args.ref_episodes,
         overwrite=args.overwrite,
         progress_bar=not args.no_progress,
     )
-    print(
+
+
+def _recorded(metadata: Dict[str, Any]) -> str:
+    return (
         f"wrote {metadata['n_episodes']} episodes ({metadata['n_transitions']} transitions, return "
-        f"{metadata['return_mean']:.1f} +- {metadata['return_std']:.1f}, {metadata['tries']} tries) to the Minari dataset "
-        f"{args.dataset_id} ({os.path.dirname(os.fspath(dataset.storage.data_path))}); read it as minari:{args.dataset_id}"
+        f"{metadata['return_mean']:.1f} +- {metadata['return_std']:.1f}, {metadata['tries']} tries)"
     )
-    return 0
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -162,26 +169,8 @@ def _collect(args: argparse.Namespace) -> int:
         return _collect_minari(args)
     _check_writable(args.out, "--out")
     _check_expert(args)
-    path, metadata = collect_demonstrations(
-        args.env,
-        args.out,
-        args.episodes,
-        quality=args.quality,
-        return_range=tuple(args.return_range) if args.return_range else None,
-        noise=args.noise,
-        expert=args.expert,
-        expert_algo=args.expert_algo,
-        discretize=args.discretize,
-        seed=args.seed,
-        max_tries=args.max_tries,
-        fmt=args.format,
-        overwrite=args.overwrite,
-        progress_bar=not args.no_progress,
-    )
-    print(
-        f"wrote {metadata['n_episodes']} episodes ({metadata['n_transitions']} transitions, return "
-        f"{metadata['return_mean']:.1f} +- {metadata['return_std']:.1f}, {metadata['tries']} tries) to {path}"
-    )
+    path, metadata = collect_demonstrations(args.env, args.out, args.episodes, fmt=args.format, **_recording_settings(args))
+    print(f"{_recorded(metadata)} to {path}")
     return 0
 
 
