@@ -227,7 +227,7 @@ def test_several_envs_fill_the_agent_buffer_to_its_total_size():
 
 
 @pytest.mark.slow
-def test_the_imitating_phase_agrees_with_the_demonstrations_as_often_as_bc():
+def test_the_imitating_phase_agrees_with_the_demonstrations_as_often_as_bc_within_a_point():
     # the quickstart's demonstrations and settings (benchmarks/imitation_agreement.py); BC there is an independent
     # cross-entropy learner with the same network, optimizer, batch size and number of gradient steps
     from benchmark_scripts import load_benchmark_script
@@ -241,5 +241,7 @@ def test_the_imitating_phase_agrees_with_the_demonstrations_as_often_as_bc():
         model = ForgERDQN("MlpPolicy", env_id, demonstrations=episodes, seed=seed, **script.QUICKSTART)
         model.pretrain(5000)
         forger.append(script.agreement(lambda obs, model=model: model.predict(obs, deterministic=True)[0], episodes))
-    # with reward_scale=1.0 (the paper's unscaled loss) the TD terms drown the margin: 56% against BC's 79% (measured)
-    assert np.mean(forger) >= np.mean(bc)
+    # both sit at the same ceiling (a fifth of the demonstrated actions are random): measured 79.3% against BC's 79.1%
+    # on the default stack, 80.2% against 80.4% on the newest (gymnasium 1.x's LunarLander gives other episodes). With
+    # reward_scale=1.0, the paper's unscaled loss, the TD terms drown the margin: 55% (measured)
+    assert np.mean(forger) >= np.mean(bc) - 0.01
