@@ -9,7 +9,7 @@ Usage::
 With 1,500 imitating steps per subgoal model (an earlier plan of the Crafter benchmark), the hierarchies hardly ever
 got past their first subgoal (``wood x 5`` in the hand-edited chain, ``wood x 9`` in the extracted one), so their
 later subgoal models never acted. This script builds the benchmark's :class:`~sb3_forger.hierarchy.HierarchicalForgER`
-(:data:`sb3_forger.benchmark.crafter.STANDARD_SETTINGS`, the same demonstrations and models, task-specific
+(:data:`harness.crafter.STANDARD_SETTINGS`, the same demonstrations and models, task-specific
 augmentation on) and runs only the imitating phase of its first subgoal model, in stages up to each checkpoint
 (gradient steps in all). After each stage it measures:
 
@@ -32,9 +32,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.logger import Logger
-
-from sb3_forger.benchmark.crafter import (
+from harness.crafter import (
     CRAFTER_ACHIEVEMENTS,
     EDITED_CHAIN_PATH,
     SMOKE_SETTINGS,
@@ -47,7 +45,9 @@ from sb3_forger.benchmark.crafter import (
     greedy_agreement,
     model_actor,
 )
-from sb3_forger.benchmark.runner import MeasurementFile
+from harness.runner import MeasurementFile
+from stable_baselines3.common.logger import Logger
+
 from sb3_forger.demonstrations import library_versions
 from sb3_forger.hierarchy import SubgoalChain
 

@@ -1,5 +1,5 @@
 """
-The Crafter evaluation of HierarchicalForgER (see ``sb3_forger/benchmark/crafter.py``), resuming where it stopped.
+The Crafter evaluation of HierarchicalForgER (see ``benchmarks/harness/crafter.py``), resuming where it stopped.
 
     python benchmarks/crafter_hierarchy.py --workers 2                      # every run of the committed results, two at a time
     python benchmarks/crafter_hierarchy.py --experiments main --methods hier-extract forger
@@ -19,7 +19,7 @@ import os
 import sys
 from typing import Optional, Sequence
 
-from sb3_forger.benchmark.crafter import (
+from harness.crafter import (
     CRAFTER_EXPERIMENTS,
     CRAFTER_METHODS,
     SMOKE_SETTINGS,
@@ -27,7 +27,7 @@ from sb3_forger.benchmark.crafter import (
     crafter_runs,
     execute_crafter_run,
 )
-from sb3_forger.benchmark.runner import grid_status, print_outcome, run_grid
+from harness.runner import grid_status, print_outcome, run_grid
 
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 

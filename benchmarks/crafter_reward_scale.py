@@ -5,9 +5,9 @@ Usage::
     python benchmarks/crafter_reward_scale.py [--steps 3000] [--every 1000] \\
         [--out benchmarks/results/crafter/reward_scale.json]
 
-The demonstrations are those of the Crafter benchmark's settings (:data:`sb3_forger.benchmark.crafter.STANDARD_SETTINGS`,
+The demonstrations are those of the Crafter benchmark's settings (:data:`harness.crafter.STANDARD_SETTINGS`,
 recorded on first use). For each reward (``obtain_diamond``: the doubling values 1..1024 as recorded; ``sign``: +1 for
-each new item, :func:`~sb3_forger.benchmark.crafter.clipped_reward`) one ForgERDQN with the benchmark's network and
+each new item, :func:`~harness.crafter.clipped_reward`) one ForgERDQN with the benchmark's network and
 hyperparameters runs its imitating phase on them, and every ``--every`` gradient steps the script measures:
 
 - ``agreement``: the share of demonstration steps whose greedy action is the demonstrator's (on the data it trains on:
@@ -26,10 +26,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import gymnasium as gym
 import torch as th
-from stable_baselines3.common.logger import KVWriter, Logger
-
-from sb3_forger import ForgERDQN
-from sb3_forger.benchmark.crafter import (
+from harness.crafter import (
     ENV_ID,
     STANDARD_SETTINGS,
     ensure_crafter_demonstrations,
@@ -37,7 +34,10 @@ from sb3_forger.benchmark.crafter import (
     forger_kwargs,
     greedy_agreement,
 )
-from sb3_forger.benchmark.runner import MeasurementFile
+from harness.runner import MeasurementFile
+from stable_baselines3.common.logger import KVWriter, Logger
+
+from sb3_forger import ForgERDQN
 from sb3_forger.demonstrations import (
     Episode,
     library_versions,

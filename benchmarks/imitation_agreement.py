@@ -117,7 +117,7 @@ IMITATION_KEYS = ("policy", "learning_rate", "batch_size", "gamma", "target_upda
 
 def grid_datasets() -> List[Tuple[str, str]]:
     """(env, dataset) pairs of the paper grid's cells with demonstrations, CarRacing's left out."""
-    from sb3_forger.benchmark.grids import GRIDS
+    from harness.grids import GRIDS
 
     pairs = {(cell.env, cell.demos) for cell in GRIDS["paper"] if cell.demos is not None and "CarRacing" not in cell.env}
     return sorted(pairs)  # type: ignore[arg-type]
@@ -128,7 +128,8 @@ def measure_grid(seeds: Sequence[int], record: Callable[[Dict[str, Any]], None],
     The imitating phase against BC on every dataset of :func:`grid_datasets`, with the env's yaml settings, dataset by
     dataset and seed by seed; (dataset, seed) pairs already in ``done`` are skipped.
     """
-    from sb3_forger.benchmark.methods import forger_hyperparams, make_env_fn
+    from harness.methods import forger_hyperparams, make_env_fn
+
     from sb3_forger.datasets import ensure_dataset
     from sb3_forger.demonstrations import load_demonstrations
 

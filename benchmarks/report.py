@@ -7,11 +7,11 @@ Usage::
         [--earlier-results benchmarks/results/paper-loss1] [--ablation-results benchmarks/results/ablation]
         [--crafter-results benchmarks/results/crafter [benchmarks/results/crafter-200k ...]]
 
-Reads every run file under ``<results>/runs`` (see :func:`sb3_forger.benchmark.aggregate.load_runs`) and under
+Reads every run file under ``<results>/runs`` (see :func:`harness.aggregate.load_runs`) and under
 ``<earlier-results>/runs``, the runs of the ForgER family made with the earlier loss (default: ``<results>-loss1``
 beside ``--results``). Each cell (experiment, env, demos, method) is reported from one loss only: its runs of the
 current loss as soon as one exists, else its runs of the earlier loss (see
-:func:`sb3_forger.benchmark.aggregate.select_cells`); every row says which. ``--ablation-results`` (default: the
+:func:`harness.aggregate.select_cells`); every row says which. ``--ablation-results`` (default: the
 ``ablation`` folder beside ``--results``) holds the ablation of the loss's two changes on the LunarLander tiers. It
 writes
 
@@ -42,8 +42,7 @@ from collections import Counter, defaultdict
 from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
-
-from sb3_forger.benchmark.aggregate import (
+from harness.aggregate import (
     CURRENT_LOSS_VERSION,
     DEFAULT_CONFIDENCE,
     DEFAULT_REPS,
@@ -73,7 +72,7 @@ from sb3_forger.benchmark.aggregate import (
     select_cells,
     separation_statements,
 )
-from sb3_forger.benchmark.crafter import (
+from harness.crafter import (
     DEEP_ITEMS,
     EDITED_CHAIN_PATH,
     EVALUATION_ONLY,
@@ -85,7 +84,8 @@ from sb3_forger.benchmark.crafter import (
     missing_runs,
     two_proportion_z,
 )
-from sb3_forger.benchmark.plots import plot_all, plot_item_success
+from harness.plots import plot_all, plot_item_success
+
 from sb3_forger.demonstrations import write_file_atomically
 from sb3_forger.experts.crafter import TECH_TREE
 
@@ -495,7 +495,7 @@ DEATH_CAUSE_LABELS = {
 def _death_cause_lines(table_rows: Sequence[Mapping[str, Any]]) -> List[str]:
     """
     What took the last health point in the evaluation episodes, for the methods (or ablation arms) of ``table_rows``
-    (rows of :func:`~sb3_forger.benchmark.crafter.aggregate_crafter`'s ``main`` or ``ablation``) whose run files
+    (rows of :func:`~harness.crafter.aggregate_crafter`'s ``main`` or ``ablation``) whose run files
     recorded it.
     """
     rows = [row for row in table_rows if row["death_causes"] is not None]
@@ -566,7 +566,7 @@ def _variant_lines(main_rows: Sequence[Mapping[str, Any]]) -> List[str]:
 def _first_step_lines(main_rows: Sequence[Mapping[str, Any]]) -> List[str]:
     """
     How soon each method obtained each item (``first_step_median`` of the rows of
-    :func:`~sb3_forger.benchmark.crafter.aggregate_crafter`), for the methods whose run files recorded it.
+    :func:`~harness.crafter.aggregate_crafter`), for the methods whose run files recorded it.
     """
     rows = [row for row in main_rows if row.get("first_step_median")]
     if not rows:
@@ -858,7 +858,7 @@ def build_report(
     :param out: Folder of ``REPORT.md``.
     :param reps: Bootstrap resamples.
     :param seed: Seed of the resampling.
-    :param backend: Bootstrap implementation, see :func:`sb3_forger.benchmark.aggregate.interval_estimate`.
+    :param backend: Bootstrap implementation, see :func:`harness.aggregate.interval_estimate`.
     :param crafter_results: The Crafter results folders, one section of REPORT.md each (none: no Crafter section).
     :param earlier_results: Folder of the grid's runs made with the earlier loss (``benchmarks/results/paper-loss1``):
         a cell without current-loss runs is reported from it (none: every cell from ``results``).

@@ -1,5 +1,5 @@
 """
-Run a benchmark grid (see ``sb3_forger/benchmark/grids.py``), resuming where it stopped.
+Run a benchmark grid (see ``benchmarks/harness/grids.py``), resuming where it stopped.
 
     python benchmarks/run.py --grid paper --n-seeds 5 --workers 2        # the paper's comparisons, seeds 0..4
     python benchmarks/run.py --smoke                                      # a few tiny runs, minutes
@@ -18,8 +18,8 @@ import os
 import sys
 from typing import Optional, Sequence
 
-from sb3_forger.benchmark.grids import GRIDS, grid_runs
-from sb3_forger.benchmark.runner import grid_status, print_outcome, run_grid
+from harness.grids import GRIDS, grid_runs
+from harness.runner import grid_status, print_outcome, run_grid
 
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 

@@ -4,14 +4,14 @@ Usage::
 
     python benchmarks/run_cost.py --env sb3_forger/CarRacingDiscretized-v0 [--out benchmarks/results/run_cost.json]
 
-A ForgER run of the grid (``sb3_forger/benchmark/grids.py``) has three parts, and this script times a short
+A ForgER run of the grid (``benchmarks/harness/grids.py``) has three parts, and this script times a short
 stretch of each with the env's settings from ``zoo_hyperparams/forger_dqn.yml``, ``torch.set_num_threads(1)``
 like the grid's runs:
 
 - the imitating phase: ``pretrain_steps`` gradient steps on the demonstrations (``--pretrain-steps`` of them timed);
 - the forging phase: the cell's ``budget`` env steps of ``learn`` with its gradient steps (``--env-steps`` timed);
 - the evaluations: ``budget / eval_freq + 1`` points of ``eval_episodes`` deterministic episodes run side by side,
-  as :class:`sb3_forger.benchmark.methods.EvaluationCurve` runs them (``--eval-steps`` steps of the vectorised env
+  as :class:`harness.methods.EvaluationCurve` runs them (``--eval-steps`` steps of the vectorised env
   timed). An episode lasts at most the env's time limit, so this part of the estimate is an upper bound.
 
 The estimate is the sum of each part's measured cost per unit times its count in the cell; DQfD and the
@@ -30,10 +30,10 @@ import time
 from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 
 import torch as th
+from harness.grids import GRIDS
+from harness.methods import EvaluationCurve, forger_hyperparams
 
 from sb3_forger import ForgERDQN
-from sb3_forger.benchmark.grids import GRIDS
-from sb3_forger.benchmark.methods import EvaluationCurve, forger_hyperparams
 from sb3_forger.datasets import ensure_dataset
 from sb3_forger.demonstrations import library_versions, write_file_atomically
 

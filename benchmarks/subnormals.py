@@ -23,10 +23,10 @@ import time
 from typing import Any, Dict, Iterator, List, Optional, Sequence
 
 import torch as th
+from harness.methods import forger_hyperparams
 
 import sb3_forger.forger.forger_dqn as forger_dqn_module
 from sb3_forger import ForgERDQN
-from sb3_forger.benchmark.methods import forger_hyperparams
 from sb3_forger.datasets import ensure_dataset
 from sb3_forger.demonstrations import library_versions, write_file_atomically
 

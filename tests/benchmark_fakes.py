@@ -5,8 +5,8 @@ import signal
 import time
 from typing import Any, Dict, Optional
 
-from sb3_forger.benchmark.grids import RunSpec
-from sb3_forger.benchmark.runner import RUN_FORMAT
+from harness.grids import RunSpec
+from harness.runner import RUN_FORMAT
 
 
 def fake_execute(spec: RunSpec, data_dir: Optional[str] = None) -> Dict[str, Any]:

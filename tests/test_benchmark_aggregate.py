@@ -11,9 +11,8 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 import pytest
 from benchmark_scripts import benchmark_script_path, load_benchmark_script
-
-from sb3_forger.benchmark import aggregate
-from sb3_forger.benchmark.aggregate import (
+from harness import aggregate
+from harness.aggregate import (
     DEMONSTRATOR,
     RUN_FORMAT,
     BenchmarkResultWarning,
@@ -369,7 +368,7 @@ V1 = None  # make_run(loss=V1): a ForgER-family run of the earlier loss, which r
 
 
 def test_loss_lists_match_the_methods() -> None:
-    from sb3_forger.benchmark.methods import LOSS_SETTINGS, LOSS_VERSION, METHODS
+    from harness.methods import LOSS_SETTINGS, LOSS_VERSION, METHODS
 
     assert set(aggregate.FORGER_FAMILY) == {name for name, method in METHODS.items() if method.family == "forger"}
     assert aggregate.CURRENT_LOSS_VERSION == LOSS_VERSION
@@ -675,7 +674,7 @@ def test_report_with_earlier_loss_and_ablation(tmp_path: Path) -> None:
 
 
 def test_plot_legend_gives_the_loss() -> None:
-    from sb3_forger.benchmark.plots import legend_label
+    from harness.plots import legend_label
 
     earlier = [make_run("dqfd", s, 1.0, loss=V1) for s in range(3)]
     assert legend_label("dqfd", earlier) == "DQfD (3 seeds, loss v1)"

@@ -13,10 +13,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from benchmark_fakes import dying_execute, fake_execute, sigterm_ignoring_execute, sleeping_execute
-
-from sb3_forger.benchmark.grids import GRIDS, Cell, RunSpec, grid_runs
-from sb3_forger.benchmark.methods import METHODS, EvaluationCurve, forger_hyperparams, make_env_fn
-from sb3_forger.benchmark.runner import RUN_FORMAT, _LocalPool, execute_run, grid_status, run_grid, run_path
+from harness.grids import GRIDS, Cell, RunSpec, grid_runs
+from harness.methods import METHODS, EvaluationCurve, forger_hyperparams, make_env_fn
+from harness.runner import RUN_FORMAT, _LocalPool, execute_run, grid_status, run_grid, run_path
 
 yaml = pytest.importorskip("yaml")
 ZOO_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "zoo_hyperparams")
@@ -99,7 +98,8 @@ class ChannelLastImages(gym.Env):
 
 def test_gail_trains_on_channel_last_images(tmp_path):
     pytest.importorskip("imitation")
-    from sb3_forger.benchmark.methods import gail_trainer
+    from harness.methods import gail_trainer
+
     from sb3_forger.demonstrations import collect_episodes, save_demonstrations_npz
 
     episodes = collect_episodes(ChannelLastImages(), lambda obs: int(obs[0, 0, 0] > 127), 4, seed=0)
@@ -118,10 +118,10 @@ def test_gail_trains_on_channel_last_images(tmp_path):
 
 def test_sqil_trains_on_channel_last_images(tmp_path):
     pytest.importorskip("imitation")
+    from harness.methods import _trajectories, sb3_image_layout
     from imitation.algorithms.sqil import SQIL
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from sb3_forger.benchmark.methods import _trajectories, sb3_image_layout
     from sb3_forger.demonstrations import collect_episodes, save_demonstrations_npz
 
     save_demonstrations_npz(collect_episodes(ChannelLastImages(), lambda obs: 0, 4, seed=0), tmp_path / "d.npz")
@@ -140,11 +140,11 @@ def test_sqil_trains_on_channel_last_images(tmp_path):
 
 def test_bc_trains_on_channel_last_images_as_sb3_models_see_them(tmp_path):
     pytest.importorskip("imitation")
+    from harness.methods import _bc_policy, _trajectories
     from imitation.algorithms.bc import BC
     from imitation.data import rollout
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from sb3_forger.benchmark.methods import _bc_policy, _trajectories
     from sb3_forger.demonstrations import Episode, save_demonstrations_npz
 
     rng = np.random.default_rng(0)
@@ -240,8 +240,8 @@ def test_the_interpreter_exits_after_a_parallel_grid(tmp_path):
         import sys
         sys.path.insert(0, {tests_dir!r})
         from benchmark_fakes import fake_execute
-        from sb3_forger.benchmark.grids import Cell, RunSpec
-        from sb3_forger.benchmark.runner import run_grid
+        from harness.grids import Cell, RunSpec
+        from harness.runner import run_grid
         if __name__ == "__main__":
             specs = [RunSpec("test", Cell("smoke", "CartPole-v1", "cartpole-low", "forger", 600, 300), s) for s in range(4)]
             results = {str(tmp_path)!r}
@@ -299,7 +299,7 @@ def test_ray_runs_a_tiny_grid(tmp_path, monkeypatch):
 
 
 def test_measurement_file_holds_the_header_and_every_measurement_so_far(tmp_path):
-    from sb3_forger.benchmark.runner import MeasurementFile
+    from harness.runner import MeasurementFile
 
     path = tmp_path / "deep" / "measurements.json"
     results = MeasurementFile(str(path), {"seed": 3, "settings": {"budget": 10}})
@@ -433,8 +433,8 @@ def start_driver(results: str, pids: str, seeds: Any, workers: int, log: str = "
         import sys
         sys.path.insert(0, {TESTS_DIR!r})
         from benchmark_fakes import pid_recording_execute
-        from sb3_forger.benchmark.grids import Cell, RunSpec
-        from sb3_forger.benchmark.runner import run_grid
+        from harness.grids import Cell, RunSpec
+        from harness.runner import run_grid
 
         def log_and_stop(line):
             # a SIGTERM that arrives while the driver writes its progress, not while it waits
@@ -490,7 +490,7 @@ def test_the_watchdog_ends_a_process_whose_parent_died(tmp_path):
     child = textwrap.dedent(f"""
         import os
         import time
-        from sb3_forger.benchmark.runner import _watch_parent
+        from harness.runner import _watch_parent
         _watch_parent(os.getppid(), poll_seconds=0.1)
         with open({pid_file!r} + ".tmp", "w") as file:
             file.write(str(os.getpid()))
@@ -515,7 +515,7 @@ def test_the_watchdog_ends_a_process_whose_parent_died(tmp_path):
 
 def test_a_run_whose_driver_is_gone_before_it_starts_ends_at_once():
     # the driver can die while a run's process still imports: arming PR_SET_PDEATHSIG then would be too late
-    script = "import os\nfrom sb3_forger.benchmark.runner import _die_with_parent\n"
+    script = "import os\nfrom harness.runner import _die_with_parent\n"
     script += "_die_with_parent(os.getppid() + 100000)\nprint('still running')\n"
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert done.returncode == 1 and "still running" not in done.stdout and "Traceback" not in done.stderr, done.stderr

@@ -8,8 +8,7 @@ import pytest
 import torch as th
 from benchmark_scripts import load_benchmark_script
 from gymnasium import spaces
-
-from sb3_forger.benchmark.crafter import (
+from harness.crafter import (
     CRAFTER_ACHIEVEMENTS,
     CRAFTER_EXPERIMENTS,
     EDITED_CHAIN_PATH,
@@ -30,7 +29,8 @@ from sb3_forger.benchmark.crafter import (
     stone_chain,
     summarize_episodes,
 )
-from sb3_forger.benchmark.runner import grid_status, run_path
+from harness.runner import grid_status, run_path
+
 from sb3_forger.demonstrations import Episode, save_demonstrations_npz
 from sb3_forger.experts.crafter import TECH_TREE
 from sb3_forger.hierarchy import CRAFTER_ITEMS, Subgoal, SubgoalChain
@@ -110,7 +110,7 @@ def test_summary_of_hand_made_episodes():
 
 
 def test_death_cause_is_what_came_last_in_the_step():
-    from sb3_forger.benchmark.crafter import death_cause
+    from harness.crafter import death_cause
 
     none = {"attack": 0, "attack_asleep": 0, "needs": 0, "lava": 0}
     assert death_cause({**none, "needs": 1}) == "needs"
@@ -351,8 +351,7 @@ def test_smoke_runs_resume(tmp_path, capsys):
 def test_random_row_replays_seeded_uniform_actions(tmp_path):
     pytest.importorskip("crafter")
     import gymnasium as gym
-
-    from sb3_forger.benchmark.crafter import ENV_ID, execute_crafter_run
+    from harness.crafter import ENV_ID, execute_crafter_run
 
     spec = CrafterRunSpec("crafter-smoke", "main", "random", 1, SMOKE_SETTINGS)
     record = execute_crafter_run(spec, data_dir=str(tmp_path))
@@ -378,7 +377,7 @@ def test_random_row_replays_seeded_uniform_actions(tmp_path):
 def test_greedy_agreement_counts_steps_whose_argmax_is_the_recorded_action():
     from types import SimpleNamespace
 
-    from sb3_forger.benchmark.crafter import greedy_agreement
+    from harness.crafter import greedy_agreement
 
     space = spaces.Dict({"inventory": spaces.Box(0, 16, (2,), np.float32)})
 
@@ -399,7 +398,7 @@ def test_greedy_agreement_counts_steps_whose_argmax_is_the_recorded_action():
 
 
 def test_two_proportion_z_hand_computed():
-    from sb3_forger.benchmark.crafter import two_proportion_z
+    from harness.crafter import two_proportion_z
 
     # 30/100 vs 5/100: pooled p = 0.175, se = sqrt(0.175 * 0.825 * 0.02) = 0.053735
     assert two_proportion_z(30, 100, 5, 100) == pytest.approx(0.25 / 0.053735, rel=1e-4)
@@ -435,7 +434,7 @@ def fake_record(method, seed, success, n=100, experiment="main", chain=None):
 
 def test_crafter_report_section(tmp_path):
     pytest.importorskip("matplotlib")
-    from sb3_forger.benchmark.crafter import aggregate_crafter, missing_runs
+    from harness.crafter import aggregate_crafter, missing_runs
 
     results, out = tmp_path / "results", tmp_path / "out"
     (results / "paper" / "runs").mkdir(parents=True)
@@ -562,7 +561,7 @@ def test_report_compares_each_variant_with_the_same_hierarchy_without_its_change
 
 
 def test_first_subgoal_counts_episodes_that_collected_its_item_that_often():
-    from sb3_forger.benchmark.crafter import aggregate_crafter
+    from harness.crafter import aggregate_crafter
 
     def episodes(*wood):
         return [{"achievements": {"collect_wood": n, "collect_stone": 0}} for n in wood]
@@ -600,7 +599,7 @@ def test_first_subgoal_counts_episodes_that_collected_its_item_that_often():
 
 
 def test_first_step_median_pools_the_seeds_and_skips_episodes_without_the_item():
-    from sb3_forger.benchmark.crafter import aggregate_crafter
+    from harness.crafter import aggregate_crafter
 
     def episodes(*first_steps):
         return [{"achievements": {}, "first_step": steps} for steps in first_steps]

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 import torch as th
 from benchmark_scripts import load_benchmark_script
-
-from sb3_forger.benchmark.crafter import SMOKE_SETTINGS
+from harness.crafter import SMOKE_SETTINGS
 
 
 @pytest.fixture(scope="module")

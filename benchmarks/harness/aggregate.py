@@ -136,11 +136,11 @@ SHORT_NAMES = {
     DEMONSTRATOR: "the demonstrator",
 }
 
-#: The methods trained by ForgERDQN (family ``"forger"`` of :data:`sb3_forger.benchmark.methods.METHODS`): their
+#: The methods trained by ForgERDQN (family ``"forger"`` of :data:`harness.methods.METHODS`): their
 #: loss changed with loss version 2. They open METHOD_ORDER, up to DQN; taken from there rather than imported, so
 #: that reading run files needs neither torch nor gymnasium; a test checks that the two lists agree.
 FORGER_FAMILY = METHOD_ORDER[: METHOD_ORDER.index("dqn")]
-#: The loss version of the runs made with the current code (:data:`sb3_forger.benchmark.methods.LOSS_VERSION`).
+#: The loss version of the runs made with the current code (:data:`harness.methods.LOSS_VERSION`).
 CURRENT_LOSS_VERSION = 2
 #: The ForgERDQN settings a version-2 run records in ``spec["loss"]``, in the order of its loss label.
 LOSS_SETTING_NAMES = ("importance_weights", "margin_normalization", "reward_scale")
@@ -215,7 +215,7 @@ def load_runs(root: str) -> List[Dict[str, Any]]:
 
     Files are searched under ``<root>/runs`` if that folder exists (where the runner writes them), else under
     ``root``, recursively. A file that cannot be read or decoded, or that fails validation, is skipped with a
-    :class:`BenchmarkResultWarning`; other ``sb3_forger.benchmark.*`` files (such as ``summary.json``) are skipped
+    :class:`BenchmarkResultWarning`; other ``harness.*`` files (such as ``summary.json``) are skipped
     silently. A run listed twice (same ``run_id``) keeps the file finished last. ``final_return`` and
     ``mean_curve_return`` are filled in from the curve when absent, ``demos`` defaults to ``None`` and the path of
     the file is added as ``_path``.
@@ -238,11 +238,7 @@ def load_runs(root: str) -> List[Dict[str, Any]]:
         problem = _validate_run(run)
         if problem is not None:
             fmt = run.get("format") if isinstance(run, dict) else None
-            if not (
-                isinstance(fmt, str)
-                and fmt.startswith("sb3_forger.benchmark.")
-                and not fmt.startswith("sb3_forger.benchmark.run")
-            ):
+            if not (isinstance(fmt, str) and fmt.startswith("harness.") and not fmt.startswith("harness.run")):
                 warnings.warn(f"skipping {path}: {problem}", BenchmarkResultWarning)
             continue
         run.setdefault("demos", None)

@@ -22,7 +22,7 @@ Experiment ``ablation`` is the task-specific augmentation ablation on the stone 
 the edited chain up to its first ``stone`` subgoal, with ``augmentation`` on and off, over several seeds; it counts the
 evaluation episodes that obtained stone.
 
-Runs go through :func:`sb3_forger.benchmark.runner.run_grid` (one JSON file per finished run, written atomically, a
+Runs go through :func:`harness.runner.run_grid` (one JSON file per finished run, written atomically, a
 repeated command skips finished runs). The demonstrations are recorded once, on first use, into the data folder.
 """
 
@@ -39,7 +39,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-from sb3_forger.benchmark.runner import RUN_FORMAT
+from harness.runner import RUN_FORMAT
 from sb3_forger.demonstrations import library_versions, to_jsonable
 from sb3_forger.envs.crafter import HEALTH_LOSS_CAUSES
 from sb3_forger.envs.crafter_episodes import death_cause, evaluate_policy_on_pool
@@ -461,7 +461,7 @@ SMOKE_SETTINGS = CrafterSettings(
 @dataclasses.dataclass(frozen=True)
 class CrafterRunSpec:
     """
-    One Crafter run, as :func:`sb3_forger.benchmark.runner.run_grid` takes it (``run_id`` and ``to_dict``).
+    One Crafter run, as :func:`harness.runner.run_grid` takes it (``run_id`` and ``to_dict``).
 
     :param grid: ``"crafter"`` or ``"crafter-smoke"``.
     :param experiment: ``"main"`` or ``"ablation"``.

@@ -22,7 +22,7 @@ import dataclasses
 import functools
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
-from sb3_forger.benchmark.methods import METHODS, loss_settings
+from harness.methods import METHODS, loss_settings
 
 __all__ = ["GRIDS", "NO_DEMOS", "Cell", "RunSpec", "grid_runs"]
 
@@ -38,7 +38,7 @@ class Cell:
     :param experiment: Experiment name (``"tiers"``, ...).
     :param env: Environment name (also its key in the hyperparameter files).
     :param demos: Dataset name, or ``None`` for methods without demonstrations.
-    :param method: Method name (a key of :data:`sb3_forger.benchmark.methods.METHODS`).
+    :param method: Method name (a key of :data:`harness.methods.METHODS`).
     :param budget: Env steps of training.
     :param eval_freq: Env steps between evaluations.
     :param eval_episodes: Episodes per evaluation.
@@ -82,7 +82,7 @@ class RunSpec:
     def to_dict(self) -> Dict[str, Any]:
         """
         The spec as stored in the run's file (JSON types only). ForgER-family runs also store their loss variant
-        (:func:`sb3_forger.benchmark.methods.loss_settings`), so a run made with another loss is never counted as done.
+        (:func:`harness.methods.loss_settings`), so a run made with another loss is never counted as done.
         """
         cell = dataclasses.asdict(self.cell)
         cell["overrides"] = dict(self.cell.overrides)

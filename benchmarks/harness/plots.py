@@ -15,7 +15,7 @@ import os
 import re
 from typing import Any, Dict, List, Mapping, Optional, Sequence
 
-from sb3_forger.benchmark.aggregate import (
+from harness.aggregate import (
     DEFAULT_CONFIDENCE,
     DEFAULT_REPS,
     DEFAULT_SEED,
@@ -97,7 +97,7 @@ def plot_group(
     Draw the learning curves of one group and save them as a PNG.
 
     :param group: ``(experiment, env, demos)``, for the title.
-    :param runs_by_method: Method name to its runs (see :func:`sb3_forger.benchmark.aggregate.group_runs`).
+    :param runs_by_method: Method name to its runs (see :func:`harness.aggregate.group_runs`).
     :param path: Where to write the PNG (its folder is created).
     :param reps: Bootstrap resamples of the bands.
     :param seed: Seed of the resampling.
@@ -153,7 +153,7 @@ def plot_all(
     """
     One PNG per ``(experiment, env, demos)`` group of ``runs``.
 
-    :param runs: Runs (from :func:`sb3_forger.benchmark.aggregate.load_runs`).
+    :param runs: Runs (from :func:`harness.aggregate.load_runs`).
     :param out_dir: Folder of the PNGs.
     :param reps: Bootstrap resamples of the bands.
     :param seed: Seed of the resampling.

@@ -32,8 +32,8 @@ from multiprocessing.process import BaseProcess
 from types import FrameType
 from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tuple
 
-from sb3_forger.benchmark.grids import RunSpec
-from sb3_forger.benchmark.methods import IMITATING_FAMILIES, METHODS, train_and_evaluate
+from harness.grids import RunSpec
+from harness.methods import IMITATING_FAMILIES, METHODS, train_and_evaluate
 from sb3_forger.demonstrations import library_versions, to_jsonable, write_file_atomically
 
 __all__ = [
@@ -48,6 +48,8 @@ __all__ = [
 ]
 
 RUN_FORMAT = "sb3_forger.benchmark.run/1"
+#: the folder that holds the ``harness`` package (``benchmarks/``)
+HARNESS_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 class MeasurementFile:
@@ -356,10 +358,12 @@ class _RayPool:
         except ImportError as err:
             raise ImportError("--ray-address needs Ray: pip install sb3-forger[ray]") from err
         self.ray = ray
+        # the harness is not installed: Ray's workers import it from the benchmarks folder, as the scripts do
+        runtime_env = {"env_vars": {"PYTHONPATH": os.pathsep.join(filter(None, [HARNESS_ROOT, os.environ.get("PYTHONPATH")]))}}
         if address == "local":
-            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
         else:
-            ray.init(address=address, log_to_driver=False)
+            ray.init(address=address, log_to_driver=False, runtime_env=runtime_env)
         self.tasks: Dict[Any, Any] = {}
 
     def submit(self, execute: Callable[..., Dict[str, Any]], spec: RunSpec, data_dir: Optional[str]) -> Future:
@@ -474,7 +478,7 @@ def run_grid(
     """
     Run every run of ``specs`` that has no up-to-date file in ``results_dir``.
 
-    :param specs: The runs (see :func:`sb3_forger.benchmark.grids.grid_runs`).
+    :param specs: The runs (see :func:`harness.grids.grid_runs`).
     :param results_dir: Results folder (``runs/`` inside it holds one file per run).
     :param workers: Parallel runs of the local process pool.
     :param data_dir: Folder of the demonstration datasets (default :func:`sb3_forger.datasets.data_dir`).
