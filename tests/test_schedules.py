@@ -143,6 +143,13 @@ def test_parameters_are_exposed() -> None:
     assert ConstantRatio(0.25).ratio == 0.25
 
 
+def test_parameters_are_read_only() -> None:
+    schedule = LinearForgetting(50)
+    with pytest.raises(AttributeError):
+        schedule.episodes = 10  # type: ignore[misc]
+    assert schedule == LinearForgetting(50)
+
+
 def test_base_class_is_abstract() -> None:
     with pytest.raises(TypeError):
         DemoRatioSchedule()  # type: ignore[abstract]
@@ -246,6 +253,7 @@ def test_equality_and_hash() -> None:
         (".25", ConstantRatio(0.25)),
         ("+0.5", ConstantRatio(0.5)),
         ("linear(50)", LinearForgetting(50)),
+        ("linear(50,)", LinearForgetting(50)),
         ("linear(50, start=1.0, end=0.1)", LinearForgetting(50, start=1.0, end=0.1)),
         ("linear(50, 0.9, 0.2)", LinearForgetting(50, start=0.9, end=0.2)),
         ("linear(episodes=50)", LinearForgetting(50)),
@@ -451,6 +459,8 @@ _bad_specs = [
     "linear(50, foo=1)",
     "linear(50, 1.0, 0.0, 'episodes', 1)",
     "linear(50, episodes=20)",
+    "linear(end=0.1, 50)",
+    "linear(50, start==1.0)",
     "linear(0)",
     "linear(-5)",
     "linear(50, start=1.5)",
@@ -519,6 +529,16 @@ def test_bad_value_raises(spec: Any) -> None:
         parse_demo_ratio(spec)
 
 
+@pytest.mark.parametrize("make", [lambda: parse_demo_ratio("linear(0)"), lambda: ConstantRatio(2.0)])
+@pytest.mark.parametrize("module", [pickle, cloudpickle], ids=["pickle", "cloudpickle"])
+def test_errors_are_plain_picklable_value_errors(make: Callable[[], Any], module: Any) -> None:
+    with pytest.raises(ValueError) as info:
+        make()
+    assert type(info.value) is ValueError
+    restored = module.loads(module.dumps(info.value))
+    assert type(restored) is ValueError and str(restored) == str(info.value)
+
+
 @pytest.mark.parametrize(
     "spec, fragment",
     [
@@ -531,6 +551,7 @@ def test_bad_value_raises(spec: Any) -> None:
         ("exponential(20, floor=1.5)", "`floor`"),
         ("linear(50, unit='weeks')", "'weeks'"),
         ("linear(50, unit=timesteps)", "quotes"),
+        ("linear(end=0.1, 50)", "follows a keyword argument"),
         ("linear(", "could not be parsed"),
         ("1.5", "got 1.5"),
     ],
