@@ -35,7 +35,7 @@ import numpy as np
 from gymnasium.utils import seeding
 
 import sb3_forger
-from sb3_forger.demonstrations import write_file_atomically
+from sb3_forger.common.files import write_file_atomically
 from sb3_forger.experts.crafter import TECH_TREE, evaluate_crafter_expert
 
 ENV_ID = "sb3_forger/CrafterObtainDiamond-v0"

@@ -48,7 +48,7 @@ from harness.crafter import (
 from harness.runner import MeasurementFile
 from stable_baselines3.common.logger import Logger
 
-from sb3_forger.demonstrations import library_versions
+from sb3_forger.common.json_utils import library_versions
 from sb3_forger.hierarchy import SubgoalChain
 
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))

@@ -38,11 +38,8 @@ from harness.runner import MeasurementFile
 from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_forger import ForgERDQN
-from sb3_forger.demonstrations import (
-    Episode,
-    library_versions,
-    load_demonstrations,
-)
+from sb3_forger.common.json_utils import library_versions
+from sb3_forger.demonstrations import Episode, load_demonstrations
 
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 

@@ -30,7 +30,8 @@ import numpy as np
 import torch as th
 
 from sb3_forger import ForgERDQN
-from sb3_forger.demonstrations import Episode, collect_episodes, demonstrations_summary, write_file_atomically
+from sb3_forger.common.files import write_file_atomically
+from sb3_forger.demonstrations import Episode, collect_episodes, demonstrations_summary
 from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
 
 SETTINGS: Dict[str, Dict[str, Any]] = {

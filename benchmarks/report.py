@@ -86,7 +86,7 @@ from harness.crafter import (
 )
 from harness.plots import plot_all, plot_item_success
 
-from sb3_forger.demonstrations import write_file_atomically
+from sb3_forger.common.files import write_file_atomically
 from sb3_forger.experts.crafter import TECH_TREE
 
 SUMMARY_FORMAT = "sb3_forger.benchmark.summary/1"

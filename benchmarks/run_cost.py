@@ -34,8 +34,9 @@ from harness.grids import GRIDS
 from harness.methods import EvaluationCurve, forger_hyperparams
 
 from sb3_forger import ForgERDQN
+from sb3_forger.common.files import write_file_atomically
+from sb3_forger.common.json_utils import library_versions
 from sb3_forger.datasets import ensure_dataset
-from sb3_forger.demonstrations import library_versions, write_file_atomically
 
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 

@@ -82,10 +82,10 @@ from stable_baselines3.common.logger import Logger
 from torch.nn import functional as F
 
 from sb3_forger import ForgERDQN
-from sb3_forger.buffers import ForgERReplayBuffer, PrioritizedTransitionStore, SumTree
-from sb3_forger.buffers.transition_store import as_obs_dict
 from sb3_forger.demonstrations import Episode, collect_episodes
 from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
+from sb3_forger.forger import ForgERReplayBuffer, PrioritizedTransitionStore, SumTree
+from sb3_forger.forger.transition_store import as_obs_dict
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "speed.json"
 BATCH_SIZE = 32

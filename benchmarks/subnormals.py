@@ -25,10 +25,11 @@ from typing import Any, Dict, Iterator, List, Optional, Sequence
 import torch as th
 from harness.methods import forger_hyperparams
 
-import sb3_forger.forger.forger_dqn as forger_dqn_module
+import sb3_forger.dqn.forger_dqn as forger_dqn_module
 from sb3_forger import ForgERDQN
+from sb3_forger.common.files import write_file_atomically
+from sb3_forger.common.json_utils import library_versions
 from sb3_forger.datasets import ensure_dataset
-from sb3_forger.demonstrations import library_versions, write_file_atomically
 
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 

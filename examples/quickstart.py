@@ -27,7 +27,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_forger import ForgERDQN, LinearForgetting
-from sb3_forger.demonstrations import collect_episodes, demonstrations_summary, library_versions, save_demonstrations_npz
+from sb3_forger.common.json_utils import library_versions
+from sb3_forger.demonstrations import collect_episodes, demonstrations_summary, save_demonstrations_npz
 from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
 
 ENV_ID = lunar_lander_env_id()

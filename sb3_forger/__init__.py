@@ -3,8 +3,14 @@
 import os
 
 import sb3_forger.envs  # noqa: F401  (registers the sb3_forger/... gymnasium ids)
-from sb3_forger.forger import ForgERDQN
-from sb3_forger.schedules import ConstantRatio, DemoRatioSchedule, ExponentialForgetting, LinearForgetting, StepForgetting
+from sb3_forger.dqn import ForgERDQN
+from sb3_forger.forger.schedules import (
+    ConstantRatio,
+    DemoRatioSchedule,
+    ExponentialForgetting,
+    LinearForgetting,
+    StepForgetting,
+)
 
 with open(os.path.join(os.path.dirname(__file__), "version.txt")) as file_handler:
     __version__ = file_handler.read().strip()

@@ -14,13 +14,13 @@ stored in sb3_forger's ``.npz`` format (readable with or without imitation) besi
 
 import dataclasses
 import os
-from typing import Dict, Optional, Union
+from typing import Dict, Optional
 
+from sb3_forger.common.type_aliases import PathType
 from sb3_forger.tiers import ENV_PRESETS, QUALITIES, collect_demonstrations, dataset_paths
 
 __all__ = ["DATASETS", "DatasetSpec", "data_dir", "dataset_path", "ensure_dataset", "is_dataset_name"]
 
-PathType = Union[str, "os.PathLike[str]"]
 DATA_DIR_VARIABLE = "SB3_FORGER_DATA"
 
 

@@ -19,17 +19,20 @@ import json
 import math
 import os
 import re
-import secrets
 import sys
 import warnings
 import zipfile
 import zlib
 from collections.abc import Mapping
-from typing import Any, BinaryIO, Callable, Dict, List, Optional, Sequence, Set, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Set, Tuple, Union
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
+from sb3_forger.common.files import write_file_atomically
+from sb3_forger.common.json_utils import to_jsonable
+from sb3_forger.common.type_aliases import PathType
 
 __all__ = [
     "DemonstrationFileError",
@@ -43,7 +46,6 @@ __all__ = [
 ]
 
 ObsType = Union[np.ndarray, Dict[str, np.ndarray]]
-PathType = Union[str, bytes, "os.PathLike[str]"]
 
 NPZ_FORMAT = "sb3_forger.demonstrations.npz/1"
 """Value of the ``format`` entry of the files written by :func:`save_demonstrations_npz`."""
@@ -709,7 +711,7 @@ def _decode_folder_info(text: Any, path: str, episode: int, step: int) -> Any:
             "instance",
             danger="decoding it with jsonpickle can build any object and run any code the file holds",
             advice="Infos of plain numbers, strings, lists, dicts and numpy arrays load without it: convert other "
-            "values (e.g. with sb3_forger.demonstrations.to_jsonable) before saving.",
+            "values (e.g. with sb3_forger.common.json_utils.to_jsonable) before saving.",
         ) from None
 
 
@@ -849,57 +851,6 @@ def load_demonstrations(
     return episodes
 
 
-def to_jsonable(value: Any, other: Optional[Callable[[Any], Any]] = None) -> Any:
-    """
-    Convert numpy arrays and scalars (also inside mappings, lists and tuples) to plain Python for ``json``.
-
-    :param value: Any value.
-    :param other: Applied to every value that is neither a JSON type nor a numpy one (e.g. ``repr`` for the classes
-        in a configuration); by default those are left as they are.
-    :return: The value with numpy types replaced by lists and Python numbers.
-    """
-    if isinstance(value, Mapping):
-        return {str(key): to_jsonable(item, other) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [to_jsonable(item, other) for item in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if other is None or value is None or isinstance(value, (str, int, float, bool)):
-        return value
-    return other(value)
-
-
-def library_versions() -> Dict[str, str]:
-    """
-    The versions of Python and of the libraries that fix a result (stored with datasets and benchmark runs).
-
-    :return: Package -> version, for sb3_forger, stable_baselines3, gymnasium, torch, numpy, python and, when it is
-        installed, imitation.
-    """
-    import stable_baselines3
-    import torch
-
-    import sb3_forger
-
-    versions = {
-        "sb3_forger": sb3_forger.__version__,
-        "stable_baselines3": stable_baselines3.__version__,
-        "gymnasium": gym.__version__,
-        "torch": torch.__version__,
-        "numpy": np.__version__,
-        "python": sys.version.split()[0],
-    }
-    try:
-        import imitation
-
-        versions["imitation"] = imitation.__version__
-    except ImportError:
-        pass
-    return versions
-
-
 def save_demonstrations_npz(episodes: Sequence[Episode], path: PathType, include_infos: bool = False) -> None:
     """
     Save episodes to a single (compressed) ``.npz`` file, readable with :func:`load_demonstrations`.
@@ -973,43 +924,6 @@ def save_demonstrations_npz(episodes: Sequence[Episode], path: PathType, include
             raise ValueError(f"demonstrations: {name} has dtype object (ragged or non-numeric data) and cannot be saved")
 
     write_file_atomically(path, lambda file: np.savez_compressed(file, **arrays))
-
-
-def write_file_atomically(path: PathType, write: Callable[[BinaryIO], Any]) -> None:
-    """
-    Write a file so that readers see either the old file or the complete new one, never a partial one: ``write``
-    fills a temporary file in the same folder, which is synced and then renamed over ``path``.
-
-    Each call has its own temporary file (``.<name>.<random>.partial``, created exclusively), so processes or
-    threads saving to the same path at once never write into one another's file: every save succeeds and ``path``
-    ends up holding one of them, whole. The temporary file is removed if anything fails.
-
-    :param path: The file to write (its folder is created if needed).
-    :param write: Called with the temporary file, opened for binary writing.
-    """
-    path = os.fsdecode(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    while True:
-        tmp_path = os.path.join(folder, f".{os.path.basename(path)}.{secrets.token_hex(8)}.partial")
-        try:
-            # 0o666 and the process umask give the permissions a plain open() would; tempfile.mkstemp would make the
-            # file private (0600), and reading the umask to undo that means setting it, which races with other threads
-            fd = os.open(tmp_path, flags, 0o666)
-        except FileExistsError:  # another writer drew the same name: draw again
-            continue
-        break
-    try:
-        with os.fdopen(fd, "wb") as file:
-            write(file)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(tmp_path, path)
-    except BaseException:
-        if os.path.exists(tmp_path):
-            os.remove(tmp_path)
-        raise
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -495,7 +495,8 @@ def save_minari_dataset(
     :param overwrite: Whether to replace an existing dataset of that id.
     :return: The new :class:`minari.MinariDataset`.
     """
-    from sb3_forger.demonstrations import to_jsonable, validate_demonstrations
+    from sb3_forger.common.json_utils import to_jsonable
+    from sb3_forger.demonstrations import validate_demonstrations
 
     minari = _import_minari()
     from minari.data_collector import EpisodeBuffer

@@ -20,20 +20,20 @@ import re
 import shutil
 import tempfile
 import warnings
-from typing import Any, Callable, Dict, List, Optional, Sequence, SupportsFloat, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, SupportsFloat, Tuple
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_forger.common.json_utils import library_versions, to_jsonable
+from sb3_forger.common.type_aliases import PathType
 from sb3_forger.demonstrations import (
     TRUNCATION_KEY,
     Episode,
     collect_episodes,
     demonstrations_summary,
-    library_versions,
     save_demonstrations_npz,
-    to_jsonable,
 )
 
 __all__ = [
@@ -64,7 +64,6 @@ INITIAL_LEVELS = {"high": 0.15, "medium": 0.3, "low": 0.6, None: 0.0}
 """Noise level each tier's search starts from (it then adapts to the band)."""
 
 Band = Tuple[float, float]
-PathType = Union[str, "os.PathLike[str]"]
 
 
 class BandNotReachedError(ValueError):

@@ -35,7 +35,7 @@ try:
 except ImportError as error:  # the zoo is an optional extra
     raise ImportError(f"sb3_forger.zoo needs rl-zoo3 (>= 2.2.1): pip install 'sb3-forger[zoo]' ({error})") from error
 
-from sb3_forger.forger import ForgERDQN
+from sb3_forger.dqn import ForgERDQN
 
 __all__ = [
     "HYPERPARAMS_DIR",
@@ -71,7 +71,7 @@ PRETRAIN_STEPS = (0, 1000, 2000, 5000, 10000)
 
 def _demo_ratio_string(episodes: int, floor: float) -> str:
     """
-    The forgetting schedule as the string :func:`sb3_forger.schedules.parse_demo_ratio` reads.
+    The forgetting schedule as the string :func:`sb3_forger.forger.schedules.parse_demo_ratio` reads.
 
     :param episodes: Episodes over which the demo share falls linearly from 1 to ``floor`` (``d`` in the paper).
     :param floor: Demo share kept from then on.
@@ -173,7 +173,7 @@ class ForgERExperimentManager(ExperimentManager):
       written into ``args.conf_file`` so the run's ``args.yml`` records it;
     - ``dqfd`` always runs ``buffer_mode="dqfd"``: the default when the file has no ``buffer_mode``, ``forger`` is refused;
     - with ``-optimize``, a trial whose Q-network diverges is pruned like the zoo's NaN trials: the buffer's
-      :class:`~sb3_forger.buffers.transition_store.DivergenceError` is a ``ValueError``.
+      :class:`~sb3_forger.forger.transition_store.DivergenceError` is a ``ValueError``.
 
     The arguments are those of ``rl_zoo3.exp_manager.ExperimentManager``.
     """

@@ -8,7 +8,7 @@ from gymnasium import spaces
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sb3_forger.buffers import ForgERReplayBuffer, PrioritizedTransitionStore, SumTree
+from sb3_forger.forger import ForgERReplayBuffer, PrioritizedTransitionStore, SumTree
 
 # ---------------------------------------------------------------------------- sum tree
 

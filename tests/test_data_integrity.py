@@ -11,8 +11,8 @@ from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_forger import ForgERDQN
-from sb3_forger.buffers.transition_store import DivergenceError
 from sb3_forger.demonstrations import Episode
+from sb3_forger.forger.transition_store import DivergenceError
 
 
 class CountingEnv(gym.Env):

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
+from sb3_forger.common.json_utils import library_versions, to_jsonable
 from sb3_forger.demonstrations import (
     NPZ_FORMAT,
     DemonstrationFileError,
@@ -18,10 +19,8 @@ from sb3_forger.demonstrations import (
     PickleRequiredError,
     collect_episodes,
     demonstrations_summary,
-    library_versions,
     load_demonstrations,
     save_demonstrations_npz,
-    to_jsonable,
     validate_demonstrations,
 )
 
@@ -1214,7 +1213,7 @@ def test_values_beyond_float32_are_refused():
 
 def _save_many(path: str, worker: int, repeats: int) -> None:
     """Write ``repeats`` times a 200 kB file made of ``worker`` bytes (a module-level function, for processes)."""
-    from sb3_forger.demonstrations import write_file_atomically
+    from sb3_forger.common.files import write_file_atomically
 
     payload = bytes([worker]) * 200_000
     for _ in range(repeats):

@@ -13,9 +13,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_forger import ForgERDQN
-from sb3_forger.buffers import ForgERReplayBuffer
 from sb3_forger.demonstrations import Episode, collect_episodes
-from sb3_forger.forger.forger_dqn import demonstration_reward_scale
+from sb3_forger.dqn.forger_dqn import demonstration_reward_scale
+from sb3_forger.forger import ForgERReplayBuffer
 
 BOX = spaces.Box(-1e6, 1e6, (1,), np.float32)
 

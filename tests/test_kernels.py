@@ -14,12 +14,12 @@ from gymnasium import spaces
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import sb3_forger.buffers
-from sb3_forger.buffers import PrioritizedTransitionStore, sum_tree
-from sb3_forger.buffers.sum_tree import SumTree
+import sb3_forger.forger
+from sb3_forger.forger import PrioritizedTransitionStore, sum_tree
+from sb3_forger.forger.sum_tree import SumTree
 
 try:
-    from sb3_forger.buffers import _kernels
+    from sb3_forger.forger import _kernels
 except ImportError:  # pragma: no cover - installs without a compiler
     _kernels = None
 
@@ -444,8 +444,8 @@ def test_unknown_backend_name_is_an_error(monkeypatch):
 
 
 def test_fallback_when_the_compiled_module_is_missing(monkeypatch):
-    monkeypatch.setitem(sys.modules, "sb3_forger.buffers._kernels", None)
-    monkeypatch.delattr(sb3_forger.buffers, "_kernels", raising=False)
+    monkeypatch.setitem(sys.modules, "sb3_forger.forger._kernels", None)
+    monkeypatch.delattr(sb3_forger.forger, "_kernels", raising=False)
     assert load_module_copy(monkeypatch, None).BACKEND == "numpy"
     with pytest.raises(ImportError, match="not built"):
         load_module_copy(monkeypatch, "c")

@@ -10,7 +10,7 @@ from stable_baselines3.common.torch_layers import CombinedExtractor, FlattenExtr
 from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 from torch import nn
 
-from sb3_forger.forger.policies import (
+from sb3_forger.dqn.policies import (
     CnnPolicy,
     DuelingHead,
     ForgERPolicy,

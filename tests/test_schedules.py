@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sb3_forger.schedules import (
+from sb3_forger.forger.schedules import (
     ConstantRatio,
     DemoRatioSchedule,
     ExponentialForgetting,

@@ -12,7 +12,7 @@ import pytest
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 
-from sb3_forger.buffers import PrioritizedTransitionStore
+from sb3_forger.forger import PrioritizedTransitionStore
 
 # the benchmark steps LunarLander and compares against cpprb
 pytest.importorskip("Box2D")

@@ -6,7 +6,7 @@ import pytest
 import torch as th
 from benchmark_scripts import load_benchmark_script
 
-import sb3_forger.forger.forger_dqn as forger_dqn_module
+import sb3_forger.dqn.forger_dqn as forger_dqn_module
 from sb3_forger import ForgERDQN
 
 

@@ -26,7 +26,7 @@ from sb3_forger import zoo as forger_zoo  # noqa: E402
 from sb3_forger.datasets import DATA_DIR_VARIABLE, dataset_path  # noqa: E402
 from sb3_forger.demonstrations import Episode, save_demonstrations_npz  # noqa: E402
 from sb3_forger.enjoy import main as enjoy_main  # noqa: E402
-from sb3_forger.schedules import parse_demo_ratio  # noqa: E402
+from sb3_forger.forger.schedules import parse_demo_ratio  # noqa: E402
 from sb3_forger.train import main as train_main  # noqa: E402
 from sb3_forger.zoo import ForgERExperimentManager, default_conf_file, register_zoo, zoo_log_name  # noqa: E402
 

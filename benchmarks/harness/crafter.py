@@ -40,7 +40,7 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from harness.runner import RUN_FORMAT
-from sb3_forger.demonstrations import library_versions, to_jsonable
+from sb3_forger.common.json_utils import library_versions, to_jsonable
 from sb3_forger.envs.crafter import HEALTH_LOSS_CAUSES
 from sb3_forger.envs.crafter_episodes import death_cause, evaluate_policy_on_pool
 from sb3_forger.experts.crafter import TECH_TREE

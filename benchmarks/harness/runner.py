@@ -34,7 +34,8 @@ from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tupl
 
 from harness.grids import RunSpec
 from harness.methods import IMITATING_FAMILIES, METHODS, train_and_evaluate
-from sb3_forger.demonstrations import library_versions, to_jsonable, write_file_atomically
+from sb3_forger.common.files import write_file_atomically
+from sb3_forger.common.json_utils import library_versions, to_jsonable
 
 __all__ = [
     "RUN_FORMAT",

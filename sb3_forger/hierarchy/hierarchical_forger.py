@@ -49,7 +49,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TrainFr
 from stable_baselines3.common.utils import configure_logger, safe_mean, set_random_seed, should_collect_more_steps
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
-from sb3_forger.buffers.forger_buffer import ForgERReplayBuffer
+from sb3_forger.common.type_aliases import PathType
 from sb3_forger.demonstrations import (
     Episode,
     load_demonstrations,
@@ -57,7 +57,8 @@ from sb3_forger.demonstrations import (
     save_demonstrations_npz,
     validate_demonstrations,
 )
-from sb3_forger.forger.forger_dqn import ForgERDQN
+from sb3_forger.dqn.forger_dqn import ForgERDQN
+from sb3_forger.forger.replay_buffer import ForgERReplayBuffer
 from sb3_forger.hierarchy.subgoals import (
     CRAFTER_ITEMS,
     CRAFTER_VITALS,
@@ -72,7 +73,6 @@ from sb3_forger.minari_datasets import is_minari_source
 __all__ = ["HIERARCHY_FORMAT", "HierarchicalForgER", "SubgoalVecEnv"]
 
 SelfHierarchicalForgER = TypeVar("SelfHierarchicalForgER", bound="HierarchicalForgER")
-PathType = Union[str, "os.PathLike[str]"]
 ObsDict = Dict[str, np.ndarray]
 
 HIERARCHY_FORMAT = "sb3_forger.hierarchical_forger/1"

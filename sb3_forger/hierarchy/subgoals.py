@@ -20,6 +20,7 @@ from typing import Any, Dict, FrozenSet, Iterable, Iterator, List, Optional, Seq
 
 import numpy as np
 
+from sb3_forger.common.type_aliases import PathType
 from sb3_forger.demonstrations import Episode, load_demonstrations
 from sb3_forger.envs.crafter import ACTION_NAMES, INVENTORY_KEYS
 
@@ -45,7 +46,6 @@ __all__ = [
     "trajectory_subgoals",
 ]
 
-PathType = Union[str, "os.PathLike[str]"]
 Node = Tuple[str, int]
 """A node of the transition graph: ``(item, occurrence)``, occurrence 1 for the item's first run in a trajectory."""
 ActionSpec = Union[Mapping, Iterable[int], None]

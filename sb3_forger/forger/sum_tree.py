@@ -9,7 +9,7 @@ one million transitions is only five levels deep, so a search or an update is fi
 
 Two backends implement the same operations on the same arrays:
 
-* ``"c"``: the compiled kernels of :mod:`sb3_forger.buffers._kernels` (built by ``pip install``), one call
+* ``"c"``: the compiled kernels of :mod:`sb3_forger.forger._kernels` (built by ``pip install``), one call
   per operation whatever the batch size;
 * ``"numpy"``: the vectorised numpy code of this module, the reference and the fallback when the compiled
   module is not available.
@@ -19,7 +19,7 @@ and search with numpy's arithmetic). On invalid input they can differ: the compi
 ``IndexError`` for leaf indices outside ``[0, capacity)``, where numpy indexing wraps negative ones.
 
 :data:`BACKEND` says which one is active, for the sum tree and for the n-step window reader of
-:meth:`sb3_forger.buffers.PrioritizedTransitionStore.gather`, which uses the same compiled module. The environment
+:meth:`sb3_forger.forger.PrioritizedTransitionStore.gather`, which uses the same compiled module. The environment
 variable ``SB3_FORGER_KERNELS`` (read once, at import) chooses: ``numpy`` forces the numpy backend, ``c``
 requires the compiled one (``ImportError`` when it is missing), unset or ``auto`` takes the compiled one when it
 imports.
@@ -36,11 +36,11 @@ if _CHOICE not in ("auto", "c", "numpy"):
 _c: Any = None
 if _CHOICE != "numpy":
     try:
-        from sb3_forger.buffers import _kernels as _c  # type: ignore[attr-defined,no-redef]
+        from sb3_forger.forger import _kernels as _c  # type: ignore[attr-defined,no-redef]
     except ImportError as error:
         if _CHOICE == "c":
             raise ImportError(
-                "SB3_FORGER_KERNELS=c, but the compiled module sb3_forger.buffers._kernels is not built: "
+                "SB3_FORGER_KERNELS=c, but the compiled module sb3_forger.forger._kernels is not built: "
                 "reinstall with a C compiler available (pip install -e .)"
             ) from error
         _c = None

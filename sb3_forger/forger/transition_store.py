@@ -22,8 +22,8 @@ from typing import Callable, Dict, NamedTuple, Optional, Sequence, Tuple, Union
 import numpy as np
 from gymnasium import spaces
 
-from sb3_forger.buffers import sum_tree
-from sb3_forger.buffers.sum_tree import SumTree
+from sb3_forger.forger import sum_tree
+from sb3_forger.forger.sum_tree import SumTree
 
 ObsArrays = Dict[str, np.ndarray]
 # key used for non-dict observation spaces, so one code path serves Box and Dict observations

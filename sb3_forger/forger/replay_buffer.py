@@ -33,9 +33,9 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_forger.buffers.transition_store import SINGLE_KEY, PrioritizedTransitionStore, as_obs_dict, from_obs_dict
+from sb3_forger.common.type_aliases import TensorObs
+from sb3_forger.forger.transition_store import SINGLE_KEY, PrioritizedTransitionStore, as_obs_dict, from_obs_dict
 
-TensorObs = Union[th.Tensor, Dict[str, th.Tensor]]
 IMPORTANCE_WEIGHTS = ("buffer", "mixture")
 
 

@@ -1,5 +1,5 @@
 /*
- * Compiled kernels of sb3_forger.buffers: the sum tree's search and updates (sum_tree.SumTree) and the
+ * Compiled kernels of sb3_forger.forger: the sum tree's search and updates (sum_tree.SumTree) and the
  * n-step window reader of the transition store (transition_store.PrioritizedTransitionStore.gather).
  *
  * Only the Python C API and the buffer protocol are used (no numpy headers), so the module builds with a
@@ -789,8 +789,8 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module_def = {
     PyModuleDef_HEAD_INIT,
-    "sb3_forger.buffers._kernels",
-    "Compiled kernels of sb3_forger.buffers: the sum tree and the n-step window reader.",
+    "sb3_forger.forger._kernels",
+    "Compiled kernels of sb3_forger.forger: the sum tree and the n-step window reader.",
     0,
     methods,
     NULL,

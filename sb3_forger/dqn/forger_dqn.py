@@ -13,13 +13,16 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import configure_logger, polyak_update
 
-from sb3_forger.buffers.forger_buffer import IMPORTANCE_WEIGHTS, ForgERReplayBuffer, ForgERReplaySamples, TensorObs
-from sb3_forger.buffers.transition_store import DivergenceError
+from sb3_forger.common.checks import check_choice, check_range
+from sb3_forger.common.files import write_file_atomically
+from sb3_forger.common.type_aliases import TensorObs
 from sb3_forger.datasets import ensure_dataset, is_dataset_name
-from sb3_forger.demonstrations import load_demonstrations, match_image_layout, validate_demonstrations, write_file_atomically
-from sb3_forger.forger.policies import CnnPolicy, ForgERPolicy, MlpPolicy, MultiInputPolicy
+from sb3_forger.demonstrations import load_demonstrations, match_image_layout, validate_demonstrations
+from sb3_forger.dqn.policies import CnnPolicy, ForgERPolicy, MlpPolicy, MultiInputPolicy
+from sb3_forger.forger.replay_buffer import IMPORTANCE_WEIGHTS, ForgERReplayBuffer, ForgERReplaySamples
+from sb3_forger.forger.schedules import DemoRatioSchedule, parse_demo_ratio
+from sb3_forger.forger.transition_store import DivergenceError
 from sb3_forger.minari_datasets import is_minari_source
-from sb3_forger.schedules import DemoRatioSchedule, parse_demo_ratio
 
 SelfForgERDQN = TypeVar("SelfForgERDQN", bound="ForgERDQN")
 
@@ -92,7 +95,7 @@ class ForgERDQN(DQN):
         :mod:`sb3_forger.minari_datasets`)
     :param pretrain_steps: Gradient steps of the imitating phase, run once at the start of the first ``learn()``
     :param demo_ratio: Forgetting schedule: share of each batch drawn from demonstrations. A
-        :class:`sb3_forger.schedules.DemoRatioSchedule`, a number, or a string such as ``"linear(500)"``
+        :class:`sb3_forger.forger.schedules.DemoRatioSchedule`, a number, or a string such as ``"linear(500)"``
     :param buffer_mode: ``"forger"`` (two buffers, scheduled share) or ``"dqfd"`` (one prioritized mixture)
     :param n_step: Length of the n-step returns. ForgER always learns from both the 1-step and the n-step double-Q
         targets, computed in its own buffers for demonstrations and agent data alike (``lambda_nstep`` weighs the
@@ -214,11 +217,11 @@ class ForgERDQN(DQN):
         self.replay_buffer_class = replay_buffer_class  # type: ignore[assignment]
         self.optimize_memory_usage = optimize_memory_usage
         # SB3's own arguments that ForgER reads in ways SB3 does not check; the ForgER ones are checked in _check_settings
-        _check_range("buffer_size", buffer_size, 1, None, "an integer >= 1 (agent transitions over all envs)", integer=True)
+        check_range("buffer_size", buffer_size, 1, None, "an integer >= 1 (agent transitions over all envs)", integer=True)
         self.buffer_size = buffer_size
-        _check_range("batch_size", batch_size, 1, None, "an integer >= 1", integer=True)
-        _check_range("gamma", gamma, 0.0, 1.0, "a number in [0, 1]")
-        _check_range("target_update_interval", target_update_interval, 1, None, "an integer >= 1", integer=True)
+        check_range("batch_size", batch_size, 1, None, "an integer >= 1", integer=True)
+        check_range("gamma", gamma, 0.0, 1.0, "a number in [0, 1]")
+        check_range("target_update_interval", target_update_interval, 1, None, "an integer >= 1", integer=True)
         # everything a user can get wrong is checked before any model is built
         self._check_settings()
         # SB3 restarts num_timesteps and _episode_num at every learn(reset_num_timesteps=True): these offsets
@@ -271,13 +274,13 @@ class ForgERDQN(DQN):
         sb3_n_steps = getattr(self, "n_steps", None)
         if sb3_n_steps not in (None, 1):
             raise ValueError(_n_steps_refusal(sb3_n_steps))
-        _check_choice("buffer_mode", self.buffer_mode, BUFFER_MODES, "'forger' for ForgER's two buffers, 'dqfd' for DQfD")
-        _check_choice("margin_normalization", self.margin_normalization, MARGIN_NORMALIZATIONS, "'batch' or 'demo'")
-        _check_choice("importance_weights", self.importance_weights, IMPORTANCE_WEIGHTS, "'buffer' or 'mixture'")
+        check_choice("buffer_mode", self.buffer_mode, BUFFER_MODES, "'forger' for ForgER's two buffers, 'dqfd' for DQfD")
+        check_choice("margin_normalization", self.margin_normalization, MARGIN_NORMALIZATIONS, "'batch' or 'demo'")
+        check_choice("importance_weights", self.importance_weights, IMPORTANCE_WEIGHTS, "'buffer' or 'mixture'")
         if self.reward_scale != "auto":
-            _check_range("reward_scale", self.reward_scale, 0.0, None, "'auto' or a positive number", strict=True)
+            check_range("reward_scale", self.reward_scale, 0.0, None, "'auto' or a positive number", strict=True)
         # a window longer than the agent buffer could never be filled (and n_step=10**9 would exhaust memory)
-        _check_range(
+        check_range(
             "n_step",
             self.n_step,
             1,
@@ -286,9 +289,9 @@ class ForgERDQN(DQN):
             integer=True,
         )
         for name in ("lambda_nstep", "lambda_margin", "l2_coef"):
-            _check_range(name, getattr(self, name), 0.0, None, "a finite number >= 0")
+            check_range(name, getattr(self, name), 0.0, None, "a finite number >= 0")
         if self.prioritized_beta_timesteps is not None:
-            _check_range(
+            check_range(
                 "prioritized_beta_timesteps",
                 self.prioritized_beta_timesteps,
                 1,
@@ -301,14 +304,14 @@ class ForgERDQN(DQN):
                 "optimize_memory_usage=True is not supported and not needed: ForgERReplayBuffer already stores every "
                 "observation once. Leave it False."
             )
-        _check_range("pretrain_steps", self.pretrain_steps, 0, None, "an integer >= 0", integer=True)
-        _check_range("margin", self.margin, 0.0, None, "a non-negative number (the paper uses 0.4)")
-        _check_range("prioritized_alpha", self.prioritized_alpha, 0.0, None, "a number >= 0 (the paper uses 0.4)")
-        _check_range("prioritized_beta0", self.prioritized_beta0, 0.0, 1.0, "a number in [0, 1] (the paper uses 0.6)")
-        _check_range("eps_agent", self.eps_agent, 0.0, None, "a positive number (the paper uses 1e-4)", strict=True)
-        _check_range("eps_demo", self.eps_demo, 0.0, None, "a positive number (the paper uses 1.0)", strict=True)
+        check_range("pretrain_steps", self.pretrain_steps, 0, None, "an integer >= 0", integer=True)
+        check_range("margin", self.margin, 0.0, None, "a non-negative number (the paper uses 0.4)")
+        check_range("prioritized_alpha", self.prioritized_alpha, 0.0, None, "a number >= 0 (the paper uses 0.4)")
+        check_range("prioritized_beta0", self.prioritized_beta0, 0.0, 1.0, "a number in [0, 1] (the paper uses 0.6)")
+        check_range("eps_agent", self.eps_agent, 0.0, None, "a positive number (the paper uses 1e-4)", strict=True)
+        check_range("eps_demo", self.eps_demo, 0.0, None, "a positive number (the paper uses 1.0)", strict=True)
         if self.exploration_decay is not None:
-            _check_range("exploration_decay", self.exploration_decay, 0.0, 1.0, "a number in (0, 1], or None", strict=True)
+            check_range("exploration_decay", self.exploration_decay, 0.0, 1.0, "a number in (0, 1], or None", strict=True)
         if self.replay_buffer_class is not None and not issubclass(self.replay_buffer_class, ForgERReplayBuffer):
             raise ValueError(
                 f"replay_buffer_class={self.replay_buffer_class.__name__} is not supported: ForgERDQN needs its prioritized "
@@ -623,7 +626,7 @@ class ForgERDQN(DQN):
         :param log_interval: Log ``pretrain/*`` every ``log_interval`` gradient steps.
         :return: the model
         """
-        _check_range("gradient_steps", gradient_steps, 0, None, "an integer >= 0", integer=True)
+        check_range("gradient_steps", gradient_steps, 0, None, "an integer >= 0", integer=True)
         self._ensure_demonstrations()
         if self.replay_buffer.demo is None:
             raise ValueError(
@@ -780,27 +783,3 @@ def _n_steps_refusal(n_steps: Any) -> str:
         "the n-step targets in its own buffers (lambda_nstep weighs the n-step term, 0 keeps 1-step targets only), and "
         "leave n_steps out"
     )
-
-
-def _check_choice(name: str, value: Any, choices: Sequence[str], fix: str) -> None:
-    if value not in choices:
-        raise ValueError(f"{name}={value!r} is not one of {list(choices)}: use {fix}.")
-
-
-def _check_range(
-    name: str,
-    value: Any,
-    low: Optional[float],
-    high: Optional[float],
-    expected: str,
-    strict: bool = False,
-    integer: bool = False,
-) -> None:
-    valid_type = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.number))
-    ok = valid_type and not isinstance(value, bool) and np.isfinite(value)
-    if ok and low is not None:
-        ok = value > low if strict else value >= low
-    if ok and high is not None:
-        ok = value <= high
-    if not ok:
-        raise ValueError(f"{name}={value!r} is invalid: expected {expected}.")

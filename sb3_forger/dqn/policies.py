@@ -33,7 +33,7 @@ exploration off exactly when it is needed. The noisy layers therefore ignore ``t
 
 import math
 from contextlib import contextmanager
-from typing import Any, Dict, Iterator, List, Optional, Tuple, Type, Union
+from typing import Any, Dict, Iterator, List, Optional, Tuple, Type
 
 import torch as th
 from gymnasium import spaces
@@ -49,7 +49,7 @@ from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 from torch import nn
 from torch.nn import functional as F
 
-ObsTensor = Union[th.Tensor, Dict[str, th.Tensor]]
+from sb3_forger.common.type_aliases import TensorObs
 
 __all__ = [
     "NoisyLinear",
@@ -335,7 +335,7 @@ class ForgERQNetwork(QNetwork):
 
             self.q_net = DuelingHead(head(1), head(action_dim)) if dueling else head(action_dim)
 
-    def forward(self, obs: ObsTensor) -> th.Tensor:
+    def forward(self, obs: TensorObs) -> th.Tensor:
         """
         Predict the q-values.
 
@@ -344,7 +344,7 @@ class ForgERQNetwork(QNetwork):
         """
         return self.q_net(self.extract_features(obs, self.features_extractor))
 
-    def _predict(self, observation: ObsTensor, deterministic: bool = True) -> th.Tensor:
+    def _predict(self, observation: TensorObs, deterministic: bool = True) -> th.Tensor:
         """
         Greedy action. Deterministic prediction uses the mean weights of the noisy layers,
         stochastic prediction uses the current noise sample (if noise is enabled).
