@@ -25,7 +25,7 @@ from typing import Any, Dict, Iterator, List, Optional, Sequence
 import torch as th
 from harness.methods import forger_hyperparams
 
-import sb3_forger.dqn.forger_dqn as forger_dqn_module
+import sb3_forger.forger.learner as forger_learner_module
 from sb3_forger import ForgERDQN
 from sb3_forger.common.files import write_file_atomically
 from sb3_forger.common.json_utils import library_versions
@@ -56,13 +56,13 @@ def build(seed: int, data_dir: Optional[str]) -> ForgERDQN:
 @contextlib.contextmanager
 def flushing(arm: str) -> Iterator[None]:
     """ForgERDQN as it is (``"flushed"``), or with its flushing of subnormals switched off (``"not_flushed"``)."""
-    flushed = forger_dqn_module._subnormals_flushed
+    flushed = forger_learner_module._subnormals_flushed
     if arm == "not_flushed":
-        forger_dqn_module._subnormals_flushed = contextlib.nullcontext  # type: ignore[assignment]
+        forger_learner_module._subnormals_flushed = contextlib.nullcontext  # type: ignore[assignment]
     try:
         yield
     finally:
-        forger_dqn_module._subnormals_flushed = flushed  # type: ignore[assignment]
+        forger_learner_module._subnormals_flushed = flushed  # type: ignore[assignment]
 
 
 def measure(windows: int, steps: int, seed: int, data_dir: Optional[str]) -> Dict[str, Dict[str, Any]]:

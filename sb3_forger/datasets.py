@@ -5,8 +5,9 @@ A name such as ``"lunarlander-high"`` stands for a dataset of one quality tier o
 :mod:`sb3_forger.tiers`): the scripted expert with noise, the episodes whose return falls in the tier's band, and,
 for continuous experts, actions relabelled by the preset's discretizer. :func:`ensure_dataset` returns the path of
 the dataset in the data directory and records it there first if it is missing, so a hyperparameter file or a
-benchmark that names its demonstrations works on a fresh machine. ``ForgERDQN(demonstrations="lunarlander-high")``
-accepts the names directly.
+benchmark that names its demonstrations works on a fresh machine, and :func:`load` returns its episodes:
+``ForgERDQN(..., demonstrations=sb3_forger.datasets.load("lunarlander-high"))``. Names are resolved here, by the
+zoo and by the CLI; the algorithms take episodes or paths only.
 
 The data directory is ``$SB3_FORGER_DATA`` if set, else ``~/.cache/sb3_forger/demonstrations``. Datasets are
 stored in sb3_forger's ``.npz`` format (readable with or without imitation) beside a ``.json`` metadata file.
@@ -14,12 +15,13 @@ stored in sb3_forger's ``.npz`` format (readable with or without imitation) besi
 
 import dataclasses
 import os
-from typing import Dict, Optional
+from typing import Dict, List, Optional
 
 from sb3_forger.common.type_aliases import PathType
+from sb3_forger.demonstrations import Episode, load_demonstrations
 from sb3_forger.tiers import ENV_PRESETS, QUALITIES, collect_demonstrations, dataset_paths
 
-__all__ = ["DATASETS", "DatasetSpec", "data_dir", "dataset_path", "ensure_dataset", "is_dataset_name"]
+__all__ = ["DATASETS", "DatasetSpec", "data_dir", "dataset_path", "ensure_dataset", "is_dataset_name", "load"]
 
 DATA_DIR_VARIABLE = "SB3_FORGER_DATA"
 
@@ -127,3 +129,17 @@ def ensure_dataset(name: str, directory: Optional[PathType] = None, progress_bar
             if not os.path.exists(path):
                 raise
     return path
+
+
+def load(name: str, directory: Optional[PathType] = None, progress_bar: bool = False) -> List[Episode]:
+    """
+    The episodes of a named dataset, recorded first if it is missing: ``ForgERDQN(..., demonstrations=load(name))``.
+
+    Pass :func:`ensure_dataset`'s path instead to have a saved model refer to the file rather than carry the episodes.
+
+    :param name: A key of :data:`DATASETS`, e.g. ``"lunarlander-low"``.
+    :param directory: Data directory (default :func:`data_dir`).
+    :param progress_bar: Whether to show the recording's progress.
+    :return: The episodes.
+    """
+    return load_demonstrations(ensure_dataset(name, directory, progress_bar=progress_bar))

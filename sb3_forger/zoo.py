@@ -17,6 +17,7 @@ key keeps its ``/``) and makes the environment from the original id.
 """
 
 import inspect
+import os
 import sys
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Tuple, Type
@@ -35,6 +36,7 @@ try:
 except ImportError as error:  # the zoo is an optional extra
     raise ImportError(f"sb3_forger.zoo needs rl-zoo3 (>= 2.2.1): pip install 'sb3-forger[zoo]' ({error})") from error
 
+from sb3_forger.datasets import ensure_dataset, is_dataset_name
 from sb3_forger.dqn import ForgERDQN
 
 __all__ = [
@@ -171,6 +173,8 @@ class ForgERExperimentManager(ExperimentManager):
 
     - without ``config`` (``-conf``), the hyperparameters come from :func:`default_conf_file`, and the resolved path is
       written into ``args.conf_file`` so the run's ``args.yml`` records it;
+    - ``demonstrations`` may name a dataset of :data:`sb3_forger.datasets.DATASETS`: it is recorded on first use and
+      the model is given its path;
     - ``dqfd`` always runs ``buffer_mode="dqfd"``: the default when the file has no ``buffer_mode``, ``forger`` is refused;
     - with ``-optimize``, a trial whose Q-network diverges is pruned like the zoo's NaN trials: the buffer's
       :class:`~sb3_forger.forger.transition_store.DivergenceError` is a ``ValueError``.
@@ -192,6 +196,10 @@ class ForgERExperimentManager(ExperimentManager):
     ) -> Tuple[Dict[str, Any], Optional[Callable], List[Any], Optional[Callable]]:
         if self.algo in ZOO_ALGOS:
             hyperparams = dict(hyperparams)
+            demonstrations = hyperparams.get("demonstrations")
+            if is_dataset_name(demonstrations) and not os.path.exists(demonstrations):
+                # a named dataset (recorded on first use); the model keeps its path
+                hyperparams["demonstrations"] = ensure_dataset(demonstrations, progress_bar=self.verbose >= 1)
             if self.algo == "dqfd":
                 mode = hyperparams.setdefault("buffer_mode", "dqfd")
                 if mode != "dqfd":

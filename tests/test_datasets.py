@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from sb3_forger import ForgERDQN
+from sb3_forger import ForgERDQN, datasets
 from sb3_forger.datasets import DATASETS, dataset_path, ensure_dataset, is_dataset_name
 from sb3_forger.demonstrations import load_demonstrations
 from sb3_forger.discretize import CAR_RACING_ACTIONS, LUNAR_LANDER_ACTIONS, get_discretizer
@@ -53,13 +53,17 @@ def test_ensure_dataset_records_once_in_the_tier_band(data_dir):
     assert os.stat(path).st_mtime_ns == modified  # not recorded twice
 
 
-def test_forger_accepts_a_dataset_name_and_keeps_the_name(data_dir, tmp_path):
-    model = ForgERDQN("MlpPolicy", "CartPole-v1", demonstrations="cartpole-low", learning_starts=0)
-    expected = sum(len(episode) for episode in load_demonstrations(dataset_path("cartpole-low")))
-    assert model.replay_buffer.demo.num_transitions() == expected
-    assert model.demonstrations == "cartpole-low"
-    model.save(tmp_path / "model")
-    assert ForgERDQN.load(tmp_path / "model").demonstrations == "cartpole-low"
+def test_a_dataset_name_is_resolved_by_datasets_load_not_by_the_algorithm(data_dir, tmp_path):
+    # the algorithm never records a dataset: a name that is not a path is refused, naming the function that resolves it
+    with pytest.raises(FileNotFoundError, match=r"sb3_forger\.datasets\.load\('cartpole-low'\)"):
+        ForgERDQN("MlpPolicy", "CartPole-v1", demonstrations="cartpole-low", learning_starts=0)
+    episodes = datasets.load("cartpole-low")
+    recorded = load_demonstrations(dataset_path("cartpole-low"))
+    assert len(episodes) == len(recorded) == DATASETS["cartpole-low"].n_episodes
+    for loaded, on_disk in zip(episodes, recorded):
+        np.testing.assert_array_equal(loaded.acts, on_disk.acts)
+    model = ForgERDQN("MlpPolicy", "CartPole-v1", demonstrations=episodes, learning_starts=0)
+    assert model.replay_buffer.demo.num_transitions() == sum(len(episode) for episode in recorded)
 
 
 def test_discretized_envs_pass_the_checker_and_send_the_table_actions():

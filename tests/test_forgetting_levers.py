@@ -14,8 +14,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_forger import ForgERDQN
 from sb3_forger.demonstrations import Episode, collect_episodes
-from sb3_forger.dqn.forger_dqn import demonstration_reward_scale
 from sb3_forger.forger import ForgERReplayBuffer
+from sb3_forger.forger.learner import demonstration_reward_scale
 
 BOX = spaces.Box(-1e6, 1e6, (1,), np.float32)
 

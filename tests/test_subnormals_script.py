@@ -6,7 +6,7 @@ import pytest
 import torch as th
 from benchmark_scripts import load_benchmark_script
 
-import sb3_forger.dqn.forger_dqn as forger_dqn_module
+import sb3_forger.forger.learner as forger_learner_module
 from sb3_forger import ForgERDQN
 
 
@@ -26,12 +26,12 @@ def test_counts_only_nonzero_weights_below_the_smallest_normal(script):
 
 
 def test_flushing_switch_restores_the_library(script):
-    flushed = forger_dqn_module._subnormals_flushed
+    flushed = forger_learner_module._subnormals_flushed
     with script.flushing("not_flushed"):
-        assert forger_dqn_module._subnormals_flushed is not flushed
-    assert forger_dqn_module._subnormals_flushed is flushed
+        assert forger_learner_module._subnormals_flushed is not flushed
+    assert forger_learner_module._subnormals_flushed is flushed
     with script.flushing("flushed"):
-        assert forger_dqn_module._subnormals_flushed is flushed
+        assert forger_learner_module._subnormals_flushed is flushed
 
 
 def test_tiny_run_writes_paired_windows(script, tmp_path):

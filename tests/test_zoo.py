@@ -147,7 +147,7 @@ def test_every_entry_builds_its_model(path, env_id, data_dir, tmp_path):
         assert (model.pretrain_steps, model.batch_size, model.n_step) == (entry["pretrain_steps"], entry["batch_size"], 10)
         assert type(model.policy) is ForgERDQN.policy_aliases[entry["policy"]]
         assert model.policy.noisy == ("noisy=True" in entry["policy_kwargs"])
-        assert model.demonstrations == entry["demonstrations"]
+        assert model.demonstrations == dataset_path(entry["demonstrations"])
         assert model.replay_buffer.num_demo_transitions == 2 * 12
     finally:
         model.env.close()
@@ -167,7 +167,7 @@ def test_train_then_continue_with_trained_agent(tmp_cwd, monkeypatch):
     model = ForgERDQN.load(first / "CartPole-v1.zip")
     assert model.demo_ratio == LinearForgetting(30)  # the file's
     assert (model.pretrain_steps, model.pretrain_steps_done, model.batch_size) == (20, 20, 16)  # -params
-    assert (model.demonstrations, model.buffer_mode, model.forging_timesteps) == ("cartpole-high", "forger", 200)
+    assert (model.demonstrations, model.buffer_mode, model.forging_timesteps) == (dataset_path("cartpole-high"), "forger", 200)
     # the run records the default hyperparameter file it used
     args = yaml.load((first / "CartPole-v1" / "args.yml").read_text(), Loader=yaml.UnsafeLoader)
     assert args["conf_file"] == default_conf_file("forger_dqn")
