@@ -197,7 +197,7 @@ class ForgERExperimentManager(ExperimentManager):
         if self.algo in ZOO_ALGOS:
             hyperparams = dict(hyperparams)
             demonstrations = hyperparams.get("demonstrations")
-            if is_dataset_name(demonstrations) and not os.path.exists(demonstrations):
+            if isinstance(demonstrations, str) and is_dataset_name(demonstrations) and not os.path.exists(demonstrations):
                 # a named dataset (recorded on first use); the model keeps its path
                 hyperparams["demonstrations"] = ensure_dataset(demonstrations, progress_bar=self.verbose >= 1)
             if self.algo == "dqfd":
