@@ -31,8 +31,9 @@ import torch as th
 
 from sb3_forger import ForgERDQN
 from sb3_forger.common.files import write_file_atomically
-from sb3_forger.demonstrations import Episode, collect_episodes, demonstrations_summary
+from sb3_forger.demonstrations import Episode, demonstrations_summary
 from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
+from sb3_forger.experts.rollouts import collect_episodes
 
 SETTINGS: Dict[str, Dict[str, Any]] = {
     "default": {},

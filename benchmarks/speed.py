@@ -82,8 +82,9 @@ from stable_baselines3.common.logger import Logger
 from torch.nn import functional as F
 
 from sb3_forger import ForgERDQN
-from sb3_forger.demonstrations import Episode, collect_episodes
+from sb3_forger.demonstrations import Episode
 from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
+from sb3_forger.experts.rollouts import collect_episodes
 from sb3_forger.forger import ForgERReplayBuffer, PrioritizedTransitionStore, SumTree
 from sb3_forger.forger.transition_store import as_obs_dict
 

@@ -28,8 +28,9 @@ from stable_baselines3.common.monitor import Monitor
 
 from sb3_forger import ForgERDQN, LinearForgetting
 from sb3_forger.common.json_utils import library_versions
-from sb3_forger.demonstrations import collect_episodes, demonstrations_summary, save_demonstrations_npz
+from sb3_forger.demonstrations import demonstrations_summary, save_demonstrations_npz
 from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
+from sb3_forger.experts.rollouts import collect_episodes
 
 ENV_ID = lunar_lander_env_id()
 

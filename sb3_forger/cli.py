@@ -124,7 +124,8 @@ def _check_expert(args: argparse.Namespace) -> None:
 
 
 def _collect_minari(args: argparse.Namespace) -> int:
-    from sb3_forger.minari_datasets import check_dataset_id, collect_minari_dataset
+    from sb3_forger.demonstrations.minari import check_dataset_id
+    from sb3_forger.minari_datasets import collect_minari_dataset
 
     try:
         check_dataset_id(args.dataset_id, "--dataset-id")
@@ -224,12 +225,12 @@ def _episode_returns(path: str, metadata: Optional[Dict[str, Any]], meta_path: s
 
 
 def _inspect(args: argparse.Namespace) -> int:
-    from sb3_forger.minari_datasets import is_minari_source
+    from sb3_forger.demonstrations.minari import is_minari_source
     from sb3_forger.tiers import dataset_paths
 
     metadata: Optional[Dict[str, Any]]
     if is_minari_source(args.path):
-        from sb3_forger.minari_datasets import MINARI_PREFIX, check_dataset_id, describe_minari_dataset
+        from sb3_forger.demonstrations.minari import MINARI_PREFIX, check_dataset_id, describe_minari_dataset
 
         try:
             check_dataset_id(args.path[len(MINARI_PREFIX) :], f"{args.path}: the dataset id")

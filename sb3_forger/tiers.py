@@ -28,13 +28,8 @@ from gymnasium import spaces
 
 from sb3_forger.common.json_utils import library_versions, to_jsonable
 from sb3_forger.common.type_aliases import PathType
-from sb3_forger.demonstrations import (
-    TRUNCATION_KEY,
-    Episode,
-    collect_episodes,
-    demonstrations_summary,
-    save_demonstrations_npz,
-)
+from sb3_forger.demonstrations import TRUNCATION_KEY, Episode, demonstrations_summary, save_demonstrations_npz
+from sb3_forger.experts.rollouts import collect_episodes
 
 __all__ = [
     "CRAFTER_BANDS",
@@ -541,7 +536,7 @@ def episodes_to_trajectories(episodes: Sequence[Episode]) -> List[Any]:
     The infos are kept (the last one carries ``"TimeLimit.truncated"``): imitation's ``terminal`` is ``True``
     for any ended episode, truncated or not, and the info is what tells them apart on load.
 
-    :param episodes: Episodes (ended, as recorded by :func:`~sb3_forger.demonstrations.collect_episodes`).
+    :param episodes: Episodes (ended, as recorded by :func:`~sb3_forger.experts.rollouts.collect_episodes`).
     :return: The trajectories.
     """
     from imitation.data.types import DictObs, TrajectoryWithRew

@@ -100,7 +100,8 @@ def test_gail_trains_on_channel_last_images(tmp_path):
     pytest.importorskip("imitation")
     from harness.methods import gail_trainer
 
-    from sb3_forger.demonstrations import collect_episodes, save_demonstrations_npz
+    from sb3_forger.demonstrations import save_demonstrations_npz
+    from sb3_forger.experts.rollouts import collect_episodes
 
     episodes = collect_episodes(ChannelLastImages(), lambda obs: int(obs[0, 0, 0] > 127), 4, seed=0)
     assert episodes[0].obs.shape[1:] == (40, 40, 3)
@@ -122,7 +123,8 @@ def test_sqil_trains_on_channel_last_images(tmp_path):
     from imitation.algorithms.sqil import SQIL
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from sb3_forger.demonstrations import collect_episodes, save_demonstrations_npz
+    from sb3_forger.demonstrations import save_demonstrations_npz
+    from sb3_forger.experts.rollouts import collect_episodes
 
     save_demonstrations_npz(collect_episodes(ChannelLastImages(), lambda obs: 0, 4, seed=0), tmp_path / "d.npz")
     venv = sb3_image_layout(DummyVecEnv([ChannelLastImages]))

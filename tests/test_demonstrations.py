@@ -17,12 +17,12 @@ from sb3_forger.demonstrations import (
     DemonstrationFileError,
     Episode,
     PickleRequiredError,
-    collect_episodes,
     demonstrations_summary,
     load_demonstrations,
     save_demonstrations_npz,
     validate_demonstrations,
 )
+from sb3_forger.experts.rollouts import collect_episodes
 
 N_ACTIONS = 3
 OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)

@@ -14,7 +14,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_forger import ConstantRatio, ForgERDQN, LinearForgetting
-from sb3_forger.demonstrations import Episode, collect_episodes
+from sb3_forger.demonstrations import Episode
+from sb3_forger.experts.rollouts import collect_episodes
 from sb3_forger.forger import ForgERReplaySamples
 
 

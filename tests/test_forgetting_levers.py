@@ -13,7 +13,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_forger import ForgERDQN
-from sb3_forger.demonstrations import Episode, collect_episodes
+from sb3_forger.demonstrations import Episode
+from sb3_forger.experts.rollouts import collect_episodes
 from sb3_forger.forger import ForgERReplayBuffer
 from sb3_forger.forger.learner import demonstration_reward_scale
 

@@ -14,7 +14,8 @@ from stable_baselines3.common.logger import KVWriter, Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_forger import ForgERDQN
-from sb3_forger.demonstrations import Episode, collect_episodes
+from sb3_forger.demonstrations import Episode
+from sb3_forger.experts.rollouts import collect_episodes
 from sb3_forger.hierarchy import Subgoal, SubgoalChain
 from sb3_forger.hierarchy.hierarchical_forger import HierarchicalForgER
 

@@ -18,22 +18,12 @@ from test_hierarchical_forger import CHAIN, ITEMS, SMALL, expert, make_env  # no
 
 from sb3_forger import ForgERDQN  # noqa: E402
 from sb3_forger.cli import main  # noqa: E402
-from sb3_forger.demonstrations import (  # noqa: E402
-    TRUNCATION_KEY,
-    Episode,
-    collect_episodes,
-    load_demonstrations,
-    validate_demonstrations,
-)
+from sb3_forger.demonstrations import TRUNCATION_KEY, Episode, load_demonstrations, validate_demonstrations  # noqa: E402
+from sb3_forger.demonstrations.minari import INFOS_PER_ACTION, check_dataset_spaces, load_minari_demonstrations  # noqa: E402
+from sb3_forger.experts.rollouts import collect_episodes  # noqa: E402
 from sb3_forger.hierarchy import extract_chain  # noqa: E402
 from sb3_forger.hierarchy.hierarchical_forger import HierarchicalForgER  # noqa: E402
-from sb3_forger.minari_datasets import (  # noqa: E402
-    INFOS_PER_ACTION,
-    check_dataset_spaces,
-    collect_minari_dataset,
-    load_minari_demonstrations,
-    save_minari_dataset,
-)
+from sb3_forger.minari_datasets import collect_minari_dataset, save_minari_dataset  # noqa: E402
 
 pytestmark = [
     pytest.mark.minari,

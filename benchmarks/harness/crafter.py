@@ -580,7 +580,8 @@ def ensure_crafter_demonstrations(settings: CrafterSettings, data_dir: str, log:
     :param log: Where a progress line goes.
     :return: The ``.npz`` path.
     """
-    from sb3_forger.demonstrations import collect_episodes, save_demonstrations_npz
+    from sb3_forger.demonstrations import save_demonstrations_npz
+    from sb3_forger.experts.rollouts import collect_episodes
 
     path = os.path.join(data_dir, _demo_file_name(settings))
     if os.path.isfile(path):

@@ -58,7 +58,7 @@ def evaluate_expert(
     expert: Callable[[Any], Any], env: gym.Env, n_episodes: int = 10, seed: Optional[int] = 0
 ) -> Dict[str, float]:
     """
-    Mean return of an expert, with :func:`sb3_forger.demonstrations.collect_episodes`.
+    Mean return of an expert, with :func:`sb3_forger.experts.rollouts.collect_episodes`.
 
     :param expert: Callable ``obs -> action``.
     :param env: A single gymnasium environment.
@@ -66,7 +66,7 @@ def evaluate_expert(
     :param seed: Seed of the first reset (the following resets continue the environment's random stream).
     :return: ``return_mean``, ``return_std``, ``return_min``, ``return_max``, ``length_mean``.
     """
-    from sb3_forger.demonstrations import collect_episodes
+    from sb3_forger.experts.rollouts import collect_episodes
 
     returns, lengths = [], []
     for episode in collect_episodes(env, expert, n_episodes, seed=seed):

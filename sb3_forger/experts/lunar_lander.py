@@ -44,7 +44,7 @@ class LunarLanderExpert:
     expert ``seed=0``), measured with::
 
         python -c "import gymnasium as gym, numpy as np
-        from sb3_forger.demonstrations import collect_episodes
+        from sb3_forger.experts.rollouts import collect_episodes
         from sb3_forger.experts import LunarLanderExpert
         env = gym.make('LunarLander-v2')
         for eps in (0.0, 0.1, 0.3, 0.5):

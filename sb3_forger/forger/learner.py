@@ -20,10 +20,15 @@ from stable_baselines3.common.utils import configure_logger, polyak_update
 from sb3_forger.common.checks import check_choice, check_range
 from sb3_forger.common.files import write_file_atomically
 from sb3_forger.demonstrations import load_demonstrations, match_image_layout, validate_demonstrations
+from sb3_forger.demonstrations.minari import (
+    check_dataset_spaces,
+    is_minari_source,
+    minari_source_to_store,
+    open_minari_dataset,
+)
 from sb3_forger.forger.replay_buffer import IMPORTANCE_WEIGHTS, ForgERReplayBuffer, ForgERReplaySamples
 from sb3_forger.forger.schedules import DemoRatioSchedule, parse_demo_ratio
 from sb3_forger.forger.transition_store import DivergenceError
-from sb3_forger.minari_datasets import check_dataset_spaces, is_minari_source, minari_source_to_store, open_minari_dataset
 
 SelfForgER = TypeVar("SelfForgER", bound="ForgERMixin")
 

@@ -57,6 +57,7 @@ from sb3_forger.demonstrations import (
     save_demonstrations_npz,
     validate_demonstrations,
 )
+from sb3_forger.demonstrations.minari import is_minari_source
 from sb3_forger.dqn.forger_dqn import ForgERDQN
 from sb3_forger.forger.replay_buffer import ForgERReplayBuffer
 from sb3_forger.hierarchy.subgoals import (
@@ -68,7 +69,6 @@ from sb3_forger.hierarchy.subgoals import (
     extract_chain,
     slice_demonstrations,
 )
-from sb3_forger.minari_datasets import is_minari_source
 
 __all__ = ["HIERARCHY_FORMAT", "HierarchicalForgER", "SubgoalVecEnv"]
 
@@ -610,7 +610,7 @@ class HierarchicalForgER:
             if not isinstance(episode.obs, dict) or key not in episode.obs:
                 raise ValueError(
                     f"{name}[{i}] has no inventories: its observations need the {key!r} count vector (record "
-                    "them from the same environment, e.g. with sb3_forger.demonstrations.collect_episodes)"
+                    "them from the same environment, e.g. with sb3_forger.experts.rollouts.collect_episodes)"
                 )
             width = np.shape(episode.obs[key])[1:] if np.ndim(episode.obs[key]) == 2 else None
             if width != (len(self.inventory_keys),):
