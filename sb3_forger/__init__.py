@@ -11,6 +11,7 @@ from sb3_forger.forger.schedules import (
     LinearForgetting,
     StepForgetting,
 )
+from sb3_forger.qrdqn import ForgERQRDQN
 
 with open(os.path.join(os.path.dirname(__file__), "version.txt")) as file_handler:
     __version__ = file_handler.read().strip()
@@ -20,6 +21,7 @@ __all__ = [
     "DemoRatioSchedule",
     "ExponentialForgetting",
     "ForgERDQN",
+    "ForgERQRDQN",
     "LinearForgetting",
     "StepForgetting",
     "__version__",

@@ -6,6 +6,7 @@ gradient step and its logging. :class:`ForgERMixin` goes in front of a Stable-Ba
 
 import contextlib
 import io
+import math
 import os
 import pathlib
 from typing import TYPE_CHECKING, Any, Callable, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, TypeVar, Union
@@ -103,7 +104,7 @@ class ForgERMixin(_AlgorithmBase):
     exploration_rate: float
     exploration_initial_eps: float
     exploration_final_eps: float
-    max_grad_norm: float
+    max_grad_norm: Any  # a float, or None (QR-DQN's default): no clipping
     batch_norm_stats: List[th.Tensor]
     batch_norm_stats_target: List[th.Tensor]
 
@@ -131,7 +132,7 @@ class ForgERMixin(_AlgorithmBase):
         :param n_steps: Stable-Baselines3's n-step replay: must be None.
         """
         if n_steps is not None:
-            raise ValueError(_n_steps_refusal(n_steps))
+            raise ValueError(_n_steps_refusal(n_steps, type(self).__name__))
         unknown = sorted(set(settings) - set(FORGER_DEFAULTS))
         if unknown:
             raise TypeError(f"unknown ForgER settings {unknown}")
@@ -187,7 +188,7 @@ class ForgERMixin(_AlgorithmBase):
         # SB3 >= 2.7 stores n_steps=1 (its default) on every off-policy model; load(path, n_steps=k) would set another
         sb3_n_steps = getattr(self, "n_steps", None)
         if sb3_n_steps not in (None, 1):
-            raise ValueError(_n_steps_refusal(sb3_n_steps))
+            raise ValueError(_n_steps_refusal(sb3_n_steps, type(self).__name__))
         check_choice("buffer_mode", self.buffer_mode, BUFFER_MODES, "'forger' for ForgER's two buffers, 'dqfd' for DQfD")
         check_choice("margin_normalization", self.margin_normalization, MARGIN_NORMALIZATIONS, "'batch' or 'demo'")
         check_choice("importance_weights", self.importance_weights, IMPORTANCE_WEIGHTS, "'buffer' or 'mixture'")
@@ -428,7 +429,9 @@ class ForgERMixin(_AlgorithmBase):
         terms: StepTerms = dict(loss_terms)
         self.policy.optimizer.zero_grad()
         self.backward(loss)
-        grad_norm = th.nn.utils.clip_grad_norm_(self._q_net_parameters(), self.max_grad_norm)
+        # the norm is measured even without clipping: the divergence check below needs it
+        max_norm = math.inf if self.max_grad_norm is None else self.max_grad_norm
+        grad_norm = th.nn.utils.clip_grad_norm_(self._q_net_parameters(), max_norm)
         # checked before the step, so a diverged update never reaches the weights
         if not bool(th.isfinite(loss)) or not bool(th.isfinite(grad_norm)):
             raise DivergenceError(_non_finite_report(loss_terms, grad_norm))
@@ -623,9 +626,9 @@ def _progress(total: int, enabled: bool, description: str) -> Any:
     return tqdm(total=total, desc=description)
 
 
-def _n_steps_refusal(n_steps: Any) -> str:
+def _n_steps_refusal(n_steps: Any, learner: str) -> str:
     return (
-        f"n_steps={n_steps!r} is Stable-Baselines3's n-step replay (NStepReplayBuffer, SB3 >= 2.7), which ForgERDQN does "
+        f"n_steps={n_steps!r} is Stable-Baselines3's n-step replay (NStepReplayBuffer, SB3 >= 2.7), which {learner} does "
         "not use: pass ForgER's own n_step instead (e.g. n_step=10, the paper's), which learns from both the 1-step and "
         "the n-step targets in its own buffers (lambda_nstep weighs the n-step term, 0 keeps 1-step targets only), and "
         "leave n_steps out"

@@ -68,3 +68,26 @@ def weighted_mean(per_sample: th.Tensor, weights: th.Tensor) -> th.Tensor:
     :return: The means, of shape ``(...)``.
     """
     return (weights * per_sample).mean(dim=-1)
+
+
+def quantile_huber_loss_per_sample(current_quantiles: th.Tensor, target_quantiles: th.Tensor) -> th.Tensor:
+    """
+    QR-DQN's quantile Huber loss (``kappa = 1``) of each sample, summed over the current quantiles and averaged over
+    the target quantiles as sb3-contrib's ``quantile_huber_loss(..., sum_over_quantiles=True)`` does, but not
+    averaged over the batch, so that importance weights can be applied (the mean over the batch is sb3-contrib's).
+
+    :param current_quantiles: The estimated quantiles ``theta_i(s, a)``, ``(..., n_quantiles)``, at the midpoints
+        ``tau_i = (i + 0.5) / n_quantiles``.
+    :param target_quantiles: The target quantiles, ``(..., n_target_quantiles)``; the leading dimensions broadcast
+        against those of ``current_quantiles`` (e.g. ``(2, batch, n)`` targets for ``(batch, n)`` estimates).
+    :return: The loss of each sample, of the broadcast leading shape ``(...)``.
+    """
+    n_quantiles = current_quantiles.shape[-1]
+    cum_prob = (th.arange(n_quantiles, device=current_quantiles.device, dtype=current_quantiles.dtype) + 0.5) / n_quantiles
+    # (..., n_quantiles, n_target_quantiles): every target quantile against every estimate
+    pairwise_delta = target_quantiles.unsqueeze(-2) - current_quantiles.unsqueeze(-1)
+    abs_delta = pairwise_delta.abs()
+    huber = th.where(abs_delta > 1, abs_delta - 0.5, 0.5 * pairwise_delta**2)
+    # the asymmetric weight |tau_i - 1{delta < 0}| makes theta_i the tau_i-quantile of the target distribution
+    loss = (cum_prob.unsqueeze(-1) - (pairwise_delta.detach() < 0).to(huber.dtype)).abs() * huber
+    return loss.sum(dim=-2).mean(dim=-1)
