@@ -1,9 +1,10 @@
 """
 ForgERDQN as an algorithm of the RL Baselines3 Zoo (``rl_zoo3``).
 
-:func:`register_zoo` adds two algorithm names to the zoo, both :class:`sb3_forger.ForgERDQN`:
+:func:`register_zoo` adds three algorithm names to the zoo:
 
-- ``forger_dqn``: ForgER (two buffers, the forgetting schedule ``demo_ratio``);
+- ``forger_dqn``: ForgER (:class:`sb3_forger.ForgERDQN`: two buffers, the forgetting schedule ``demo_ratio``);
+- ``forger_qrdqn``: ForgER on QR-DQN (:class:`sb3_forger.ForgERQRDQN`);
 - ``dqfd``: the DQfD baseline, ForgERDQN with ``buffer_mode: dqfd`` (set in its hyperparameter file, and by default).
 
 It also adds their optuna samplers (``-optimize``) and makes the default hyperparameter file the repository's
@@ -38,6 +39,7 @@ except ImportError as error:  # the zoo is an optional extra
 
 from sb3_forger.datasets import ensure_dataset, is_dataset_name
 from sb3_forger.dqn import ForgERDQN
+from sb3_forger.qrdqn import ForgERQRDQN
 
 __all__ = [
     "HYPERPARAMS_DIR",
@@ -52,7 +54,7 @@ __all__ = [
     "zoo_log_name",
 ]
 
-ZOO_ALGOS: Dict[str, Type[BaseAlgorithm]] = {"forger_dqn": ForgERDQN, "dqfd": ForgERDQN}
+ZOO_ALGOS: Dict[str, Type[BaseAlgorithm]] = {"forger_dqn": ForgERDQN, "forger_qrdqn": ForgERQRDQN, "dqfd": ForgERDQN}
 """Algorithm names added to ``rl_zoo3.ALGOS``."""
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "zoo_hyperparams"
@@ -141,6 +143,8 @@ def sample_dqfd_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
 
 ZOO_SAMPLERS: Dict[str, Callable[[optuna.Trial, int, int, dict], Dict[str, Any]]] = {
     "forger_dqn": sample_forger_dqn_params,
+    # ForgERQRDQN takes the same ForgER knobs; QR-DQN's own (n_quantiles) stays the file's, in policy_kwargs
+    "forger_qrdqn": sample_forger_dqn_params,
     "dqfd": sample_dqfd_params,
 }
 """Samplers added to ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER``."""
@@ -150,7 +154,7 @@ def default_conf_file(algo: str) -> str:
     """
     The default hyperparameter file of one of :data:`ZOO_ALGOS`: ``zoo_hyperparams/<algo>.yml`` of the repository.
 
-    :param algo: ``"forger_dqn"`` or ``"dqfd"``.
+    :param algo: ``"forger_dqn"``, ``"forger_qrdqn"`` or ``"dqfd"``.
     :return: Its path.
     :raises FileNotFoundError: If there is no such file (e.g. sb3_forger was installed without its source tree);
         the message says to pass ``-conf``.
@@ -218,7 +222,7 @@ def _zoo_modules() -> List[Any]:
 
 def register_zoo() -> None:
     """
-    Make ``forger_dqn`` and ``dqfd`` algorithms of the RL Zoo (idempotent).
+    Make ``forger_dqn``, ``forger_qrdqn`` and ``dqfd`` algorithms of the RL Zoo (idempotent).
 
     Adds them to ``rl_zoo3.ALGOS`` (the dict that ``rl_zoo3.train``, ``rl_zoo3.exp_manager`` and ``rl_zoo3.enjoy``
     use), adds their samplers to ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER``, and has ``rl_zoo3.train.train()``

@@ -3,6 +3,7 @@
 import argparse
 import csv
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -21,7 +22,7 @@ import rl_zoo3.utils  # noqa: E402
 import yaml  # noqa: E402
 from rl_zoo3.utils import get_latest_run_id  # noqa: E402
 
-from sb3_forger import ForgERDQN, LinearForgetting  # noqa: E402
+from sb3_forger import ForgERDQN, ForgERQRDQN, LinearForgetting  # noqa: E402
 from sb3_forger import zoo as forger_zoo  # noqa: E402
 from sb3_forger.datasets import DATA_DIR_VARIABLE, dataset_path  # noqa: E402
 from sb3_forger.demonstrations import Episode, save_demonstrations_npz  # noqa: E402
@@ -44,7 +45,11 @@ def _read(path: Path) -> dict:
 
 
 def _algo_of(path: Path) -> str:
-    return "dqfd" if path.stem == "dqfd" else "forger_dqn"
+    return {"dqfd": "dqfd", "forger_qrdqn": "forger_qrdqn"}.get(path.stem, "forger_dqn")
+
+
+# the ForgERQRDQN file has entries for CartPole and LunarLander only, and its networks have quantiles
+DQN_FILES = [path for path in YAML_FILES if path.stem != "forger_qrdqn"]
 
 
 def _box2d_available() -> bool:
@@ -96,6 +101,7 @@ def test_register_zoo_adds_both_algorithms_everywhere():
     for module in (rl_zoo3, rl_zoo3.utils, rl_zoo3.train, rl_zoo3.exp_manager, rl_zoo3.enjoy):
         assert module.ALGOS["forger_dqn"] is ForgERDQN
         assert module.ALGOS["dqfd"] is ForgERDQN
+        assert module.ALGOS["forger_qrdqn"] is ForgERQRDQN
     for samplers in (rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER, rl_zoo3.exp_manager.HYPERPARAMS_SAMPLER):
         assert samplers["forger_dqn"] is forger_zoo.sample_forger_dqn_params
         assert samplers["dqfd"] is forger_zoo.sample_dqfd_params
@@ -106,10 +112,22 @@ def test_register_zoo_adds_both_algorithms_everywhere():
 # ---------------------------------------------------------------------------- hyperparameter files
 
 
+def test_the_forger_qrdqn_file_has_forger_dqns_settings_and_zoo_quantiles():
+    reference, entries = _read(HYPERPARAMS / "forger_dqn.yml"), _read(HYPERPARAMS / "forger_qrdqn.yml")
+    assert list(entries) == ["CartPole-v1", "LunarLander-v2"]
+    zoo_qrdqn = _read(Path(rl_zoo3.__file__).parent / "hyperparams" / "qrdqn.yml")
+    for env_id, entry in entries.items():
+        assert {key: value for key, value in entry.items() if key != "policy_kwargs"} == {
+            key: value for key, value in reference[env_id].items() if key != "policy_kwargs"
+        }
+        quantiles = re.search(r"n_quantiles=(\d+)", zoo_qrdqn[env_id]["policy_kwargs"]).group(1)
+        assert entry["policy_kwargs"] == f"dict(net_arch=[256, 256], n_quantiles={quantiles})"
+
+
 def test_hyperparameter_files_mirror_forger_dqn():
     assert {path.name for path in YAML_FILES} >= {"forger_dqn.yml", "dqfd.yml", "forger_dqn_fixed.yml"}
     reference = _read(HYPERPARAMS / "forger_dqn.yml")
-    for path in YAML_FILES:
+    for path in DQN_FILES:
         entries = _read(path)
         assert list(entries) == list(reference), path.name
         for env_id, entry in entries.items():
@@ -139,14 +157,14 @@ def test_every_entry_builds_its_model(path, env_id, data_dir, tmp_path):
     )
     model, saved = manager.setup_experiment()
     try:
-        assert isinstance(model, ForgERDQN)
+        assert isinstance(model, ForgERQRDQN if path.stem == "forger_qrdqn" else ForgERDQN)
         assert saved == dict(sorted(entry.items()))
         assert model.buffer_mode == entry.get("buffer_mode", "forger")
         if "demo_ratio" in entry:
             assert model.demo_ratio == parse_demo_ratio(entry["demo_ratio"])
         assert (model.pretrain_steps, model.batch_size, model.n_step) == (entry["pretrain_steps"], entry["batch_size"], 10)
-        assert type(model.policy) is ForgERDQN.policy_aliases[entry["policy"]]
-        assert model.policy.noisy == ("noisy=True" in entry["policy_kwargs"])
+        assert type(model.policy) is type(model).policy_aliases[entry["policy"]]
+        assert getattr(model.policy, "noisy", False) == ("noisy=True" in entry["policy_kwargs"])
         assert model.demonstrations == dataset_path(entry["demonstrations"])
         assert model.replay_buffer.num_demo_transitions == 2 * 12
     finally:
@@ -266,3 +284,11 @@ def test_default_conf_is_the_repositorys_and_its_absence_names_conf(tmp_cwd, mon
         argparse.Namespace(), "dqfd", "CartPole-v1", "logs", config=str(HYPERPARAMS / "dqfd.yml")
     )
     assert manager.config == str(HYPERPARAMS / "dqfd.yml")
+
+
+def test_forger_qrdqn_trains_from_its_file_through_the_zoo(tmp_cwd, monkeypatch):
+    monkeypatch.setenv(DATA_DIR_VARIABLE, str(tmp_cwd / "data"))
+    train_main([*QUICK, "--algo", "forger_qrdqn", "--seed", "0", "-n", "100", "-params", "pretrain_steps:10", "batch_size:16"])
+    model = ForgERQRDQN.load(tmp_cwd / "logs" / "forger_qrdqn" / "CartPole-v1_1" / "CartPole-v1.zip")
+    assert (model.pretrain_steps_done, model.forging_timesteps, model.n_quantiles) == (10, 100, 10)
+    assert model.demonstrations == dataset_path("cartpole-high") and model.demo_ratio == LinearForgetting(30)

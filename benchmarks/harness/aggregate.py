@@ -112,7 +112,9 @@ METHOD_ORDER = (
     "forger-imitation-fix",
     "forger-weights-fix",
     "forger-neither-fix",
+    "forger-qrdqn",
     "dqn",
+    "qrdqn",
     "sqil",
     "bc",
     "gail",
@@ -129,14 +131,16 @@ SHORT_NAMES = {
     "forger-imitation-fix": "ForgER with the reward scale only",
     "forger-weights-fix": "ForgER with the weights fix only",
     "forger-neither-fix": "ForgER with neither fix",
+    "forger-qrdqn": "ForgER on QR-DQN",
     "dqn": "DQN",
+    "qrdqn": "QR-DQN",
     "sqil": "SQIL",
     "bc": "BC",
     "gail": "GAIL",
     DEMONSTRATOR: "the demonstrator",
 }
 
-#: The methods trained by ForgERDQN (family ``"forger"`` of :data:`harness.methods.METHODS`): their
+#: The methods trained by a ForgER learner (family ``"forger"`` of :data:`harness.methods.METHODS`): their
 #: loss changed with loss version 2. They open METHOD_ORDER, up to DQN; taken from there rather than imported, so
 #: that reading run files needs neither torch nor gymnasium; a test checks that the two lists agree.
 FORGER_FAMILY = METHOD_ORDER[: METHOD_ORDER.index("dqn")]

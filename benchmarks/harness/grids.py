@@ -14,6 +14,9 @@ What the benchmark runs: grids of runs, each run one (experiment, environment, d
 ``ablation`` runs each lever of the loss alone (the reward scale that lets the margin imitate, the per-buffer
 importance weights with the batch-normalized margin) and neither, on the LunarLander tiers.
 
+``learners`` runs the second learner, ForgERQRDQN, and sb3-contrib's QR-DQN from scratch on the LunarLander high and low
+tiers (ForgERDQN's runs of those cells are the paper grid's ``forger``).
+
 ``smoke`` is a grid of a few tiny CartPole runs that finishes in minutes (tests and a first check of a set-up).
 Runs are ordered seed by seed, so a grid stopped half-way has every cell at a similar number of seeds.
 """
@@ -163,7 +166,16 @@ _ABLATION: List[Cell] = _cells(
     ("forger-imitation-fix", "forger-weights-fix", "forger-neither-fix"),
 )
 
-GRIDS: Dict[str, List[Cell]] = {"paper": _PAPER, "ablation": _ABLATION, "smoke": _SMOKE}
+# the second learner: ForgERQRDQN against sb3-contrib's QR-DQN from scratch on the high and low tiers; ForgERDQN's
+# runs on the same cells are the paper grid's `forger`
+_LEARNERS: List[Cell] = _cells(
+    "tiers",
+    [("LunarLander-v2", ("lunarlander-high", "lunarlander-low"), 30_000, 3_000)],
+    ("forger-qrdqn",),
+    plain_methods=("qrdqn",),
+)
+
+GRIDS: Dict[str, List[Cell]] = {"paper": _PAPER, "ablation": _ABLATION, "learners": _LEARNERS, "smoke": _SMOKE}
 """Grids by name."""
 
 

@@ -52,10 +52,13 @@ class Method:
 
     :param name: Short name used in run ids and tables (``"forger"``, ``"dqfd"``, ...).
     :param label: Human-readable name for plots and the report.
-    :param family: How it is trained: ``"forger"`` (ForgERDQN), ``"dqn"``, ``"sqil"``, ``"bc"`` or ``"gail"``.
+    :param family: How it is trained: ``"forger"`` (a ForgER learner), ``"dqn"``, ``"qrdqn"`` (sb3-contrib's, from
+        scratch), ``"sqil"``, ``"bc"`` or ``"gail"``.
     :param overrides: For the ForgER family, the settings that differ from the environment's ForgER entry.
     :param needs_demos: Whether the method learns from demonstrations.
     :param offline: Whether it never acts in the environment while learning (its curve is one point at step 0).
+    :param learner: For the ForgER family, the learner: ``"dqn"`` (ForgERDQN, settings from ``forger_dqn.yml``) or
+        ``"qrdqn"`` (ForgERQRDQN, settings from ``forger_qrdqn.yml``).
     """
 
     name: str
@@ -64,6 +67,7 @@ class Method:
     overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     needs_demos: bool = True
     offline: bool = False
+    learner: str = "dqn"
 
 
 _DROP = object()  # an override that removes the key from the base settings
@@ -107,6 +111,9 @@ METHODS: Dict[str, Method] = {
             {"reward_scale": 1.0},
         ),
         Method("dqn", "DQN (rl-zoo settings, no demonstrations)", "dqn", needs_demos=False),
+        # the second learner: ForgER on QR-DQN, against sb3-contrib's QR-DQN from scratch
+        Method("forger-qrdqn", "ForgER on QR-DQN (ForgERQRDQN)", "forger", learner="qrdqn"),
+        Method("qrdqn", "QR-DQN (rl-zoo settings, no demonstrations)", "qrdqn", needs_demos=False),
         Method("sqil", "SQIL (imitation)", "sqil"),
         Method("bc", "BC (imitation)", "bc", offline=True),
         Method("gail", "GAIL + PPO (imitation)", "gail"),
@@ -151,17 +158,18 @@ def _literal_dict(text: str, where: str) -> Dict[str, Any]:
 
 
 def forger_hyperparams(
-    env: str, overrides: Optional[Mapping[str, Any]] = None, directory: Optional[str] = None
+    env: str, overrides: Optional[Mapping[str, Any]] = None, directory: Optional[str] = None, learner: str = "dqn"
 ) -> Dict[str, Any]:
     """
-    ForgERDQN settings for ``env``: its entry in ``zoo_hyperparams/forger_dqn.yml`` with ``overrides`` applied.
+    ForgER settings for ``env``: its entry in ``zoo_hyperparams/forger_<learner>.yml`` with ``overrides`` applied.
 
     :param env: The yaml key (environment id as rl-zoo3 names it, e.g. ``"LunarLander-v2"``).
     :param overrides: Settings to replace; the value ``METHODS["dqfd"].overrides["demo_ratio"]`` removes a key.
     :param directory: Folder of the yaml files (default: the repository's ``zoo_hyperparams/``).
+    :param learner: ``"dqn"`` (ForgERDQN) or ``"qrdqn"`` (ForgERQRDQN).
     :return: Constructor keyword arguments, ``policy`` included.
     """
-    settings = _read_zoo_entry(os.path.join(directory or ZOO_HYPERPARAMS_DIR, "forger_dqn.yml"), env)
+    settings = _read_zoo_entry(os.path.join(directory or ZOO_HYPERPARAMS_DIR, f"forger_{learner}.yml"), env)
     for key, value in (overrides or {}).items():
         if value is _DROP:
             settings.pop(key, None)
@@ -170,18 +178,37 @@ def forger_hyperparams(
     return settings
 
 
-def zoo_dqn_hyperparams(env: str) -> Dict[str, Any]:
+def zoo_dqn_hyperparams(env: str, algo: str = "dqn") -> Dict[str, Any]:
     """
-    rl-zoo3's tuned DQN settings for ``env`` (from the installed rl-zoo3's ``hyperparams/dqn.yml``).
+    rl-zoo3's tuned settings for ``env`` (from the installed rl-zoo3's ``hyperparams/<algo>.yml``), as written there
+    (see :func:`with_zoo_schedules` for a ``lin_<value>`` learning rate).
 
     :param env: The yaml key (``"LunarLander-v2"``, ``"CartPole-v1"``, ...).
+    :param algo: ``"dqn"`` or ``"qrdqn"``.
     :return: Constructor keyword arguments, ``policy`` included.
     """
     try:
         import rl_zoo3
     except ImportError as err:
-        raise ImportError("the dqn and sqil methods use rl-zoo3's tuned DQN settings: pip install sb3-forger[zoo]") from err
-    return _read_zoo_entry(os.path.join(os.path.dirname(rl_zoo3.__file__), "hyperparams", "dqn.yml"), env)
+        raise ImportError("the dqn, qrdqn and sqil methods use rl-zoo3's tuned settings: pip install sb3-forger[zoo]") from err
+    return _read_zoo_entry(os.path.join(os.path.dirname(rl_zoo3.__file__), "hyperparams", f"{algo}.yml"), env)
+
+
+def with_zoo_schedules(settings: Mapping[str, Any]) -> Dict[str, Any]:
+    """
+    The settings with a learning rate written ``lin_<value>`` replaced by rl-zoo3's linear schedule from that value
+    to 0, as the zoo reads it.
+
+    :param settings: Settings from :func:`zoo_dqn_hyperparams`.
+    :return: Constructor keyword arguments.
+    """
+    from rl_zoo3.utils import linear_schedule
+
+    converted = dict(settings)
+    rate = converted.get("learning_rate")
+    if isinstance(rate, str) and rate.startswith("lin_"):
+        converted["learning_rate"] = linear_schedule(float(rate[len("lin_") :]))
+    return converted
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -260,7 +287,7 @@ def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any
     from sb3_forger import ForgERDQN
 
     defaults = inspect.signature(ForgERDQN.__init__).parameters
-    settings = forger_hyperparams(env, {**method.overrides, **(overrides or {})})
+    settings = forger_hyperparams(env, {**method.overrides, **(overrides or {})}, learner=method.learner)
     return {"version": LOSS_VERSION, **{name: settings.get(name, defaults[name].default) for name in LOSS_SETTINGS}}
 
 
@@ -476,11 +503,12 @@ def _train(
 ) -> Tuple[Dict[str, Any], Any, Optional[float]]:
     callback = _EvalEvery(curve, eval_freq, demos_path if method.needs_demos and method.family in IMITATING_FAMILIES else None)
     if method.family == "forger":
-        from sb3_forger import ForgERDQN
+        from sb3_forger import ForgERDQN, ForgERQRDQN
 
         # the run's dataset replaces the one the yaml names
-        settings = forger_hyperparams(env, {**method.overrides, **overrides, "demonstrations": _DROP})
-        model = ForgERDQN(env=venv, demonstrations=demos_path, seed=seed, verbose=0, **settings)
+        settings = forger_hyperparams(env, {**method.overrides, **overrides, "demonstrations": _DROP}, learner=method.learner)
+        learner_class = ForgERQRDQN if method.learner == "qrdqn" else ForgERDQN
+        model = learner_class(env=venv, demonstrations=demos_path, seed=seed, verbose=0, **settings)
         model.learn(budget, callback=callback)
         return settings, model, callback.agreement
     if method.family == "dqn":
@@ -490,6 +518,13 @@ def _train(
         dqn = DQN(env=venv, seed=seed, verbose=0, **settings)
         dqn.learn(budget, callback=callback)
         return settings, dqn, None
+    if method.family == "qrdqn":
+        from sb3_contrib import QRDQN
+
+        settings = zoo_dqn_hyperparams(env, "qrdqn")
+        qrdqn = QRDQN(env=venv, seed=seed, verbose=0, **with_zoo_schedules(settings))
+        qrdqn.learn(budget, callback=callback)
+        return settings, qrdqn, None
 
     from imitation.util import logger as imitation_logger
 
