@@ -11,7 +11,8 @@ Episode ``i`` of every configuration is played by :func:`sb3_forger.experts.craf
 noise seeded with the same number. Each episode is therefore reproducible on its own, whatever ran before it.
 
 One configuration per ``--noise`` level (``NoisyExpert`` ``"epsilon"`` noise; 0 is the expert alone). The default
-levels are 0 and 0.15, the starting noise of the ``high`` demonstration tier (:data:`sb3_forger.tiers.INITIAL_LEVELS`).
+levels are 0 and 0.15, the starting noise of the ``high`` demonstration tier
+(:data:`sb3_forger.datasets.tiers.INITIAL_LEVELS`).
 
 The seed pool is disjoint from the demonstration datasets' worlds: ``sb3-forger collect-demos`` (default ``--seed 0``)
 and the named datasets reset with ``seed=0`` once and then without a seed, so their worlds are the successive draws

@@ -2,7 +2,6 @@
 
 import os
 
-import sb3_forger.envs  # noqa: F401  (registers the sb3_forger/... gymnasium ids)
 from sb3_forger.dqn import ForgERDQN
 from sb3_forger.forger.schedules import (
     ConstantRatio,
@@ -11,18 +10,25 @@ from sb3_forger.forger.schedules import (
     LinearForgetting,
     StepForgetting,
 )
+from sb3_forger.hierarchy import HierarchicalForgER
 from sb3_forger.qrdqn import ForgERQRDQN
+from sb3_forger.registration import GYM_IDS, register_envs
 
 with open(os.path.join(os.path.dirname(__file__), "version.txt")) as file_handler:
     __version__ = file_handler.read().strip()
 
+register_envs()
+
 __all__ = [
+    "GYM_IDS",
     "ConstantRatio",
     "DemoRatioSchedule",
     "ExponentialForgetting",
     "ForgERDQN",
     "ForgERQRDQN",
+    "HierarchicalForgER",
     "LinearForgetting",
     "StepForgetting",
     "__version__",
+    "register_envs",
 ]

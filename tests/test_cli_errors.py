@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from sb3_forger.cli import main
+from sb3_forger.datasets.cli import main
 from sb3_forger.demonstrations import Episode, save_demonstrations_npz
 
 
@@ -64,7 +64,7 @@ def test_read_only_out_folder_fails_before_collecting(tmp_path, capsys):
 
 
 def test_write_failure_while_working_is_one_line(tmp_path, capsys, monkeypatch):
-    import sb3_forger.tiers as tiers
+    import sb3_forger.datasets.tiers as tiers
 
     def refused(*args, **kwargs):
         raise PermissionError(13, "Permission denied", str(tmp_path / "ds.npz"))

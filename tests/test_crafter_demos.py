@@ -1,4 +1,5 @@
-"""Crafter demonstration tiers (the ``CrafterObtainDiamond`` preset of :mod:`sb3_forger.tiers`) and the expert benchmark."""
+"""Crafter demonstration tiers (the ``CrafterObtainDiamond`` preset of :mod:`sb3_forger.datasets.presets`) and the
+expert benchmark."""
 
 import dataclasses
 import importlib.util
@@ -14,12 +15,14 @@ from benchmark_scripts import load_benchmark_script
 from gymnasium import spaces
 
 import sb3_forger  # noqa: F401  (registers the Crafter ids)
-from sb3_forger.cli import main
 from sb3_forger.datasets import DATASETS
+from sb3_forger.datasets.cli import main
+from sb3_forger.datasets.presets import ENV_PRESETS, KeepInfoKeys, resolve_env
+from sb3_forger.datasets.storage import read_metadata, write_dataset
+from sb3_forger.datasets.tiers import collect_demonstrations
 from sb3_forger.demonstrations import TRUNCATION_KEY, Episode, load_demonstrations
 from sb3_forger.envs.crafter import INVENTORY_KEYS, OBTAIN_DIAMOND_REWARDS
 from sb3_forger.hierarchy.subgoals import CRAFTER_CRAFT_ACTIONS, CRAFTER_VITALS, extract_chain, inventories
-from sb3_forger.tiers import ENV_PRESETS, KeepInfoKeys, collect_demonstrations, read_metadata, resolve_env, write_dataset
 
 CRAFTER = importlib.util.find_spec("crafter") is not None
 needs_crafter = pytest.mark.skipif(not CRAFTER, reason="crafter is not installed")

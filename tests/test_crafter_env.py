@@ -19,8 +19,8 @@ from sb3_forger.envs.crafter import (  # noqa: E402
     INVENTORY_KEYS,
     OBTAIN_DIAMOND_REWARDS,
     CrafterEnv,
-    register_crafter_envs,
 )
+from sb3_forger.registration import register_envs  # noqa: E402
 
 # World generation (pure-Python simplex noise over every cell) dominates the cost of a reset, ~1 s on crafter's 64x64
 # world and gymnasium's check_env resets a dozen times: the tests use small worlds, which crafter handles the same
@@ -60,7 +60,7 @@ def test_tables_match_crafter():
 
 
 def test_check_env_and_spaces():
-    register_crafter_envs()
+    register_envs()
     # through gym.make, so the env has a spec and check_env can also try the other render modes
     env = gym.make("sb3_forger/CrafterObtainDiamond-v0", area=SMALL_AREA, render_mode="rgb_array").unwrapped
     check_env(env)
@@ -175,8 +175,8 @@ def test_crafter_and_none_rewards(mode: str, expected: float):
 
 
 def test_registration_death_and_time_limit():
-    register_crafter_envs()
-    register_crafter_envs()  # idempotent
+    register_envs()
+    register_envs()  # idempotent
     for env_id in CRAFTER_ENV_IDS:
         assert gym.spec(env_id).max_episode_steps == CRAFTER_MAX_EPISODE_STEPS == 10000
 
@@ -264,7 +264,7 @@ def test_health_lost_by_cause():
 
 def test_missing_crafter_gives_install_hint(monkeypatch: pytest.MonkeyPatch):
     monkeypatch.setitem(sys.modules, "crafter", None)  # `import crafter` now raises ImportError
-    register_crafter_envs()  # registering never imports crafter
+    register_envs()  # registering never imports crafter
     with pytest.raises(ImportError, match="pip install crafter"):
         gym.make("sb3_forger/Crafter-v0")
 
@@ -272,7 +272,7 @@ def test_missing_crafter_gives_install_hint(monkeypatch: pytest.MonkeyPatch):
 def test_dqn_multi_input_policy_learns():
     from stable_baselines3 import DQN
 
-    register_crafter_envs()
+    register_envs()
     # short episodes so the 200 steps include time-limit truncations, which SB3 must see as timeouts
     env = gym.make("sb3_forger/CrafterObtainDiamond-v0", area=SMALL_AREA, max_episode_steps=90)
     model = DQN("MultiInputPolicy", env, buffer_size=300, learning_starts=100, batch_size=8, seed=0, device="cpu")

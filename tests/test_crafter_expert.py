@@ -12,7 +12,7 @@ import numpy as np  # noqa: E402
 import sb3_forger  # noqa: E402, F401  (registers the Crafter ids)
 from sb3_forger.envs.crafter import ACTION_NAMES, CrafterEnv  # noqa: E402
 from sb3_forger.experts.crafter import DIRECTIONS, MOVE_ACTIONS, CrafterExpert, plan_path  # noqa: E402
-from sb3_forger.tiers import NoisyExpert  # noqa: E402
+from sb3_forger.experts.noise import NoisyExpert  # noqa: E402
 
 A = {name: i for i, name in enumerate(ACTION_NAMES)}
 LEFT, RIGHT, UP, DOWN = range(4)  # indices into DIRECTIONS / MOVE_ACTIONS

@@ -8,10 +8,10 @@ from gymnasium.utils.env_checker import check_env
 
 from sb3_forger import ForgERDQN, datasets
 from sb3_forger.datasets import DATASETS, dataset_path, ensure_dataset, is_dataset_name
+from sb3_forger.datasets.presets import ENV_PRESETS, QUALITIES
 from sb3_forger.demonstrations import load_demonstrations
-from sb3_forger.discretize import CAR_RACING_ACTIONS, LUNAR_LANDER_ACTIONS, get_discretizer
-from sb3_forger.envs import DISCRETIZED_ENVS
-from sb3_forger.tiers import ENV_PRESETS, QUALITIES
+from sb3_forger.envs.discretize import CAR_RACING_ACTIONS, LUNAR_LANDER_ACTIONS, get_discretizer
+from sb3_forger.registration import GYM_IDS
 
 
 @pytest.fixture
@@ -67,7 +67,8 @@ def test_a_dataset_name_is_resolved_by_datasets_load_not_by_the_algorithm(data_d
 
 
 def test_discretized_envs_pass_the_checker_and_send_the_table_actions():
-    assert set(DISCRETIZED_ENVS) == {"sb3_forger/LunarLanderContinuousDiscretized-v0", "sb3_forger/CarRacingDiscretized-v0"}
+    discretized = {env_id for env_id, (entry_point, _, _) in GYM_IDS.items() if entry_point.endswith(":make_discretized")}
+    assert discretized == {"sb3_forger/LunarLanderContinuousDiscretized-v0", "sb3_forger/CarRacingDiscretized-v0"}
     env = gym.make("sb3_forger/LunarLanderContinuousDiscretized-v0")
     assert env.action_space == gym.spaces.Discrete(4)
     check_env(env, skip_render_check=True)

@@ -4,7 +4,7 @@ import pytest
 from gymnasium import spaces
 
 from sb3_forger.demonstrations import Episode
-from sb3_forger.discretize import (
+from sb3_forger.envs.discretize import (
     CAR_RACING_ACTIONS,
     DiscreteActionWrapper,
     FrameSkipDiscretizer,

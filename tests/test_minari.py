@@ -1,4 +1,4 @@
-"""Minari datasets in and out (``sb3_forger.minari_datasets``): newest stack only, Minari needs numpy >= 2."""
+"""Minari datasets in and out (``sb3_forger.datasets.minari``): newest stack only, Minari needs numpy >= 2."""
 
 import contextlib
 import io
@@ -17,13 +17,13 @@ from minari.data_collector import EpisodeBuffer  # noqa: E402
 from test_hierarchical_forger import CHAIN, ITEMS, SMALL, expert, make_env  # noqa: E402
 
 from sb3_forger import ForgERDQN  # noqa: E402
-from sb3_forger.cli import main  # noqa: E402
+from sb3_forger.datasets.cli import main  # noqa: E402
+from sb3_forger.datasets.minari import collect_minari_dataset, save_minari_dataset  # noqa: E402
 from sb3_forger.demonstrations import TRUNCATION_KEY, Episode, load_demonstrations, validate_demonstrations  # noqa: E402
 from sb3_forger.demonstrations.minari import INFOS_PER_ACTION, check_dataset_spaces, load_minari_demonstrations  # noqa: E402
 from sb3_forger.experts.rollouts import collect_episodes  # noqa: E402
 from sb3_forger.hierarchy import extract_chain  # noqa: E402
 from sb3_forger.hierarchy.hierarchical_forger import HierarchicalForgER  # noqa: E402
-from sb3_forger.minari_datasets import collect_minari_dataset, save_minari_dataset  # noqa: E402
 
 pytestmark = [
     pytest.mark.minari,
@@ -492,7 +492,7 @@ def test_cli_refuses_an_existing_id_before_recording(capsys, monkeypatch):
     def no_recording(*args, **kwargs):
         raise AssertionError("recorded although the dataset exists")
 
-    monkeypatch.setattr("sb3_forger.tiers.collect_demonstrations", no_recording)
+    monkeypatch.setattr("sb3_forger.datasets.tiers.collect_demonstrations", no_recording)
     argv = ["collect-demos", "--env", "CartPole-v1", "--quality", "low", "--episodes", "1", "--format", "minari"]
     assert main([*argv, "--dataset-id", "sb3_forger/taken-v0"]) == 1
     assert "'sb3_forger/taken-v0' already exists" in _one_line_error(capsys, "collect-demos")

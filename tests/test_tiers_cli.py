@@ -7,19 +7,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from sb3_forger.cli import main
+from sb3_forger.datasets.cli import main
+from sb3_forger.datasets.presets import ENV_PRESETS, resolve_env
+from sb3_forger.datasets.storage import read_metadata, write_dataset
+from sb3_forger.datasets.tiers import BandNotReachedError, collect_demonstrations, collect_in_band
 from sb3_forger.demonstrations import Episode, load_demonstrations
 from sb3_forger.experts import CartPoleExpert
-from sb3_forger.tiers import (
-    ENV_PRESETS,
-    BandNotReachedError,
-    NoisyExpert,
-    collect_demonstrations,
-    collect_in_band,
-    read_metadata,
-    resolve_env,
-    write_dataset,
-)
+from sb3_forger.experts.noise import NoisyExpert
 
 
 def _box2d_available() -> bool:
@@ -71,7 +65,7 @@ def test_classic_tier_episodes_fall_in_the_band(name, quality):
     preset = ENV_PRESETS[name]
     env = gym.make(preset.env_ids[0])
     band = preset.bands[quality]
-    from sb3_forger.tiers import INITIAL_LEVELS
+    from sb3_forger.datasets.tiers import INITIAL_LEVELS
 
     episodes, report = collect_in_band(
         env, preset.expert(env, 0), 2, band=band, initial_level=INITIAL_LEVELS[quality], seed=0, max_tries=100
@@ -145,9 +139,9 @@ def test_metadata_round_trips(tmp_path):
 
 
 def test_auto_format_falls_back_to_npz_without_imitation(tmp_path, monkeypatch):
-    import sb3_forger.tiers as tiers
+    import sb3_forger.datasets.storage as storage
 
-    monkeypatch.setattr(tiers, "_imitation_available", lambda: False)
+    monkeypatch.setattr(storage, "_imitation_available", lambda: False)
     with pytest.warns(UserWarning, match="npz"):
         path, _ = collect_demonstrations("CartPole-v1", tmp_path / "cp", 1, quality="low", seed=0)
     assert path.endswith(".npz") and os.path.isfile(path)
@@ -220,7 +214,7 @@ def test_cli_collect_and_inspect(tmp_path, capsys):
 def test_cli_module_entry_point(tmp_path):
     out = str(tmp_path / "ac")
     result = subprocess.run(
-        [sys.executable, "-m", "sb3_forger.cli", "collect-demos", "--env", "Acrobot-v1", "--quality", "low",
+        [sys.executable, "-m", "sb3_forger.datasets.cli", "collect-demos", "--env", "Acrobot-v1", "--quality", "low",
          "--episodes", "1", "--out", out, "--format", "npz", "--no-progress"],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip

@@ -560,7 +560,7 @@ def _demo_file_name(settings: CrafterSettings) -> str:
 
 def _demonstrator(env: gym.Env, settings: CrafterSettings, seed: int) -> Any:
     from sb3_forger.experts.crafter import CrafterExpert
-    from sb3_forger.tiers import NoisyExpert
+    from sb3_forger.experts.noise import NoisyExpert
 
     return NoisyExpert(CrafterExpert(env, seed=seed), env.action_space, mode="epsilon", level=settings.demo_noise, seed=seed)
 
@@ -570,7 +570,7 @@ def ensure_crafter_demonstrations(settings: CrafterSettings, data_dir: str, log:
     The path of the demonstrations of ``settings``, recorded first if the file does not exist yet.
 
     ``n_demos`` episodes of :class:`~sb3_forger.experts.crafter.CrafterExpert` under
-    :class:`~sb3_forger.tiers.NoisyExpert` epsilon noise (``demo_noise``), the first in the world of
+    :class:`~sb3_forger.experts.noise.NoisyExpert` epsilon noise (``demo_noise``), the first in the world of
     ``reset(seed=demo_first_seed)``, each cut at ``demo_max_steps``. The infos are kept with the inventory and the
     achievements only. The file name holds the settings, and it is written atomically, so a recording interrupted
     half-way leaves no file and a finished one is never recorded again.

@@ -23,7 +23,9 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecTransposeImage
 
 from sb3_forger.datasets import ensure_dataset
-from sb3_forger.tiers import make_env, read_metadata, resolve_env
+from sb3_forger.datasets.presets import resolve_env
+from sb3_forger.datasets.storage import read_metadata
+from sb3_forger.envs.discretized import make_env
 
 __all__ = [
     "IMITATING_FAMILIES",
@@ -346,8 +348,8 @@ class _EvalEvery(BaseCallback):
 
 def _trajectories(demos_path: str, observation_space: Optional[gym.Space] = None) -> List[Any]:
     """The demonstrations as imitation trajectories, their images in the layout of ``observation_space`` if given."""
+    from sb3_forger.datasets.storage import episodes_to_trajectories
     from sb3_forger.demonstrations import load_demonstrations, match_image_layout
-    from sb3_forger.tiers import episodes_to_trajectories
 
     episodes = load_demonstrations(demos_path)
     if observation_space is not None:

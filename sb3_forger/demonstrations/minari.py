@@ -241,7 +241,7 @@ def _episode_from_minari(data: Any, index: int, name: str, per_action: bool) -> 
     if isinstance(actions, (Mapping, tuple)):
         raise ValueError(
             f"{field}.acts is a {'dict' if isinstance(actions, Mapping) else 'tuple'} (a Dict or Tuple action space): "
-            "ForgERDQN needs a Discrete action space; map the actions first (e.g. sb3_forger.discretize)"
+            "ForgERDQN needs a Discrete action space; map the actions first (e.g. sb3_forger.envs.discretize)"
         )
     acts = np.asarray(actions)
     rews = np.asarray(data.rewards)

@@ -68,7 +68,7 @@ class ForgERDQN(ForgERMixin, DQN):
         a ``.npz`` file written by :func:`sb3_forger.demonstrations.save_demonstrations_npz`, the name of a
         dataset in :data:`sb3_forger.datasets.DATASETS` (``"lunarlander-high"``), recorded on first use, or a Minari
         dataset: a ``minari.MinariDataset`` or ``"minari:<dataset_id>"`` from the local Minari root (see
-        :mod:`sb3_forger.minari_datasets`)
+        :mod:`sb3_forger.datasets.minari`)
     :param pretrain_steps: Gradient steps of the imitating phase, run once at the start of the first ``learn()``
     :param demo_ratio: Forgetting schedule: share of each batch drawn from demonstrations. A
         :class:`sb3_forger.forger.schedules.DemoRatioSchedule`, a number, or a string such as ``"linear(500)"``

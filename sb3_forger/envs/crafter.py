@@ -13,7 +13,7 @@ Crafter is a 64x64-pixel, Minecraft-like open world with survival stats, an inve
   actions); ``reset()`` draws a new world from the env's ``np_random``;
 - reward modes ``"obtain_diamond"`` (:data:`OBTAIN_DIAMOND_REWARDS`), ``"crafter"`` (crafter's own) and ``"none"``.
 
-Registered ids (see :func:`register_crafter_envs`; making them needs crafter, registering them does not):
+Registered ids (see :data:`sb3_forger.registration.GYM_IDS`; making them needs crafter, registering them does not):
 
 - ``sb3_forger/CrafterObtainDiamond-v0``: ``reward="obtain_diamond"``, the episode terminates when the diamond is
   obtained (or the player dies), truncated after 10000 steps;
@@ -35,6 +35,8 @@ from typing import Any, Dict, Iterator, List, Optional, Set, Tuple
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
+from sb3_forger.registration import GYM_IDS
 
 ACTION_NAMES: Tuple[str, ...] = (
     "noop",
@@ -114,14 +116,13 @@ REWARD_MODES: Tuple[str, ...] = ("obtain_diamond", "crafter", "none")
 TECH_TREE: Tuple[str, ...] = tuple(OBTAIN_DIAMOND_REWARDS)
 """The achievements of the tech tree, in order (those ``sb3_forger/CrafterObtainDiamond-v0`` rewards)."""
 
-CRAFTER_MAX_EPISODE_STEPS = 10000
+CRAFTER_MAX_EPISODE_STEPS: int = GYM_IDS["sb3_forger/Crafter-v0"][2] or 10_000
 """Time limit of both registered ids (crafter's default ``length``), enforced by gymnasium's ``TimeLimit``."""
 
+#: The ids registered for :class:`CrafterEnv` (see :data:`sb3_forger.registration.GYM_IDS`), with their keyword arguments.
 CRAFTER_ENV_IDS: Dict[str, Dict[str, Any]] = {
-    "sb3_forger/CrafterObtainDiamond-v0": {"reward": "obtain_diamond", "terminate_on_diamond": True},
-    "sb3_forger/Crafter-v0": {"reward": "crafter", "terminate_on_diamond": False},
+    env_id: kwargs for env_id, (entry_point, kwargs, _) in GYM_IDS.items() if entry_point.endswith(":CrafterEnv")
 }
-"""Registered id -> :class:`CrafterEnv` keyword arguments (both with ``max_episode_steps=CRAFTER_MAX_EPISODE_STEPS``)."""
 
 _INSTALL_HINT = "pip install crafter==1.8.3  (or: pip install 'sb3-forger[crafter]')"
 
@@ -378,18 +379,3 @@ class CrafterEnv(gym.Env):
         frame = self._env.render(self.render_size)  # a tuple: crafter tests `size or default`
         world_random.set_state(state)
         return np.ascontiguousarray(frame, dtype=np.uint8)
-
-
-def register_crafter_envs() -> None:
-    """
-    Register :data:`CRAFTER_ENV_IDS` with gymnasium (idempotent). Does not import crafter: making an id without it
-    raises an ``ImportError`` that says how to install it.
-    """
-    for env_id, kwargs in CRAFTER_ENV_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(
-                env_id,
-                entry_point="sb3_forger.envs.crafter:CrafterEnv",
-                max_episode_steps=CRAFTER_MAX_EPISODE_STEPS,
-                kwargs=dict(kwargs),
-            )

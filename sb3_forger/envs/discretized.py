@@ -1,40 +1,49 @@
-"""Continuous Box2D environments behind a nearest-action discretizer, registered as gymnasium ids."""
+"""Continuous Box2D environments behind a nearest-action discretizer (registered by :func:`sb3_forger.register_envs`)."""
 
-from typing import Any, Dict, Tuple
+from typing import Any, Dict, Optional, Sequence
 
 import gymnasium as gym
 
-from sb3_forger.discretize import DiscreteActionWrapper
-
-DISCRETIZED_ENVS: Dict[str, Tuple[str, str]] = {
-    "sb3_forger/LunarLanderContinuousDiscretized-v0": ("LunarLanderContinuous", "lunar-lander-4"),
-    "sb3_forger/CarRacingDiscretized-v0": ("CarRacing", "car-racing-4"),
-}
-"""Registered id -> (preset name in :data:`sb3_forger.tiers.ENV_PRESETS`, discretizer name)."""
+from sb3_forger.envs.discretize import DiscreteActionWrapper
 
 
-def make_discretized(preset: str, discretizer: str, **env_kwargs: Any) -> gym.Env:
+def first_registered(env_ids: Sequence[str]) -> str:
     """
-    Build a preset's continuous environment (whichever version the installed gymnasium registers) and give it the
+    The first of ``env_ids`` that the installed gymnasium registers (gymnasium 1.x renamed several ``-v2`` to ``-v3``).
+
+    :param env_ids: Candidate ids, newest first.
+    :return: The registered one.
+    :raises gym.error.Error: If none is registered.
+    """
+    for env_id in env_ids:
+        if env_id in gym.registry:
+            return env_id
+    raise gym.error.Error(f"none of {list(env_ids)} is registered in gymnasium {gym.__version__}")
+
+
+def make_env(env_id: str, env_kwargs: Optional[Dict[str, Any]] = None) -> gym.Env:
+    """
+    ``gym.make`` with a clear message when an optional dependency (Box2D) is missing.
+
+    :param env_id: Registered id.
+    :param env_kwargs: Keyword arguments.
+    :return: The environment.
+    """
+    try:
+        return gym.make(env_id, **(env_kwargs or {}))
+    except gym.error.DependencyNotInstalled as err:
+        raise ImportError(f"{env_id} needs an optional dependency ({err}): pip install sb3-forger[box2d]") from err
+
+
+def make_discretized(env_ids: Sequence[str], discretizer: str, env_kwargs: Dict[str, Any], **make_kwargs: Any) -> gym.Env:
+    """
+    Build a continuous environment (whichever version of it the installed gymnasium registers) and give it the
     discrete action set of ``discretizer``.
 
-    :param preset: Preset name (``"LunarLanderContinuous"``, ``"CarRacing"``).
-    :param discretizer: Name of a registered discretizer (see :func:`sb3_forger.discretize.get_discretizer`).
-    :param env_kwargs: Extra ``gym.make`` keyword arguments (``render_mode``, ...).
+    :param env_ids: Candidate ids of the continuous environment, newest first.
+    :param discretizer: Name of a registered discretizer (see :func:`sb3_forger.envs.discretize.get_discretizer`).
+    :param env_kwargs: ``gym.make`` keyword arguments of the continuous environment (``continuous=True``, ...).
+    :param make_kwargs: Extra ``gym.make`` keyword arguments (``render_mode``, ...).
     :return: The wrapped environment (``Discrete(n)`` actions, the time limit of the inner env).
     """
-    from sb3_forger.tiers import make_env, resolve_env
-
-    env_id, preset_kwargs, _ = resolve_env(preset)
-    return DiscreteActionWrapper(make_env(env_id, {**preset_kwargs, **env_kwargs}), discretizer)
-
-
-def register_envs() -> None:
-    """Register :data:`DISCRETIZED_ENVS` with gymnasium (idempotent)."""
-    for env_id, (preset, discretizer) in DISCRETIZED_ENVS.items():
-        if env_id not in gym.registry:
-            gym.register(
-                env_id,
-                entry_point="sb3_forger.envs.discretized:make_discretized",
-                kwargs={"preset": preset, "discretizer": discretizer},
-            )
+    return DiscreteActionWrapper(make_env(first_registered(env_ids), {**env_kwargs, **make_kwargs}), discretizer)

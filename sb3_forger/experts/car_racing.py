@@ -60,7 +60,7 @@ class CarRacingExpert:
         env = gym.make('CarRacing-v2')
         print(evaluate_expert(CarRacingExpert(env), env, n_episodes=10, seed=0))"
 
-    With the noise of :class:`sb3_forger.tiers.NoisyExpert` (``"epsilon"``, 3 episodes per level, first reset
+    With the noise of :class:`sb3_forger.experts.noise.NoisyExpert` (``"epsilon"``, 3 episodes per level, first reset
     seeded with 1): level 0.05 gives 825.5 (677 .. 916), 0.15 488.2 (307 .. 689), 0.3 215.5 (149 .. 256) and
     0.6 -25.1 (-38 .. -13). Random actions often brake hard, so the return falls quickly with the noise level.
 

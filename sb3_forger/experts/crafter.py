@@ -13,7 +13,7 @@ the creatures, the player's position, facing and inventory) through ``env.unwrap
   followed by ``do`` (mine, cut, drink, hit) or a ``place_*``.
 
 Nothing is assumed about the previous action: the expert re-plans from the current state every call, so it can be
-wrapped in :class:`sb3_forger.tiers.NoisyExpert`. :func:`evaluate_crafter_expert` measures its per-item success rates.
+wrapped in :class:`sb3_forger.experts.noise.NoisyExpert`. :func:`evaluate_crafter_expert` measures its per-item success rates.
 """
 
 import heapq
@@ -276,7 +276,7 @@ class CrafterExpert:
     ``reset(seed=s)`` for ``s = 0..29``, limit 3000 steps: wood, table, wood pickaxe, stone, coal, stone pickaxe and
     iron in 30/30 episodes, furnace 29/30, iron pickaxe 28/30, diamond 26/30 (seed 2's world has none); 4 deaths;
     313.5 steps per episode on average (median ~190; the episode ends with the diamond). With
-    :class:`sb3_forger.tiers.NoisyExpert` ``"epsilon"`` noise 0.1 (seeds 0..9): iron pickaxe 9/10, diamond 7/10,
+    :class:`sb3_forger.experts.noise.NoisyExpert` ``"epsilon"`` noise 0.1 (seeds 0..9): iron pickaxe 9/10, diamond 7/10,
     541 steps on average.
 
     :param env: The Crafter environment (:class:`sb3_forger.envs.crafter.CrafterEnv`, wrapped or not) whose world it reads.
@@ -1064,7 +1064,7 @@ def evaluate_crafter_expert(
     :param seed: Seed of the first episode's world (the following ones use ``seed + 1``, ...).
     :param env_id: The registered Crafter id.
     :param max_episode_steps: Time limit (default: the registration's, 10000 steps).
-    :param noise: Level of :class:`sb3_forger.tiers.NoisyExpert`'s ``"epsilon"`` noise (0: the expert alone).
+    :param noise: Level of :class:`sb3_forger.experts.noise.NoisyExpert`'s ``"epsilon"`` noise (0: the expert alone).
     :param verbose: Print one line per episode.
     :param expert_kwargs: Passed to :class:`CrafterExpert`.
     :return: ``n_episodes``; ``success`` (achievement of :data:`TECH_TREE` -> number of episodes that reached it) and
@@ -1074,7 +1074,7 @@ def evaluate_crafter_expert(
         happened), ``health_lost``, ``death_cause`` and ``reset_seconds``).
     """
     import sb3_forger  # noqa: F401  (registers the ids)
-    from sb3_forger.tiers import NoisyExpert
+    from sb3_forger.experts.noise import NoisyExpert
 
     kwargs: Dict[str, Any] = {} if max_episode_steps is None else {"max_episode_steps": int(max_episode_steps)}
     env = gym.make(env_id, **kwargs)

@@ -343,7 +343,7 @@ def _runs(
         if acts.ndim != 1 or not (np.issubdtype(acts.dtype, np.integer) or np.all(acts == np.round(acts))):
             raise ValueError(
                 f"craft_actions needs discrete actions (acts of shape (T,) with integer ids), got acts of shape "
-                f"{acts.shape} and dtype {acts.dtype}: discretize the actions first (sb3_forger.discretize)"
+                f"{acts.shape} and dtype {acts.dtype}: discretize the actions first (sb3_forger.envs.discretize)"
             )
         acts = acts.astype(np.int64)
         keep = np.array([name not in ignore for name in names], dtype=bool)

@@ -1,6 +1,6 @@
 """
 Command-line interface: ``sb3-forger collect-demos`` and ``sb3-forger inspect-demos``
-(also ``python -m sb3_forger.cli ...``).
+(also ``python -m sb3_forger.datasets.cli ...``).
 
 Examples::
 
@@ -30,8 +30,9 @@ __all__ = ["main"]
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    from sb3_forger.discretize import DISCRETIZER_NAMES
-    from sb3_forger.tiers import ENV_PRESETS, NOISE_MODES, QUALITIES
+    from sb3_forger.datasets.presets import ENV_PRESETS, QUALITIES
+    from sb3_forger.envs.discretize import DISCRETIZER_NAMES
+    from sb3_forger.experts.noise import NOISE_MODES
 
     presets = "; ".join(
         f"{name}: " + ", ".join(f"{q} {lo:g}..{hi:g}" for q, (lo, hi) in preset.bands.items())
@@ -124,8 +125,8 @@ def _check_expert(args: argparse.Namespace) -> None:
 
 
 def _collect_minari(args: argparse.Namespace) -> int:
+    from sb3_forger.datasets.minari import collect_minari_dataset
     from sb3_forger.demonstrations.minari import check_dataset_id
-    from sb3_forger.minari_datasets import collect_minari_dataset
 
     try:
         check_dataset_id(args.dataset_id, "--dataset-id")
@@ -164,7 +165,7 @@ def _recorded(metadata: Dict[str, Any]) -> str:
 
 
 def _collect(args: argparse.Namespace) -> int:
-    from sb3_forger.tiers import collect_demonstrations
+    from sb3_forger.datasets.tiers import collect_demonstrations
 
     if args.format == "minari":
         return _collect_minari(args)
@@ -187,7 +188,7 @@ def _histogram_lines(returns: np.ndarray, bins: int, width: int = 40) -> List[st
 
 def _read_metadata(path: str, meta_path: str) -> Optional[Dict[str, Any]]:
     """The dataset's metadata, ``None`` when it has none; a broken metadata file is a :class:`_UsageError`."""
-    from sb3_forger.tiers import read_metadata
+    from sb3_forger.datasets.storage import read_metadata
 
     try:
         metadata = read_metadata(path)
@@ -225,8 +226,8 @@ def _episode_returns(path: str, metadata: Optional[Dict[str, Any]], meta_path: s
 
 
 def _inspect(args: argparse.Namespace) -> int:
+    from sb3_forger.datasets.storage import dataset_paths
     from sb3_forger.demonstrations.minari import is_minari_source
-    from sb3_forger.tiers import dataset_paths
 
     metadata: Optional[Dict[str, Any]]
     if is_minari_source(args.path):

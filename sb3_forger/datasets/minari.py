@@ -231,7 +231,7 @@ def reference_scores(
     expert (the preset's scripted one, or a saved model), each over ``n_episodes`` episodes from a reset seeded with
     ``seed``.
 
-    :param env_id: Registered id (see :func:`sb3_forger.tiers.resolve_env`).
+    :param env_id: Registered id (see :func:`sb3_forger.datasets.presets.resolve_env`).
     :param env_kwargs: Its ``gym.make`` keyword arguments.
     :param n_episodes: Episodes per policy (at least 1).
     :param expert: Path of a saved Stable-Baselines3 model, or ``None`` for the preset's expert.
@@ -239,7 +239,8 @@ def reference_scores(
     :param seed: Seed of the first reset, of the random actions and of the expert.
     :return: ``(ref_min_score, ref_max_score)``.
     """
-    from sb3_forger.tiers import make_env, resolve_env
+    from sb3_forger.datasets.presets import resolve_env
+    from sb3_forger.envs.discretized import make_env
 
     if n_episodes < 1:
         raise ValueError(f"reference scores need at least 1 episode, got {n_episodes}")
@@ -281,7 +282,7 @@ def collect_minari_dataset(
     progress_bar: bool = False,
 ) -> Tuple[Any, Dict[str, Any]]:
     """
-    Record a tier as :func:`sb3_forger.tiers.collect_demonstrations` does and write it as a Minari dataset.
+    Record a tier as :func:`sb3_forger.datasets.tiers.collect_demonstrations` does and write it as a Minari dataset.
 
     The dataset's metadata holds, under ``"sb3_forger"``, what the ``.npz`` / imitation formats record (env id and
     kwargs, expert, noise, tier and band, the summary and each episode's return, discretizer, seed, versions), with
@@ -289,12 +290,12 @@ def collect_minari_dataset(
     ``ref_episodes`` is 0, ``ref_min_score`` / ``ref_max_score`` from :func:`reference_scores`. The id, the Minari
     root and an existing dataset are checked before anything is recorded; nothing is written unless every episode was.
 
-    :param env: Environment id (see :func:`sb3_forger.tiers.resolve_env`).
+    :param env: Environment id (see :func:`sb3_forger.datasets.presets.resolve_env`).
     :param dataset_id: ``(namespace/)name-v<version>`` in the local Minari root.
     :param n_episodes: Number of episodes.
     :param quality: ``"high"``, ``"medium"`` or ``"low"``.
     :param return_range: An explicit ``(low, high)`` return band.
-    :param noise: Noise mode (see :class:`sb3_forger.tiers.NoisyExpert`).
+    :param noise: Noise mode (see :class:`sb3_forger.experts.noise.NoisyExpert`).
     :param expert: Path of a saved Stable-Baselines3 model instead of the scripted expert.
     :param expert_algo: Its algorithm.
     :param discretize: Name of a nearest-action discretizer (the dataset then records its ``Discrete`` action space).
@@ -305,8 +306,10 @@ def collect_minari_dataset(
     :param progress_bar: Whether to show a progress bar.
     :return: The :class:`minari.MinariDataset` and the ``"sb3_forger"`` metadata.
     """
+    from sb3_forger.datasets.storage import read_metadata
+    from sb3_forger.datasets.tiers import collect_demonstrations
     from sb3_forger.demonstrations import load_demonstrations
-    from sb3_forger.tiers import collect_demonstrations, make_env, read_metadata
+    from sb3_forger.envs.discretized import make_env
 
     check_dataset_id(dataset_id, "--dataset-id")
     if not isinstance(ref_episodes, (int, np.integer)) or isinstance(ref_episodes, bool) or ref_episodes < 0:

@@ -2,7 +2,7 @@
 Named demonstration datasets, recorded on first use.
 
 A name such as ``"lunarlander-high"`` stands for a dataset of one quality tier of a preset environment (see
-:mod:`sb3_forger.tiers`): the scripted expert with noise, the episodes whose return falls in the tier's band, and,
+:mod:`sb3_forger.datasets.tiers`): the scripted expert with noise, the episodes whose return falls in the tier's band, and,
 for continuous experts, actions relabelled by the preset's discretizer. :func:`ensure_dataset` returns the path of
 the dataset in the data directory and records it there first if it is missing, so a hyperparameter file or a
 benchmark that names its demonstrations works on a fresh machine, and :func:`load` returns its episodes:
@@ -18,8 +18,10 @@ import os
 from typing import Dict, List, Optional
 
 from sb3_forger.common.type_aliases import PathType
+from sb3_forger.datasets.presets import ENV_PRESETS, QUALITIES
+from sb3_forger.datasets.storage import dataset_paths
+from sb3_forger.datasets.tiers import collect_demonstrations
 from sb3_forger.demonstrations import Episode, load_demonstrations
-from sb3_forger.tiers import ENV_PRESETS, QUALITIES, collect_demonstrations, dataset_paths
 
 __all__ = ["DATASETS", "DatasetSpec", "data_dir", "dataset_path", "ensure_dataset", "is_dataset_name", "load"]
 
@@ -32,7 +34,7 @@ class DatasetSpec:
     How a named dataset is recorded.
 
     :param name: Dataset name (``"<preset>-<quality>"``, lower case).
-    :param env: Preset environment name (a key of :data:`sb3_forger.tiers.ENV_PRESETS`).
+    :param env: Preset environment name (a key of :data:`sb3_forger.datasets.presets.ENV_PRESETS`).
     :param quality: ``"high"``, ``"medium"`` or ``"low"``.
     :param n_episodes: Number of episodes.
     :param discretize: Discretizer that relabels the expert's continuous actions, or ``None``.
