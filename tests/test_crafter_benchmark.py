@@ -34,7 +34,8 @@ from harness.runner import grid_status, run_path
 from sb3_forger.demonstrations import Episode, save_demonstrations_npz
 from sb3_forger.experts.crafter import TECH_TREE
 from sb3_forger.forger.schedules import parse_demo_ratio
-from sb3_forger.hierarchy import CRAFTER_ITEMS, Subgoal, SubgoalChain
+from sb3_forger.hierarchy import Subgoal, SubgoalChain
+from sb3_forger.hierarchy.crafter import CRAFTER_ITEMS
 
 
 def zero_rates():

@@ -22,7 +22,8 @@ from sb3_forger.datasets.storage import read_metadata, write_dataset
 from sb3_forger.datasets.tiers import collect_demonstrations
 from sb3_forger.demonstrations import TRUNCATION_KEY, Episode, load_demonstrations
 from sb3_forger.envs.crafter import INVENTORY_KEYS, OBTAIN_DIAMOND_REWARDS
-from sb3_forger.hierarchy.subgoals import CRAFTER_CRAFT_ACTIONS, CRAFTER_VITALS, extract_chain, inventories
+from sb3_forger.hierarchy.crafter import CRAFTER_CRAFT_ACTIONS, CRAFTER_VITALS
+from sb3_forger.hierarchy.subgoals import extract_chain, inventories
 
 CRAFTER = importlib.util.find_spec("crafter") is not None
 needs_crafter = pytest.mark.skipif(not CRAFTER, reason="crafter is not installed")

@@ -669,3 +669,27 @@ def test_crafter_smoke():
     obs, _ = gym.make("sb3_forger/CrafterObtainDiamond-v0").reset(seed=0)  # raw, channel-last observation
     action, state = hier.predict(obs)
     assert 0 <= int(action) < 17 and state[0].shape == (1, 16)
+
+
+def test_inventory_keys_default_to_what_the_env_declares():
+    # without inventory_keys the env must declare its items; Corridor does not
+    with pytest.raises(ValueError, match="inventory_keys=None and the env declares no `inventory_keys`"):
+        HierarchicalForgER(make_env(), CHAIN)
+
+    class DeclaringCorridor(Corridor):
+        inventory_keys = ITEMS
+        non_subgoal_items = frozenset({"plank"})
+
+    declared = HierarchicalForgER(TimeLimit(DeclaringCorridor(), 30), SubgoalChain([Subgoal("wood", 2)]))
+    assert (declared.inventory_keys, declared.ignore) == (list(ITEMS), ["plank"])
+    # an explicit argument wins over the declaration
+    explicit = HierarchicalForgER(TimeLimit(DeclaringCorridor(), 30), CHAIN, inventory_keys=ITEMS, ignore=())
+    assert explicit.ignore == []
+
+
+def test_crafter_env_declares_its_items_and_vitals():
+    from sb3_forger.envs.crafter import INVENTORY_KEYS, CrafterEnv
+    from sb3_forger.hierarchy.crafter import CRAFTER_ITEMS, CRAFTER_VITALS
+
+    assert CrafterEnv.inventory_keys == CRAFTER_ITEMS == INVENTORY_KEYS
+    assert CrafterEnv.non_subgoal_items == CRAFTER_VITALS == {"health", "food", "drink", "energy"}

@@ -13,8 +13,6 @@ import pytest
 
 from sb3_forger.demonstrations import Episode
 from sb3_forger.hierarchy import (
-    CRAFTER_CRAFT_ACTIONS,
-    CRAFTER_VITALS,
     GainEvent,
     Subgoal,
     SubgoalChain,
@@ -28,6 +26,7 @@ from sb3_forger.hierarchy import (
     slice_demonstrations,
     trajectory_subgoals,
 )
+from sb3_forger.hierarchy.crafter import CRAFTER_CRAFT_ACTIONS, CRAFTER_VITALS
 
 DO, PLACE_TABLE, MAKE_WOOD_PICKAXE, MAKE_STONE_PICKAXE = 5, 8, 11, 12
 

@@ -800,7 +800,7 @@ def extract_kwargs(settings: CrafterSettings) -> Dict[str, Any]:
     :param settings: The settings.
     :return: Keyword arguments of :func:`~sb3_forger.hierarchy.extract_chain`.
     """
-    from sb3_forger.hierarchy import CRAFTER_CRAFT_ACTIONS
+    from sb3_forger.hierarchy.crafter import CRAFTER_CRAFT_ACTIONS
 
     return dict(craft_actions=CRAFTER_CRAFT_ACTIONS, min_trajectories=max(1, settings.n_demos // 2))
 
@@ -808,7 +808,8 @@ def extract_kwargs(settings: CrafterSettings) -> Dict[str, Any]:
 def _resolve_chain(chain: Any, demos: str, settings: CrafterSettings) -> Tuple[Any, List[int]]:
     """The chain (extracted for ``"extract"``) and its subgoals that no demonstration segment reaches."""
     from sb3_forger.demonstrations import load_demonstrations
-    from sb3_forger.hierarchy import CRAFTER_ITEMS, CRAFTER_VITALS, extract_chain, slice_demonstrations
+    from sb3_forger.hierarchy import extract_chain, slice_demonstrations
+    from sb3_forger.hierarchy.crafter import CRAFTER_ITEMS, CRAFTER_VITALS
 
     episodes = load_demonstrations(demos)
     if isinstance(chain, str) and chain == "extract":

@@ -30,7 +30,7 @@ clock, ends most episodes (MineRL's ObtainDiamond allows 18000 ticks for its lon
 """
 
 import collections
-from typing import Any, Dict, Iterator, List, Optional, Set, Tuple
+from typing import Any, Dict, FrozenSet, Iterator, List, Optional, Set, Tuple
 
 import gymnasium as gym
 import numpy as np
@@ -84,6 +84,8 @@ INVENTORY_KEYS: Tuple[str, ...] = (
 )
 """Order of the ``inventory`` observation vector: all of crafter's inventory entries, in ``data.yaml`` order (the
 four survival stats first). Every entry lies in ``[0, 9]`` in crafter 1.8.3."""
+VITALS: FrozenSet[str] = frozenset({"health", "food", "drink", "energy"})
+"""The vital statistics among :data:`INVENTORY_KEYS`: counted in the inventory, but not items to collect."""
 
 OBTAIN_DIAMOND_REWARDS: Dict[str, float] = {
     "collect_wood": 1.0,
@@ -220,6 +222,10 @@ class CrafterEnv(gym.Env):
     :param render_size: Size ``(width, height)`` of the frames ``render()`` returns; ``None``: the observation size
         (then ``render()`` returns a copy of the last ``pov``, at no cost).
     """
+
+    #: what the inventory vector counts, and which of its entries are not items to collect (read by HierarchicalForgER)
+    inventory_keys: Tuple[str, ...] = INVENTORY_KEYS
+    non_subgoal_items: FrozenSet[str] = VITALS
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 

@@ -1,13 +1,10 @@
 """Hierarchical ForgER: subgoal chains extracted from demonstrations, each subgoal's demonstrations, and
-:class:`HierarchicalForgER`, one Stable-Baselines3 model per subgoal routed by inventory."""
+:class:`HierarchicalForgER`, one Stable-Baselines3 model per subgoal routed by inventory. All of it is generic:
+Crafter's items, vitals and craft actions are in :mod:`sb3_forger.hierarchy.crafter`."""
 
 from sb3_forger.hierarchy.hierarchical_forger import HierarchicalForgER
 from sb3_forger.hierarchy.subgoals import (
     CHAIN_FORMAT,
-    CRAFTER_ACTIONS,
-    CRAFTER_CRAFT_ACTIONS,
-    CRAFTER_ITEMS,
-    CRAFTER_VITALS,
     GainEvent,
     Subgoal,
     SubgoalChain,
@@ -26,10 +23,6 @@ from sb3_forger.hierarchy.subgoals import (
 
 __all__ = [
     "CHAIN_FORMAT",
-    "CRAFTER_ACTIONS",
-    "CRAFTER_CRAFT_ACTIONS",
-    "CRAFTER_ITEMS",
-    "CRAFTER_VITALS",
     "GainEvent",
     "HierarchicalForgER",
     "Subgoal",

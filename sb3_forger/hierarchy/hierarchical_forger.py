@@ -33,6 +33,7 @@ import shutil
 import tempfile
 import time
 import uuid
+import warnings
 from collections import deque
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Type, TypeVar, Union, cast
 
@@ -61,8 +62,6 @@ from sb3_forger.demonstrations.minari import is_minari_source
 from sb3_forger.dqn.forger_dqn import ForgERDQN
 from sb3_forger.forger.replay_buffer import ForgERReplayBuffer
 from sb3_forger.hierarchy.subgoals import (
-    CRAFTER_ITEMS,
-    CRAFTER_VITALS,
     SubgoalChain,
     decrease_penalties,
     decrease_weights,
@@ -373,6 +372,31 @@ def _check_off_policy_class(model_class: Any, where: str) -> None:
         )
 
 
+def _wrap_env(env: Union[GymEnv, str], verbose: int) -> VecEnv:
+    """The env as Stable-Baselines3 wraps it for a model (made from its id if a string, Monitor, VecEnv)."""
+    return BaseAlgorithm._wrap_env(maybe_make_env(env, verbose), verbose, monitor_wrapper=True)
+
+
+def _declared_inventory(venv: VecEnv) -> Tuple[Optional[List[str]], Optional[List[str]]]:
+    """
+    What an env declares about its inventory vector, if anything: attributes ``inventory_keys`` (the item of each
+    entry) and ``non_subgoal_items`` (entries that are not items to collect, such as vitals) of the env.
+
+    :param venv: The wrapped env (one env).
+    :return: ``(inventory_keys, non_subgoal_items)``, each None when the env does not declare it.
+    """
+    declared: List[Optional[List[str]]] = []
+    for name in ("inventory_keys", "non_subgoal_items"):
+        try:
+            with warnings.catch_warnings():  # gymnasium 0.29 warns when a wrapper forwards an attribute
+                warnings.simplefilter("ignore")
+                value = venv.get_attr(name)[0]
+        except AttributeError:
+            value = None
+        declared.append(None if value is None else [str(item) for item in value])
+    return declared[0], declared[1]
+
+
 class HierarchicalForgER:
     """
     Hierarchical ForgER: one Stable-Baselines3 model per subgoal of a :class:`~sb3_forger.hierarchy.SubgoalChain`,
@@ -425,9 +449,11 @@ class HierarchicalForgER:
     :param shared_demonstrations: Demonstrations given to every subgoal model as its own (margin loss on, item
         reward 0, ``decrease_penalty`` kept), in the same forms as ``demonstrations``: e.g. short fragments of the
         demonstrator's fights, cut out of the demonstrations with their infos. None: none.
-    :param inventory_keys: The item of each entry of the inventory vector (default: Crafter's items).
+    :param inventory_keys: The item of each entry of the inventory vector; None: the env's own ``inventory_keys``
+        attribute (:class:`~sb3_forger.envs.crafter.CrafterEnv` declares its items), an error if it has none.
     :param inventory_obs_key: The key of the inventory vector in the observations.
-    :param ignore: Items that are not subgoals (default: Crafter's vitals): for ``chain="extract"`` and the checks.
+    :param ignore: Items that are not subgoals (None: the env's ``non_subgoal_items`` attribute if it has one, such as
+        Crafter's vitals, else none): for ``chain="extract"`` and the checks.
     :param extract_kwargs: Extra arguments of :func:`~sb3_forger.hierarchy.extract_chain` for ``chain="extract"``
         (``craft_actions``, ``min_trajectories``, ``count_reduce``).
     :param policy: Policy of the subgoal models (overridable per subgoal with a ``"policy"`` entry).
@@ -449,9 +475,9 @@ class HierarchicalForgER:
         augmentation: bool = True,
         decrease_penalty: Optional[Mapping[str, float]] = None,
         shared_demonstrations: Union[PathType, Sequence[Any], None] = None,
-        inventory_keys: Sequence[str] = CRAFTER_ITEMS,
+        inventory_keys: Optional[Sequence[str]] = None,
         inventory_obs_key: str = "inventory",
-        ignore: Iterable[str] = CRAFTER_VITALS,
+        ignore: Optional[Iterable[str]] = None,
         extract_kwargs: Optional[Dict[str, Any]] = None,
         policy: Union[str, type] = "MultiInputPolicy",
         stats_window_size: int = 100,
@@ -460,10 +486,20 @@ class HierarchicalForgER:
         tensorboard_log: Optional[str] = None,
         device: Union[th.device, str] = "auto",
     ) -> None:
+        venv = _wrap_env(env, verbose)
+        # an env may declare what its inventory counts (CrafterEnv does): the defaults of the two settings
+        declared_keys, declared_ignore = _declared_inventory(venv)
+        if inventory_keys is None:
+            if declared_keys is None:
+                raise ValueError(
+                    "inventory_keys=None and the env declares no `inventory_keys`: pass inventory_keys=[item of entry 0, "
+                    "...] naming each entry of the inventory vector"
+                )
+            inventory_keys = declared_keys
         self._init_settings(
             inventory_keys,
             inventory_obs_key,
-            ignore,
+            (declared_ignore or ()) if ignore is None else ignore,
             augmentation,
             decrease_penalty,
             policy,
@@ -477,7 +513,7 @@ class HierarchicalForgER:
         _check_off_policy_class(model_class, "model_class")
         if not isinstance(augmentation, (bool, np.bool_)):
             raise ValueError(f"augmentation={augmentation!r} must be True or False")
-        venv = self._wrap_and_check_env(env)
+        self._check_env(venv)
         episodes = None
         if demonstrations is not None:
             episodes = self._prepare_demonstrations(demonstrations, venv.observation_space, venv.action_space)
@@ -568,8 +604,12 @@ class HierarchicalForgER:
         self._rollout_steps: List[int] = []
         self._rollout_episodes: List[int] = []
 
-    def _wrap_and_check_env(self, env: Union[GymEnv, str]) -> VecEnv:
-        venv = BaseAlgorithm._wrap_env(maybe_make_env(env, self.verbose), self.verbose, monitor_wrapper=True)
+    def _wrapped_and_checked(self, env: Union[GymEnv, str]) -> VecEnv:
+        venv = _wrap_env(env, self.verbose)
+        self._check_env(venv)
+        return venv
+
+    def _check_env(self, venv: VecEnv) -> None:
         if venv.num_envs != 1:
             raise ValueError(
                 f"HierarchicalForgER runs one environment, got a VecEnv with {venv.num_envs}: the subgoal models take "
@@ -581,7 +621,6 @@ class HierarchicalForgER:
                 "the other observation keys with a gymnasium wrapper instead)"
             )
         self._check_obs_space(venv.observation_space)
-        return venv
 
     def _check_obs_space(self, space: spaces.Space) -> None:
         key = self.inventory_obs_key
@@ -898,7 +937,7 @@ class HierarchicalForgER:
 
         :param env: A gymnasium env, its id, or a VecEnv with one env.
         """
-        venv = self._wrap_and_check_env(env)
+        venv = self._wrapped_and_checked(env)
         for i, model in enumerate(self.models):
             if venv.observation_space != model.observation_space or venv.action_space != model.action_space:
                 raise ValueError(
@@ -1512,7 +1551,7 @@ class HierarchicalForgER:
             for model_cls, model_file in zip(model_classes, model_files)
         ]
         if env is not None:
-            self._set_real_env(self._wrap_and_check_env(env))
+            self._set_real_env(self._wrapped_and_checked(env))
         observation_space = self.env.observation_space if self.env is not None else models[0].observation_space
         action_space = self.env.action_space if self.env is not None else models[0].action_space
         self._check_obs_space(observation_space)

@@ -16,20 +16,15 @@ import json
 import numbers
 import os
 from collections.abc import Mapping
-from typing import Any, Dict, FrozenSet, Iterable, Iterator, List, Optional, Sequence, Tuple, Union, overload
+from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Union, overload
 
 import numpy as np
 
 from sb3_forger.common.type_aliases import PathType
 from sb3_forger.demonstrations import Episode, load_demonstrations
-from sb3_forger.envs.crafter import ACTION_NAMES, INVENTORY_KEYS
 
 __all__ = [
     "CHAIN_FORMAT",
-    "CRAFTER_ACTIONS",
-    "CRAFTER_CRAFT_ACTIONS",
-    "CRAFTER_ITEMS",
-    "CRAFTER_VITALS",
     "GainEvent",
     "Subgoal",
     "SubgoalChain",
@@ -54,16 +49,6 @@ CHAIN_FORMAT = "sb3_forger.subgoal_chain/1"
 """Value of the ``format`` entry of the files written by :meth:`SubgoalChain.save`."""
 
 INVENTORY_INFO_KEY = "inventory"
-
-# Crafter's action ids and inventory items (sb3_forger.envs.crafter holds them without importing crafter)
-CRAFTER_ACTIONS: Tuple[str, ...] = ACTION_NAMES
-CRAFTER_CRAFT_ACTIONS: Dict[int, str] = {
-    i: name for i, name in enumerate(CRAFTER_ACTIONS) if name.startswith(("place_", "make_"))
-}
-"""Crafter's place / make actions, ``{action id: name}``: the ``craft_actions`` argument for Crafter demonstrations."""
-CRAFTER_ITEMS: Tuple[str, ...] = INVENTORY_KEYS
-CRAFTER_VITALS: FrozenSet[str] = frozenset({"health", "food", "drink", "energy"})
-"""Crafter's vital statistics, kept in its inventory but not items to collect: the usual ``ignore`` set."""
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -116,7 +101,8 @@ def inventories(
         if keys is None:
             raise ValueError(
                 f"obs[{obs_key!r}] is an inventory vector with no item names: pass keys=[name of column 0, ...] "
-                f"(e.g. keys=CRAFTER_ITEMS), or obs_key=None to read infos[t]['inventory'] instead"
+                "(e.g. keys=sb3_forger.hierarchy.crafter.CRAFTER_ITEMS), or obs_key=None to read infos[t]['inventory'] "
+                "instead"
             )
         names = [str(key) for key in keys]
         counts = _as_counts(obs[obs_key], f"obs[{obs_key!r}]")
@@ -289,7 +275,7 @@ def gain_events(counts: np.ndarray, names: Sequence[str], ignore: Iterable[str] 
 
     :param counts: Inventories, shape ``(T+1, n_items)``.
     :param names: The item of each column.
-    :param ignore: Items that never yield gains (e.g. :data:`CRAFTER_VITALS`).
+    :param ignore: Items that never yield gains (e.g. :data:`sb3_forger.hierarchy.crafter.CRAFTER_VITALS`).
     :return: The gain events.
     """
     gains = _gain_matrix(counts, names, ignore)
@@ -407,8 +393,9 @@ def trajectory_subgoals(
     :param episode: One demonstration episode.
     :param keys: Item names, see :func:`inventories`.
     :param obs_key: Inventory key of a dict observation, see :func:`inventories`.
-    :param ignore: Items that are not subgoals (e.g. :data:`CRAFTER_VITALS`).
-    :param craft_actions: Craft/place action ids, as ``{id: name}`` (e.g. :data:`CRAFTER_CRAFT_ACTIONS`) or ids.
+    :param ignore: Items that are not subgoals (e.g. :data:`sb3_forger.hierarchy.crafter.CRAFTER_VITALS`).
+    :param craft_actions: Craft/place action ids, as ``{id: name}`` (e.g. Crafter's,
+        :data:`sb3_forger.hierarchy.crafter.CRAFTER_CRAFT_ACTIONS`) or ids.
     :param initial: Inventory before the first step when it comes from infos, see :func:`inventories`.
     :return: The runs, in time order.
     """
@@ -836,7 +823,7 @@ def build_subgoal_graph(
     :param episodes: The demonstrations (:class:`~sb3_forger.demonstrations.Episode` or imitation trajectories).
     :param keys: Item names, see :func:`inventories`.
     :param obs_key: Inventory key of a dict observation, see :func:`inventories`.
-    :param ignore: Items that are not subgoals (e.g. :data:`CRAFTER_VITALS`).
+    :param ignore: Items that are not subgoals (e.g. :data:`sb3_forger.hierarchy.crafter.CRAFTER_VITALS`).
     :param craft_actions: Craft/place action ids, see :func:`trajectory_subgoals`.
     :param initial: Inventory before the first step when it comes from infos, see :func:`inventories`.
     :param min_trajectories: Keep only nodes seen in at least this many demonstrations.
@@ -920,7 +907,7 @@ def extract_chain(
     :param episodes: The demonstrations.
     :param keys: Item names, see :func:`inventories`.
     :param obs_key: Inventory key of a dict observation, see :func:`inventories`.
-    :param ignore: Items that are not subgoals (e.g. :data:`CRAFTER_VITALS`).
+    :param ignore: Items that are not subgoals (e.g. :data:`sb3_forger.hierarchy.crafter.CRAFTER_VITALS`).
     :param craft_actions: Craft/place action ids, see :func:`trajectory_subgoals`.
     :param initial: Inventory before the first step when it comes from infos, see :func:`inventories`.
     :param min_trajectories: Keep only subgoals seen in at least this many demonstrations.
