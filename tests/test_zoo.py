@@ -23,13 +23,13 @@ import yaml  # noqa: E402
 from rl_zoo3.utils import get_latest_run_id  # noqa: E402
 
 from sb3_forger import ForgERDQN, ForgERQRDQN, LinearForgetting  # noqa: E402
-from sb3_forger import zoo as forger_zoo  # noqa: E402
 from sb3_forger.datasets import DATA_DIR_VARIABLE, dataset_path  # noqa: E402
 from sb3_forger.demonstrations import Episode, save_demonstrations_npz  # noqa: E402
-from sb3_forger.enjoy import main as enjoy_main  # noqa: E402
 from sb3_forger.forger.schedules import parse_demo_ratio  # noqa: E402
-from sb3_forger.train import main as train_main  # noqa: E402
 from sb3_forger.zoo import ForgERExperimentManager, default_conf_file, register_zoo, zoo_log_name  # noqa: E402
+from sb3_forger.zoo import registration as forger_zoo  # noqa: E402
+from sb3_forger.zoo.enjoy import main as enjoy_main  # noqa: E402
+from sb3_forger.zoo.train import main as train_main  # noqa: E402
 
 HYPERPARAMS = Path(__file__).resolve().parent.parent / "zoo_hyperparams"
 YAML_FILES = sorted(HYPERPARAMS.glob("*.yml"))
@@ -264,16 +264,19 @@ def test_optimize_runs_end_to_end(tmp_cwd, data_dir, monkeypatch):
     assert {"params_forgetting_episodes", "params_demo_floor", "params_margin", "params_n_step"} <= set(trials[0])
 
 
-def test_default_conf_is_the_repositorys_and_its_absence_names_conf(tmp_cwd, monkeypatch):
+def test_default_conf_is_the_packages_and_its_absence_names_conf(tmp_cwd, monkeypatch):
     register_zoo()
-    for algo in ("forger_dqn", "dqfd"):
-        assert default_conf_file(algo) == str(HYPERPARAMS / f"{algo}.yml")
+    # the files ship inside the package; the repository's zoo_hyperparams/ links to them
+    shipped = Path(forger_zoo.__file__).resolve().parent / "hyperparams"
+    assert HYPERPARAMS.resolve() == shipped
+    for algo in ("forger_dqn", "forger_qrdqn", "dqfd"):
+        assert default_conf_file(algo) == str(shipped / f"{algo}.yml")
         manager = ForgERExperimentManager(argparse.Namespace(conf_file=None), algo, "CartPole-v1", "logs")
-        assert manager.config == str(HYPERPARAMS / f"{algo}.yml") == manager.args.conf_file
+        assert manager.config == str(shipped / f"{algo}.yml") == manager.args.conf_file
     # the zoo's other algorithms keep the zoo's default
     assert ForgERExperimentManager(argparse.Namespace(), "dqn", "CartPole-v1", "logs").config.endswith("hyperparams/dqn.yml")
 
-    # as after a regular (non-editable) install: no zoo_hyperparams/ beside the package
+    # an algorithm without a file of its own
     monkeypatch.setattr(forger_zoo, "HYPERPARAMS_DIR", tmp_cwd / "missing")
     with pytest.raises(FileNotFoundError, match="-conf/--conf-file"):
         default_conf_file("forger_dqn")

@@ -1,5 +1,5 @@
 """
-Run an agent trained with ``python -m sb3_forger.train``: ``python -m sb3_forger.enjoy --algo forger_dqn
+Run an agent trained with ``python -m sb3_forger.zoo.train``: ``python -m sb3_forger.zoo.enjoy --algo forger_dqn
 --env LunarLander-v2 -f logs``.
 
 This registers the ``forger_dqn`` and ``dqfd`` algorithms (:func:`sb3_forger.zoo.register_zoo`) and runs rl_zoo3's
@@ -22,7 +22,7 @@ def main(argv: Optional[List[str]] = None) -> None:
 
     from sb3_forger.zoo import run_zoo_script
 
-    run_zoo_script(rl_zoo3.enjoy.enjoy, argv, "sb3_forger.enjoy")
+    run_zoo_script(rl_zoo3.enjoy.enjoy, argv, "sb3_forger.zoo.enjoy")
 
 
 if __name__ == "__main__":

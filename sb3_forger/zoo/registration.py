@@ -7,9 +7,10 @@ ForgERDQN as an algorithm of the RL Baselines3 Zoo (``rl_zoo3``).
 - ``forger_qrdqn``: ForgER on QR-DQN (:class:`sb3_forger.ForgERQRDQN`);
 - ``dqfd``: the DQfD baseline, ForgERDQN with ``buffer_mode: dqfd`` (set in its hyperparameter file, and by default).
 
-It also adds their optuna samplers (``-optimize``) and makes the default hyperparameter file the repository's
-``zoo_hyperparams/<algo>.yml`` instead of a file in rl_zoo3's own package folder. ``python -m sb3_forger.train`` and
-``python -m sb3_forger.enjoy`` call it, then run the zoo's own ``train()`` / ``enjoy()``, so every zoo flag works.
+It also adds their optuna samplers (``-optimize``) and makes the default hyperparameter file the package's own
+``sb3_forger/zoo/hyperparams/<algo>.yml`` instead of a file in rl_zoo3's own package folder. ``python -m
+sb3_forger.zoo.train`` and ``python -m sb3_forger.zoo.enjoy`` call it, then run the zoo's own ``train()`` /
+``enjoy()``, so every zoo flag works.
 
 Namespaced environment ids such as ``sb3_forger/CarRacingDiscretized-v0`` work as they are in rl-zoo3 2.2.1: the zoo
 names log folders after ``huggingface_sb3.EnvironmentName`` (``/`` becomes ``-``, e.g.
@@ -57,8 +58,9 @@ __all__ = [
 ZOO_ALGOS: Dict[str, Type[BaseAlgorithm]] = {"forger_dqn": ForgERDQN, "forger_qrdqn": ForgERQRDQN, "dqfd": ForgERDQN}
 """Algorithm names added to ``rl_zoo3.ALGOS``."""
 
-HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "zoo_hyperparams"
-"""Where the default hyperparameter files are: the repository's ``zoo_hyperparams/`` (source checkouts only)."""
+HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
+"""Where the default hyperparameter files are: ``sb3_forger/zoo/hyperparams/``, installed with the package (the
+repository's top-level ``zoo_hyperparams/`` links to it)."""
 
 # Search spaces of the samplers. Module constants so that a study (or a test) can narrow them before optimizing.
 LEARNING_RATE_RANGE = (1e-5, 1e-2)
@@ -152,19 +154,18 @@ ZOO_SAMPLERS: Dict[str, Callable[[optuna.Trial, int, int, dict], Dict[str, Any]]
 
 def default_conf_file(algo: str) -> str:
     """
-    The default hyperparameter file of one of :data:`ZOO_ALGOS`: ``zoo_hyperparams/<algo>.yml`` of the repository.
+    The default hyperparameter file of one of :data:`ZOO_ALGOS`: ``<algo>.yml`` in :data:`HYPERPARAMS_DIR`.
 
     :param algo: ``"forger_dqn"``, ``"forger_qrdqn"`` or ``"dqfd"``.
     :return: Its path.
-    :raises FileNotFoundError: If there is no such file (e.g. sb3_forger was installed without its source tree);
-        the message says to pass ``-conf``.
+    :raises FileNotFoundError: If there is no such file (an algorithm registered without one); the message says to
+        pass ``-conf``.
     """
     path = HYPERPARAMS_DIR / f"{algo}.yml"
     if not path.is_file():
         raise FileNotFoundError(
-            f"No default hyperparameter file for --algo {algo}: {path} does not exist (the zoo_hyperparams/ folder "
-            "comes with a source checkout of sb3-forger, not with a regular pip install). Pass the file with "
-            f"-conf/--conf-file, e.g. `-conf path/to/zoo_hyperparams/{algo}.yml`."
+            f"No default hyperparameter file for --algo {algo}: {path} does not exist. Pass the file with "
+            f"-conf/--conf-file, e.g. `-conf path/to/{algo}.yml`."
         )
     return str(path)
 

@@ -1,17 +1,16 @@
-# DQfD baseline (Hester et al. 2018) in rl-zoo3's format: ForgERDQN with `buffer_mode: dqfd`, one prioritized buffer
-# in which the demonstrations are kept for the whole of training (with the eps_demo priority bonus) instead of being
-# forgotten, so there is no demo_ratio:
-#   python -m sb3_forger.train --algo dqfd --env LunarLander-v2
-# Every entry mirrors zoo_hyperparams/forger_dqn.yml (same demonstrations, imitating phase, loss, exploration and
-# network), so the two differ only in how the demonstrations are sampled. `demonstrations` names a dataset of
-# sb3_forger.datasets (recorded on first use into $SB3_FORGER_DATA or ~/.cache/sb3_forger/demonstrations) or a path.
+# ForgERDQN hyperparameters in rl-zoo3's format:
+#   python -m sb3_forger.zoo.train --algo forger_dqn --env LunarLander-v2 -conf zoo_hyperparams/forger_dqn.yml
+# `demonstrations` names a dataset of sb3_forger.datasets (recorded on first use into $SB3_FORGER_DATA or
+# ~/.cache/sb3_forger/demonstrations) or a path. The loss weights, margin, n-step and prioritized-replay settings are
+# the paper's defaults (ForgERDQN's own); the rest follows rl-zoo3's DQN settings where the paper is silent.
+# benchmarks/ builds its ForgER, DQfD and fixed-ratio agents from these entries.
 
 CartPole-v1:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
   demonstrations: cartpole-high
   pretrain_steps: 2000
-  buffer_mode: dqfd
+  demo_ratio: "linear(30)"
   learning_rate: !!float 1e-3
   batch_size: 64
   buffer_size: 50000
@@ -30,7 +29,7 @@ MountainCar-v0:
   policy: 'MlpPolicy'
   demonstrations: mountaincar-high
   pretrain_steps: 3000
-  buffer_mode: dqfd
+  demo_ratio: "linear(50)"
   learning_rate: !!float 1e-3
   batch_size: 64
   buffer_size: 50000
@@ -49,7 +48,7 @@ Acrobot-v1:
   policy: 'MlpPolicy'
   demonstrations: acrobot-high
   pretrain_steps: 3000
-  buffer_mode: dqfd
+  demo_ratio: "linear(50)"
   learning_rate: !!float 6.3e-4
   batch_size: 64
   buffer_size: 50000
@@ -68,7 +67,7 @@ LunarLander-v2:
   policy: 'MlpPolicy'
   demonstrations: lunarlander-high
   pretrain_steps: 5000
-  buffer_mode: dqfd
+  demo_ratio: "linear(50)"
   learning_rate: !!float 6.3e-4
   batch_size: 64
   buffer_size: 50000
@@ -89,7 +88,7 @@ sb3_forger/LunarLanderContinuousDiscretized-v0:
   policy: 'MlpPolicy'
   demonstrations: lunarlandercontinuous-high
   pretrain_steps: 5000
-  buffer_mode: dqfd
+  demo_ratio: "linear(50)"
   learning_rate: !!float 6.3e-4
   batch_size: 64
   buffer_size: 50000
@@ -109,7 +108,7 @@ sb3_forger/CarRacingDiscretized-v0:
   policy: 'CnnPolicy'
   demonstrations: carracing-high
   pretrain_steps: 10000
-  buffer_mode: dqfd
+  demo_ratio: "linear(50)"
   learning_rate: !!float 1e-4
   batch_size: 32
   buffer_size: 100000

@@ -1,6 +1,6 @@
 # ForgERDQN with a constant demo share of 0.5 (the paper's "fixed ratio" ablation): two buffers as in ForgER, but every
 # batch is half demonstrations for the whole of training, nothing is forgotten:
-#   python -m sb3_forger.train --algo forger_dqn --env LunarLander-v2 -conf zoo_hyperparams/forger_dqn_fixed.yml -f logs-fixed
+#   python -m sb3_forger.zoo.train --algo forger_dqn --env LunarLander-v2 -conf zoo_hyperparams/forger_dqn_fixed.yml -f logs-fixed
 # (`-f` keeps these runs apart from ForgER's, which also go to <log folder>/forger_dqn/; another share, e.g. 0.1:
 # -params "demo_ratio:'constant(0.1)'".) Every entry mirrors zoo_hyperparams/forger_dqn.yml except `demo_ratio`.
 # `demonstrations` names a dataset of sb3_forger.datasets (recorded on first use into $SB3_FORGER_DATA or
