@@ -2,13 +2,13 @@
 
 Usage::
 
-    python benchmarks/speed.py [--quick] [--out benchmarks/results/speed.json]
+    python benchmarks/speed.py [--quick] [--qrdqn] [--out benchmarks/results/speed.json]
 
-Three things are measured; every comparison is made against a baseline timed in the same process, with
-baseline and candidate repetitions interleaved (the order alternates between repetitions) and medians
-reported, so that a noisy, shared machine shifts both sides alike. ``torch.set_num_threads(1)`` is called
-first: the networks are tiny and two contending intra-op threads are much slower than one on a small
-machine (the thread count is written to the JSON).
+Three things are measured (and, with ``--qrdqn``, the QR-DQN gradient step); every comparison is made against a
+baseline timed in the same process, with baseline and candidate repetitions interleaved (the order alternates
+between repetitions) and medians reported, so that a noisy, shared machine shifts both sides alike.
+``torch.set_num_threads(1)`` is called first: the networks are tiny and two contending intra-op threads are much
+slower than one on a small machine (the thread count is written to the JSON).
 
 1. ``gradient_step``: milliseconds per gradient step of ``ForgERDQN.train(gradient_steps=K, batch_size=32)``
    versus SB3's ``DQN.train`` on the same network (``net_arch=[256, 256]``), LunarLander-v2 observations.
@@ -22,6 +22,17 @@ machine (the thread count is written to the JSON).
    splits one step of each into phases (sampling, loss forward, backward + optimizer step, priority update) by
    timing the same calls ``train`` makes one by one; ``cprofile`` lists where ForgER's step spends its time
    function by function (cProfile inflates Python overhead, so read it for proportions, not absolute numbers).
+
+   ``qrdqn_gradient_step`` (only with ``--qrdqn``, off by default so the default run keeps its length):
+   milliseconds per gradient step of ``ForgERQRDQN.train`` versus sb3-contrib's ``QRDQN.train``, timed the same
+   way (interleaved repetitions, same batch size 32, same LunarLander-v2 transitions added to both buffers one
+   ``add`` at a time, same demonstrations for ForgER, same starting weights) on the network of the RL Zoo's QR-DQN
+   LunarLander setting, ``net_arch=[256, 256], n_quantiles=170``. ``ratio`` is ForgERQRDQN's time divided by
+   QRDQN's in the same repetition (median; no target). Both use QR-DQN's optimizer, PyTorch's default Adam with
+   ``eps=0.01 / batch_size`` (ForgERQRDQN does not switch to fused Adam), so no same-optimizer row is needed.
+   Both steps are dominated by the quantile Huber loss over all 170 x 170 quantile pairs of each row, which
+   ForgER evaluates twice (1-step and n-step targets), so each repetition runs ``qrdqn_steps_per_rep`` (50)
+   steps rather than ``grad_steps_per_rep`` (200); the repetition count and warm-up are those of section 1.
 
 2. ``prioritized_buffer``: throughput of one "op" = sample a batch and update the priorities of exactly that
    batch, for batch sizes 32 and 256, priority exponent alpha = 0.4, at a capacity of one million
@@ -76,12 +87,13 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from sb3_contrib import QRDQN
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import Logger
 from torch.nn import functional as F
 
-from sb3_forger import ForgERDQN
+from sb3_forger import ForgERDQN, ForgERQRDQN
 from sb3_forger.demonstrations import Episode
 from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
 from sb3_forger.experts.rollouts import collect_episodes
@@ -91,6 +103,7 @@ from sb3_forger.forger.transition_store import as_obs_dict
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "speed.json"
 BATCH_SIZE = 32
 NET_ARCH = [256, 256]
+N_QUANTILES = 170  # the RL Zoo's QR-DQN LunarLander-v2 setting: policy_kwargs=dict(net_arch=[256, 256], n_quantiles=170)
 ALPHA = 0.4
 BETA = 0.6
 PRIORITY_EPS = 1e-4
@@ -114,6 +127,7 @@ class Settings:
     grad_reps: int
     grad_steps_per_rep: int
     grad_warmup_steps: int
+    qrdqn_steps_per_rep: int  # --qrdqn only: a QR-DQN step (170 quantiles) costs about ten DQN steps
     profile_reps: int
     profile_steps_per_rep: int
     cprofile_steps: int
@@ -134,6 +148,7 @@ FULL = Settings(
     grad_reps=21,
     grad_steps_per_rep=200,
     grad_warmup_steps=100,
+    qrdqn_steps_per_rep=50,
     profile_reps=5,
     profile_steps_per_rep=200,
     cprofile_steps=300,
@@ -154,6 +169,7 @@ QUICK = Settings(
     grad_reps=3,
     grad_steps_per_rep=20,
     grad_warmup_steps=5,
+    qrdqn_steps_per_rep=5,
     profile_reps=2,
     profile_steps_per_rep=10,
     cprofile_steps=10,
@@ -229,6 +245,7 @@ def machine_info(quick: bool) -> Dict[str, Any]:
             "torch": th.__version__,
             "numpy": np.__version__,
             "stable_baselines3": version_of("stable-baselines3"),
+            "sb3_contrib": version_of("sb3-contrib"),
             "cpprb": version_of("cpprb"),
             "gymnasium": gym.__version__,
             "sb3_forger": version_of("sb3-forger"),
@@ -383,10 +400,38 @@ def cprofile_forger(model: ForgERDQN, steps: int, top: int = 15) -> Dict[str, An
     }
 
 
-def bench_gradient_step(settings: Settings, seed: int = 0) -> Dict[str, Any]:
+GradientInputs = Tuple[str, Dict[str, np.ndarray], List[Episode]]
+
+
+def gradient_step_inputs(settings: Settings, seed: int = 0) -> GradientInputs:
+    """The env id, the random-action transitions for every replay buffer and ForgER's demonstrations."""
     env_id = lunar_lander_env_id()
     data = collect_random_transitions(env_id, settings.agent_transitions, seed)
     demos = collect_demonstrations(env_id, settings.demo_transitions, seed)
+    return env_id, data, demos
+
+
+def gradient_step_setup(settings: Settings, env_id: str, demos: List[Episode]) -> Dict[str, Any]:
+    """The part of a gradient-step section's ``setup`` that both sections share."""
+    return {
+        "env_id": env_id,
+        "agent_transitions": settings.agent_transitions,
+        "agent_data": "uniformly random actions on the environment",
+        "demo_transitions": int(sum(len(episode) for episode in demos)),
+        "demo_episodes": len(demos),
+        "demo_data": "LunarLanderExpert(epsilon=0.1) episodes",
+        "buffer_size": settings.train_buffer_size,
+        "batch_size": BATCH_SIZE,
+        "net_arch": NET_ARCH,
+    }
+
+
+def optimizer_info(model: Any) -> Dict[str, Any]:
+    return {"class": type(model.policy.optimizer).__name__, "fused": bool(model.policy.optimizer.defaults.get("fused"))}
+
+
+def bench_gradient_step(settings: Settings, seed: int = 0, inputs: Optional[GradientInputs] = None) -> Dict[str, Any]:
+    env_id, data, demos = inputs or gradient_step_inputs(settings, seed)
     common: Dict[str, Any] = dict(
         learning_rate=1e-4,
         buffer_size=settings.train_buffer_size,
@@ -440,15 +485,7 @@ def bench_gradient_step(settings: Settings, seed: int = 0) -> Dict[str, Any]:
         profile_ms[name] = phases
     return {
         "setup": {
-            "env_id": env_id,
-            "agent_transitions": settings.agent_transitions,
-            "agent_data": "uniformly random actions on the environment",
-            "demo_transitions": int(sum(len(episode) for episode in demos)),
-            "demo_episodes": len(demos),
-            "demo_data": "LunarLanderExpert(epsilon=0.1) episodes",
-            "buffer_size": settings.train_buffer_size,
-            "batch_size": BATCH_SIZE,
-            "net_arch": NET_ARCH,
+            **gradient_step_setup(settings, env_id, demos),
             "forger": {
                 "demo_ratio": DEMO_RATIO,
                 "n_step": N_STEP,
@@ -467,7 +504,7 @@ def bench_gradient_step(settings: Settings, seed: int = 0) -> Dict[str, Any]:
         "ratio": ratio,
         "ratio_definition": "median over reps of forger ms / sb3_dqn ms in the same rep",
         "optimizers": {
-            name: {"class": type(model.policy.optimizer).__name__, "fused": bool(model.policy.optimizer.defaults.get("fused"))}
+            name: optimizer_info(model)
             for name, model in (("forger", forger), ("sb3_dqn", dqn), ("sb3_dqn_fused_adam", dqn_fused))
         },
         "sb3_dqn_fused_adam_ms_per_step": median(ms["sb3_dqn_fused_adam"]),
@@ -485,6 +522,85 @@ def bench_gradient_step(settings: Settings, seed: int = 0) -> Dict[str, Any]:
             "(logging of the loss terms, buffer statistics) plus noise, and can be negative"
         ),
         "cprofile": cprofile_forger(forger, settings.cprofile_steps),
+    }
+
+
+def bench_qrdqn_gradient_step(settings: Settings, seed: int = 0, inputs: Optional[GradientInputs] = None) -> Dict[str, Any]:
+    """
+    ``ForgERQRDQN.train`` against sb3-contrib's ``QRDQN.train``, per gradient step, timed as ``bench_gradient_step``.
+
+    QRDQN's step: sample 32 transitions uniformly from one buffer, one target-net pass on ``s'`` for the 1-step
+    quantile target (greedy action from the target net's means), the quantile Huber loss, backward, clip, Adam.
+    ForgERQRDQN's step does in addition: prioritized (sum tree) sampling from two buffers, the agent's and the
+    demonstrations' (half of the batch each, ``demo_ratio=0.5``), with importance weights; the n-step (10)
+    return and bootstrap observation of every sampled transition; online and target passes on both ``s'`` and
+    ``s+n`` (double Q: the online net's means pick the action) for the 1-step and n-step quantile targets, so two
+    quantile Huber losses; the large-margin loss on the quantile means of the demonstration rows; the L2 term's
+    gradient; and the priority update of the sampled transitions from their 1-step TD errors.
+    """
+    env_id, data, demos = inputs or gradient_step_inputs(settings, seed)
+    common: Dict[str, Any] = dict(
+        learning_rate=1e-4,
+        buffer_size=settings.train_buffer_size,
+        learning_starts=0,
+        batch_size=BATCH_SIZE,
+        gamma=0.99,
+        max_grad_norm=10,
+        policy_kwargs=dict(net_arch=NET_ARCH, n_quantiles=N_QUANTILES),
+        seed=seed,
+        device="cpu",
+    )
+    qrdqn = QRDQN("MlpPolicy", gym.make(env_id), **common)
+    forger = ForgERQRDQN("MlpPolicy", gym.make(env_id), demonstrations=demos, demo_ratio=DEMO_RATIO, n_step=N_STEP, **common)
+    # identical starting weights, as in bench_gradient_step (timing does not depend on them)
+    forger.quantile_net.load_state_dict(qrdqn.quantile_net.state_dict())
+    forger.quantile_net_target.load_state_dict(qrdqn.quantile_net_target.state_dict())
+    for model in (qrdqn, forger):
+        fill_replay_buffer(model.replay_buffer, data)  # type: ignore[arg-type]
+        model.set_logger(Logger(None, []))
+        model.train(gradient_steps=settings.grad_warmup_steps, batch_size=BATCH_SIZE)
+
+    steps = settings.qrdqn_steps_per_rep
+    seconds = interleaved(
+        {
+            "sb3_qrdqn": lambda: qrdqn.train(gradient_steps=steps, batch_size=BATCH_SIZE),
+            "forger_qrdqn": lambda: forger.train(gradient_steps=steps, batch_size=BATCH_SIZE),
+        },
+        settings.grad_reps,
+    )
+    ms = {name: [1e3 * value / steps for value in values] for name, values in seconds.items()}
+    return {
+        "setup": {
+            **gradient_step_setup(settings, env_id, demos),
+            "n_quantiles": N_QUANTILES,
+            "network_source": "RL Zoo 2.2.1 hyperparams/qrdqn.yml, LunarLander-v2: net_arch=[256, 256], n_quantiles=170",
+            "forger": {
+                "demo_ratio": DEMO_RATIO,
+                "n_step": N_STEP,
+                "margin": forger.margin,
+                "l2_coef": forger.l2_coef,
+                "alpha": forger.prioritized_alpha,
+                "beta": forger.current_beta(),
+            },
+            "reps": settings.grad_reps,
+            "steps_per_rep": steps,
+            "warmup_steps": settings.grad_warmup_steps,
+            "timed_call": "model.train(gradient_steps=steps_per_rep, batch_size=32), reps interleaved",
+        },
+        "sb3_qrdqn_ms_per_step": median(ms["sb3_qrdqn"]),
+        "forger_qrdqn_ms_per_step": median(ms["forger_qrdqn"]),
+        "ratio": paired_median_ratio(ms["forger_qrdqn"], ms["sb3_qrdqn"]),
+        "ratio_definition": "median over reps of forger_qrdqn ms / sb3_qrdqn ms in the same rep",
+        "forger_extra_work": (
+            "prioritized sampling from two buffers (agent + demonstrations, demo_ratio 0.5) with importance weights, "
+            "n-step (10) returns and a second (n-step) quantile Huber loss with online + target passes on s' and s+n, "
+            "the large-margin loss on the quantile means, the L2 gradient, and the priority update"
+        ),
+        "optimizers": {
+            name: {**optimizer_info(model), "eps": float(model.policy.optimizer.defaults["eps"])}
+            for name, model in (("forger_qrdqn", forger), ("sb3_qrdqn", qrdqn))
+        },
+        "ms_per_step_reps": ms,
     }
 
 
@@ -795,6 +911,14 @@ def print_report(report: Dict[str, Any]) -> None:
             f"{phases[key]:17.3f}" if key in phases else f"{'-':>17s}" for key in (*FORGER_PHASES, "sum_of_phases")
         )
         print(f"   {name:<18s}{cells}")
+    if "qrdqn_gradient_step" in report:
+        qr = report["qrdqn_gradient_step"]
+        quantiles = qr["setup"]["n_quantiles"]
+        print(f"\n1b. Time per gradient step, QR-DQN (batch 32, LunarLander, net [256, 256], {quantiles} quantiles)")
+        print(f"   sb3-contrib QRDQN.train  {qr['sb3_qrdqn_ms_per_step']:8.3f} ms/step")
+        print(f"   ForgERQRDQN.train        {qr['forger_qrdqn_ms_per_step']:8.3f} ms/step")
+        optimizer = qr["optimizers"]["sb3_qrdqn"]
+        print(f"   ratio ForgERQRDQN/QRDQN  {qr['ratio']:8.3f} x   (both {optimizer['class']}, eps={optimizer['eps']:g})")
 
     per = report["prioritized_buffer"]
     print(f"\n2. Prioritized buffer, capacity {per['setup']['capacity']:,}, alpha {ALPHA}: sample + update priorities")
@@ -823,13 +947,19 @@ def main(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
     th.set_num_threads(1)
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions and smaller fills (for tests)")
+    parser.add_argument(
+        "--qrdqn", action="store_true", help="also time ForgERQRDQN's gradient step against sb3-contrib's QRDQN.train"
+    )
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"JSON output (default: {DEFAULT_OUT})")
     args = parser.parse_args(argv)
     settings = QUICK if args.quick else FULL
     started = time.perf_counter()
     report: Dict[str, Any] = {"machine": machine_info(args.quick), "settings": dataclasses.asdict(settings)}
     th.manual_seed(0)
-    report["gradient_step"] = bench_gradient_step(settings)
+    inputs = gradient_step_inputs(settings)
+    report["gradient_step"] = bench_gradient_step(settings, inputs=inputs)
+    if args.qrdqn:
+        report["qrdqn_gradient_step"] = bench_qrdqn_gradient_step(settings, inputs=inputs)
     report["prioritized_buffer"] = bench_prioritized_buffer(settings)
     report["bytes_per_transition"] = bench_bytes_per_transition(settings)
     report["machine"]["load_average_at_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None

@@ -1,7 +1,9 @@
-"""benchmarks/speed.py runs end to end in quick mode and writes a complete, self-consistent JSON report."""
+"""benchmarks/speed.py runs end to end in quick mode (with the optional --qrdqn section) and writes a complete,
+self-consistent JSON report."""
 
 import json
 import math
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -21,6 +23,8 @@ pytest.importorskip("cpprb")
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "speed.py"
 
 GRADIENT_KEYS = ["sb3_dqn_ms_per_step", "forger_ms_per_step", "ratio", "target"]
+QRDQN_KEYS = ["sb3_qrdqn_ms_per_step", "forger_qrdqn_ms_per_step", "ratio"]
+QRDQN_MODELS = ["forger_qrdqn", "sb3_qrdqn"]
 FORGER_PHASES = ["sample", "loss_forward", "backward_step", "priority_update", "sum_of_phases"]
 DQN_PHASES = ["sample", "loss_forward", "backward_step", "sum_of_phases"]
 PER_NAMES = ["sum_tree", "store", "forger_buffer", "cpprb"]
@@ -32,7 +36,7 @@ MEMORY_KEYS = ["total_bytes", "stored_transitions", "bytes_per_transition", "rat
 def report(tmp_path_factory: pytest.TempPathFactory) -> Dict[str, Any]:
     out = tmp_path_factory.mktemp("speed") / "speed.json"
     completed = subprocess.run(
-        [sys.executable, str(SCRIPT), "--quick", "--out", str(out)],
+        [sys.executable, str(SCRIPT), "--quick", "--qrdqn", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=240,
@@ -40,6 +44,7 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> Dict[str, Any]:
     )
     assert completed.returncode == 0, completed.stdout[-3000:] + completed.stderr[-3000:]
     assert "ratio ForgER/DQN" in completed.stdout  # the readable table was printed
+    assert "ratio ForgERQRDQN/QRDQN" in completed.stdout
     return json.loads(out.read_text())
 
 
@@ -58,7 +63,7 @@ def test_machine_info(report: Dict[str, Any]) -> None:
     assert machine["torch_threads"] == 1
     assert "--quick" in machine["command"]
     positive_finite(machine, ["cpu_count"], "machine")
-    for package in ("torch", "numpy", "stable_baselines3", "cpprb"):
+    for package in ("torch", "numpy", "stable_baselines3", "sb3_contrib", "cpprb"):
         assert machine["versions"][package] not in ("", "not installed")
     assert machine["date"]
     positive_finite(report, ["elapsed_s"], "report")
@@ -79,6 +84,29 @@ def test_gradient_step_figures(report: Dict[str, Any]) -> None:
     assert grad["setup"]["forger"]["demo_ratio"] == 0.5
     assert grad["setup"]["demo_transitions"] >= report["settings"]["demo_transitions"]
     assert grad["cprofile"]["top_own_time"]
+
+
+@pytest.mark.slow
+def test_qrdqn_gradient_step_figures(report: Dict[str, Any]) -> None:
+    qr = report["qrdqn_gradient_step"]
+    positive_finite(qr, QRDQN_KEYS, "qrdqn_gradient_step")
+    reps = qr["ms_per_step_reps"]
+    assert sorted(reps) == sorted(QRDQN_MODELS)
+    for name in QRDQN_MODELS:
+        assert len(reps[name]) == report["settings"]["grad_reps"]
+        assert all(math.isfinite(value) and value > 0 for value in reps[name])
+    # the reported ratio is the median of the paired per-repetition ratios, ForgERQRDQN over QRDQN
+    paired = [a / b for a, b in zip(reps["forger_qrdqn"], reps["sb3_qrdqn"])]
+    assert qr["ratio"] == pytest.approx(statistics.median(paired))
+    setup = qr["setup"]
+    grad_setup = report["gradient_step"]["setup"]
+    assert setup["n_quantiles"] == 170 and setup["net_arch"] == grad_setup["net_arch"] == [256, 256]
+    for key in ("env_id", "batch_size", "agent_transitions", "demo_transitions", "buffer_size"):
+        assert setup[key] == grad_setup[key], key  # the same env, batch and data as the DQN comparison
+    assert setup["forger"]["demo_ratio"] == 0.5 and setup["forger"]["n_step"] == 10
+    assert setup["steps_per_rep"] == report["settings"]["qrdqn_steps_per_rep"]
+    # both models use QR-DQN's default optimizer, so the ratio does not hide an optimizer difference
+    assert qr["optimizers"]["forger_qrdqn"] == qr["optimizers"]["sb3_qrdqn"]
 
 
 @pytest.mark.slow
