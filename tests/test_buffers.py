@@ -264,7 +264,7 @@ def test_demo_share_per_batch_is_exact(demo_ratio, expected_demo):
     buffer = _mixed_buffer([1, 1, 1], [1, 1, 1, 1])
     for _ in range(5):
         batch = buffer.sample(32, demo_ratio=demo_ratio)
-        assert int(batch.is_demo.sum()) == expected_demo
+        assert int(batch.from_demo.sum()) == expected_demo
         # demo items carry demo observations (0..2), agent items agent observations (100..)
         obs = batch.observations.numpy().ravel()
         assert np.all(obs[batch.from_demo] < 3) and np.all(obs[~batch.from_demo] >= 100)
@@ -304,7 +304,7 @@ def test_dqfd_mixture_follows_priority_mass():
     buffer = _mixed_buffer([1.0, 1.0], [3.0, 3.0])  # demo mass 2 of 8 in total
     assert buffer.demo_weight(None) == pytest.approx(0.25)
     batch = buffer.sample(40, demo_ratio=None, beta=1.0)
-    assert int(batch.is_demo.sum()) == 10
+    assert int(batch.from_demo.sum()) == 10
     # one buffer: P(i) = p_i / 8 for every item, so demo items get weight 1 and agent items (1/3) ** 1
     np.testing.assert_allclose(batch.weights.numpy(), np.where(batch.from_demo, 1.0, 1.0 / 3.0), rtol=1e-6)
 
@@ -334,11 +334,11 @@ def test_agent_only_and_demo_only_fallbacks():
     with pytest.raises(RuntimeError, match="neither demonstrations nor agent"):
         buffer.sample(4, demo_ratio=0.5)
     buffer.add(np.array([[1.0]]), np.array([[2.0]]), np.array([0]), np.array([1.0]), np.array([False]), [{}])
-    assert not buffer.sample(4, demo_ratio=0.9).is_demo.any()  # no demonstrations: everything from the agent
+    assert not buffer.sample(4, demo_ratio=0.9).from_demo.any()  # no demonstrations: everything from the agent
     episode = SimpleNamespace(obs=np.zeros((3, 1), np.float32), acts=np.zeros(2, int), rews=np.zeros(2), terminated=True)
     empty = ForgERReplayBuffer(10, BOX, spaces.Discrete(2), device="cpu", n_step=1, seed=0)
     empty.set_demonstrations([episode])
-    assert empty.sample(4, demo_ratio=0.0).is_demo.all()  # no agent data yet: everything from demonstrations
+    assert empty.sample(4, demo_ratio=0.0).from_demo.all()  # no agent data yet: everything from demonstrations
 
 
 def test_truncation_flag_read_from_infos():

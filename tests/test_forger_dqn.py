@@ -72,7 +72,6 @@ def test_loss_terms_match_hand_computation():
         nstep_discounts=th.tensor([0.81, 0.0]),
         weights=th.tensor([1.0, 0.5]),
         margin_weights=th.tensor([1.0, 0.0]),
-        is_demo=th.tensor([True, False]),
         indices=np.array([0, 0]),
         from_demo=np.array([True, False]),
     )
@@ -123,7 +122,7 @@ def test_margin_loss_is_zero_when_expert_action_leads_by_the_margin():
     batch = ForgERReplaySamples(
         *(
             [th.zeros(1, 1), th.tensor([0]), th.zeros(1, 1), th.zeros(1), th.zeros(1), th.zeros(1, 1)]
-            + [th.zeros(1), th.zeros(1), th.ones(1), th.ones(1), th.tensor([True]), np.array([0]), np.array([True])]
+            + [th.zeros(1), th.zeros(1), th.ones(1), th.ones(1), np.array([0]), np.array([True])]
         )
     )
     _, terms, _ = model.compute_loss(batch)
@@ -198,7 +197,7 @@ def test_batches_follow_the_schedule(cartpole_demos):
     model = small_model(demonstrations=cartpole_demos, demo_ratio=ConstantRatio(0.25), batch_size=32)
     model.learn(100)
     batch = model.replay_buffer.sample(32, demo_ratio=model.current_demo_ratio())
-    assert int(batch.is_demo.sum()) == 8
+    assert int(batch.from_demo.sum()) == 8
 
 
 def test_dqfd_mode_keeps_demonstrations_with_priority_bonus(cartpole_demos):
@@ -322,7 +321,7 @@ def test_multi_env(cartpole_demos):
     assert model.replay_buffer.size() == 200
     assert model.num_episodes == model._episode_num
     batch = model.replay_buffer.sample(64, demo_ratio=0.0)
-    assert not batch.is_demo.any()
+    assert not batch.from_demo.any()
 
 
 class DictCartPole(gym.ObservationWrapper):
@@ -344,7 +343,7 @@ def test_dict_observations_with_dict_demonstrations():
     model.learn(200)
     batch = model.replay_buffer.sample(16, demo_ratio=0.5)
     assert set(batch.observations) == {"cart", "pole"}
-    assert int(batch.is_demo.sum()) == 8
+    assert int(batch.from_demo.sum()) == 8
 
 
 def test_noisy_dueling_policy_trains_and_reloads(tmp_path):

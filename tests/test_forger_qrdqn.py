@@ -138,7 +138,6 @@ def hand_batch() -> ForgERReplaySamples:
         nstep_discounts=th.tensor([0.25, 0.0]),
         weights=th.tensor([1.0, 0.5]),
         margin_weights=th.tensor([1.0, 0.0]),
-        is_demo=th.tensor([True, False]),
         indices=np.array([0, 0]),
         from_demo=np.array([True, False]),
     )

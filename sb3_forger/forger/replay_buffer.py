@@ -52,9 +52,8 @@ class ForgERReplaySamples(NamedTuple):
     nstep_discounts: th.Tensor  # gamma ** k, or 0 after a true termination, (batch,)
     weights: th.Tensor  # importance-sampling weights, max 1, (batch,)
     margin_weights: th.Tensor  # 1 where the large-margin loss applies, (batch,)
-    is_demo: th.Tensor  # (batch,) bool
     indices: np.ndarray  # flat index inside the item's own store
-    from_demo: np.ndarray  # (batch,) bool, numpy twin of is_demo for priority updates
+    from_demo: np.ndarray  # (batch,) bool: which store each item came from (priority updates, logging)
 
 
 class ForgERReplayBuffer(ReplayBuffer):
@@ -336,7 +335,6 @@ class ForgERReplayBuffer(ReplayBuffer):
             nstep_discounts=nstep_discounts,
             weights=weights_t,
             margin_weights=margin_weights,
-            is_demo=th.as_tensor(from_demo, device=self.device),
             indices=np.concatenate(indices),
             from_demo=from_demo,
         )
