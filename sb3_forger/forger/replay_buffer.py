@@ -64,6 +64,11 @@ class ForgERReplayBuffer(ReplayBuffer):
     from ``collect_rollouts``, demonstrations are loaded once with :meth:`set_demonstrations`, and
     ``save_replay_buffer`` / ``load_replay_buffer`` keep both stores with their priorities.
 
+    It is a ``ReplayBuffer`` because SB3's ``load_replay_buffer`` accepts nothing else, but it does not run
+    ``ReplayBuffer.__init__``: that would allocate SB3's observation arrays beside the two stores that hold the data.
+    ``sample(batch_size, env)`` works as SB3's does (a DQfD-style mixture at ``beta = 0.6``); the keyword arguments
+    it adds are what the forgetting schedule and the loss pass each step.
+
     :param buffer_size: Capacity for agent transitions (over all envs, as in SB3).
     :param observation_space: Observation space.
     :param action_space: Action space (Discrete).
