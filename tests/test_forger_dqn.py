@@ -15,6 +15,7 @@ from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_forger import ConstantRatio, ForgERDQN, LinearForgetting
 from sb3_forger.demonstrations import Episode
+from sb3_forger.dqn.policies import no_noise
 from sb3_forger.experts.rollouts import collect_episodes
 from sb3_forger.forger import ForgERReplaySamples
 
@@ -354,7 +355,7 @@ def test_noisy_dueling_policy_trains_and_reloads(tmp_path):
     model.save(tmp_path / "noisy")
     loaded = ForgERDQN.load(tmp_path / "noisy")
     obs = th.zeros(4, 4)
-    with model.policy.no_noise(), loaded.policy.no_noise():
+    with no_noise(model.policy), no_noise(loaded.policy):
         assert th.allclose(model.q_net(obs), loaded.q_net(obs))
 
 

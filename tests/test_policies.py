@@ -18,7 +18,9 @@ from sb3_forger.dqn.policies import (
     MlpPolicy,
     MultiInputPolicy,
     NoisyLinear,
+    no_noise,
     noisy_layers,
+    reset_noise,
     with_fused_adam,
 )
 
@@ -248,35 +250,44 @@ def test_noise_rule_of_network():
     th.manual_seed(6)
     network = make_q_network(dueling=True, noisy=True, noisy_std_init=5.0)
     obs = random_obs(256)
-    assert network.noise_enabled
+    assert any(layer.noise_enabled for layer in noisy_layers(network))
 
     with th.no_grad():
         noisy_q = network(obs)
         # Evaluation mode (as used by SB3 for rollouts and the target net) keeps the noise
         network.set_training_mode(False)
         assert th.equal(network(obs), noisy_q)
-        with network.no_noise():
-            assert not network.noise_enabled
+        with no_noise(network):
+            assert not any(layer.noise_enabled for layer in noisy_layers(network))
             mean_q = network(obs)
-        assert network.noise_enabled
+        assert all(layer.noise_enabled for layer in noisy_layers(network))
         assert not th.allclose(noisy_q, mean_q)
 
-        network.set_noise_enabled(False)
-        assert not network.noise_enabled
+        # a layer switched off for good stays off inside and after no_noise, and ignores new samples
+        for layer in noisy_layers(network):
+            layer.noise_enabled = False
+        with no_noise(network):
+            pass
+        assert not any(layer.noise_enabled for layer in noisy_layers(network))
         assert th.equal(network(obs), mean_q)
-        network.reset_noise()
+        reset_noise(network)
         assert th.equal(network(obs), mean_q)
-        network.set_noise_enabled(True)
+        for layer in noisy_layers(network):
+            layer.noise_enabled = True
         new_noisy_q = network(obs)
         assert not th.allclose(new_noisy_q, noisy_q)
 
         # Deterministic prediction: mean weights; stochastic prediction: current noise
         deterministic = network._predict(obs, deterministic=True)
         stochastic = network._predict(obs, deterministic=False)
-    assert network.noise_enabled
+    assert any(layer.noise_enabled for layer in noisy_layers(network))
     assert th.equal(deterministic, mean_q.argmax(dim=1))
     assert th.equal(stochastic, new_noisy_q.argmax(dim=1))
     assert not th.equal(deterministic, stochastic)
+
+
+def noise_on(module) -> bool:
+    return any(layer.noise_enabled for layer in noisy_layers(module))
 
 
 def test_policy_builds_forger_networks_and_resets_noise():
@@ -284,7 +295,7 @@ def test_policy_builds_forger_networks_and_resets_noise():
     for network in (policy.q_net, policy.q_net_target):
         assert isinstance(network, ForgERQNetwork)
         assert network.dueling and network.noisy and network.noisy_std_init == 0.5
-        assert network.noise_enabled
+        assert any(layer.noise_enabled for layer in noisy_layers(network))
     assert policy.q_net.features_extractor is not policy.q_net_target.features_extractor
     assert not policy.q_net_target.training
     params = {name for name, _ in policy.named_parameters()}
@@ -300,12 +311,10 @@ def test_policy_builds_forger_networks_and_resets_noise():
     assert not th.equal(online.weight_epsilon, target.weight_epsilon)
 
     policy.set_training_mode(False)
-    assert policy.noise_enabled and policy.q_net_target.noise_enabled
-    with policy.no_noise():
-        assert not policy.q_net.noise_enabled and not policy.q_net_target.noise_enabled
-    assert policy.noise_enabled and policy.q_net_target.noise_enabled
-    policy.set_noise_enabled(False)
-    assert not policy.q_net.noise_enabled and not policy.q_net_target.noise_enabled
+    assert noise_on(policy.q_net) and any(layer.noise_enabled for layer in noisy_layers(policy.q_net_target))
+    with no_noise(policy):
+        assert not noise_on(policy.q_net) and not any(layer.noise_enabled for layer in noisy_layers(policy.q_net_target))
+    assert noise_on(policy.q_net) and any(layer.noise_enabled for layer in noisy_layers(policy.q_net_target))
 
     data = policy._get_constructor_parameters()
     assert data["dueling"] is True and data["noisy"] is True and data["noisy_std_init"] == 0.5
@@ -316,12 +325,12 @@ def test_policy_builds_forger_networks_and_resets_noise():
 def test_policy_without_noisy_layers_noise_api_is_noop():
     policy = MlpPolicy(OBS_SPACE, ACTION_SPACE, constant_schedule)
     assert MlpPolicy is ForgERPolicy
-    assert not policy.noise_enabled
+    assert noisy_layers(policy) == []
     obs = random_obs(4)
     with th.no_grad():
         q_values = policy.q_net(obs)
         policy.reset_noise()
-        with policy.no_noise():
+        with no_noise(policy):
             assert th.equal(policy.q_net(obs), q_values)
 
 
@@ -397,7 +406,7 @@ def test_sb3_dqn_learns_saves_and_loads(tmp_path):
     rng = np.random.default_rng(0)
     obs = th.as_tensor(rng.uniform(-0.5, 0.5, size=(64, 4)), dtype=th.float32)
     with th.no_grad():
-        with model.policy.no_noise(), loaded.policy.no_noise():
+        with no_noise(model.policy), no_noise(loaded.policy):
             mean_q, loaded_mean_q = model.q_net(obs), loaded.q_net(obs)
         noisy_q, loaded_noisy_q = model.q_net(obs), loaded.q_net(obs)
     assert th.equal(mean_q, loaded_mean_q)

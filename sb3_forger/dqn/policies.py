@@ -21,13 +21,15 @@ target network in evaluation mode at all times, so tying the noise to ``nn.Modul
 exploration off exactly when it is needed. The noisy layers therefore ignore ``train()`` / ``eval()``:
 
 * Noise is **on** by default, in both training and evaluation mode, for the online and the target network.
-  It is switched off with :meth:`ForgERPolicy.set_noise_enabled` or, temporarily, with the
-  :meth:`ForgERPolicy.no_noise` context manager, in which case the layers use their mean weights only.
+  It is switched off temporarily with the :func:`no_noise` context manager on any module (``with
+  no_noise(model.policy):``), or for good by setting a layer's ``noise_enabled`` to False; the layers then use their
+  mean weights only.
 * Deterministic prediction (``predict(obs, deterministic=True)``, as used by ``evaluate_policy`` and
   ``EvalCallback``) uses the mean weights; stochastic prediction (``deterministic=False``, as used by
   SB3 when collecting rollouts) uses the current noise sample.
-* Noise is only redrawn by :meth:`ForgERPolicy.reset_noise`, which resamples the noise of the online and
-  of the target network independently. The algorithm is expected to call it once per gradient step
+* Noise is only redrawn by :meth:`ForgERPolicy.reset_noise` (or :func:`reset_noise` on any module), which
+  resamples the noise of the online and of the target network independently. The algorithm is expected to call it
+  once per gradient step
   (SB3's own ``DQN`` never calls it, so with plain ``DQN`` the noise sample stays fixed).
 """
 
@@ -62,7 +64,6 @@ __all__ = [
     "create_q_head",
     "noisy_layers",
     "reset_noise",
-    "set_noise_enabled",
     "no_noise",
 ]
 
@@ -183,17 +184,6 @@ def reset_noise(module: nn.Module) -> None:
     """
     for layer in noisy_layers(module):
         layer.reset_noise()
-
-
-def set_noise_enabled(module: nn.Module, enabled: bool) -> None:
-    """
-    Switch the noise of every :class:`NoisyLinear` layer in ``module`` on or off.
-
-    :param module: Any module
-    :param enabled: Whether the layers use noise (otherwise they use their mean weights)
-    """
-    for layer in noisy_layers(module):
-        layer.noise_enabled = enabled
 
 
 @contextmanager
@@ -354,34 +344,11 @@ class ForgERQNetwork(QNetwork):
         :return: The greedy actions
         """
         if deterministic:
-            with self.no_noise():
+            with no_noise(self):
                 q_values = self(observation)
         else:
             q_values = self(observation)
         return q_values.argmax(dim=1).reshape(-1)
-
-    def reset_noise(self) -> None:
-        """Draw new noise for all noisy layers (no-op without noisy layers)."""
-        reset_noise(self)
-
-    @property
-    def noise_enabled(self) -> bool:
-        """Whether the noisy layers currently use noise (``False`` if there are none)."""
-        return any(layer.noise_enabled for layer in noisy_layers(self))
-
-    def set_noise_enabled(self, enabled: bool) -> None:
-        """
-        Switch the noise of all noisy layers on or off.
-
-        :param enabled: Whether to use noise
-        """
-        set_noise_enabled(self, enabled)
-
-    @contextmanager
-    def no_noise(self) -> Iterator[None]:
-        """Context manager that temporarily switches the noise off."""
-        with no_noise(self):
-            yield
 
     def _get_constructor_parameters(self) -> Dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -490,29 +457,8 @@ class ForgERPolicy(DQNPolicy):
         ).to(self.device)
 
     def reset_noise(self) -> None:
-        """Draw new, independent noise for the online and the target network."""
-        self.q_net.reset_noise()
-        self.q_net_target.reset_noise()
-
-    @property
-    def noise_enabled(self) -> bool:
-        """Whether the online network currently uses noise (``False`` without noisy layers)."""
-        return self.q_net.noise_enabled
-
-    def set_noise_enabled(self, enabled: bool) -> None:
-        """
-        Switch the noise of the online and the target network on or off.
-
-        :param enabled: Whether to use noise
-        """
-        self.q_net.set_noise_enabled(enabled)
-        self.q_net_target.set_noise_enabled(enabled)
-
-    @contextmanager
-    def no_noise(self) -> Iterator[None]:
-        """Context manager that temporarily switches the noise of both networks off."""
-        with no_noise(self):
-            yield
+        """Draw new, independent noise for the online and the target network (no-op without noisy layers)."""
+        reset_noise(self)
 
     def _get_constructor_parameters(self) -> Dict[str, Any]:
         data = super()._get_constructor_parameters()
