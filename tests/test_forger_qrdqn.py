@@ -427,3 +427,13 @@ def test_learns_cartpole_from_demonstrations_better_than_from_scratch(cartpole_d
         returns[name], _ = evaluate_policy(model, gym.make("CartPole-v1"), n_eval_episodes=5, warn=False)
     assert returns["forger"] >= 400
     assert returns["forger"] > 2 * returns["scratch"]
+
+
+def test_both_learners_take_every_forger_setting_with_the_same_default():
+    import inspect
+
+    from sb3_forger.forger.learner import FORGER_DEFAULTS
+
+    for learner in (ForgERDQN, ForgERQRDQN):
+        parameters = inspect.signature(learner.__init__).parameters
+        assert {name: parameters[name].default for name in FORGER_DEFAULTS} == FORGER_DEFAULTS, learner.__name__

@@ -7,7 +7,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_forger.dqn.policies import CnnPolicy, ForgERPolicy, MlpPolicy, MultiInputPolicy
-from sb3_forger.forger.learner import DemonstrationSource, ForgERMixin
+from sb3_forger.forger.learner import FORGER_DEFAULTS, DemonstrationSource, ForgERMixin
 from sb3_forger.forger.losses import bootstrapped_targets, concat_observations, large_margin_loss, weighted_mean
 from sb3_forger.forger.replay_buffer import ForgERReplayBuffer, ForgERReplaySamples
 from sb3_forger.forger.schedules import DemoRatioSchedule
@@ -170,28 +170,9 @@ class ForgERDQN(ForgERMixin, DQN):
         n_steps: Optional[int] = None,
         _init_setup_model: bool = True,
     ) -> None:
-        settings = dict(
-            demonstrations=demonstrations,
-            pretrain_steps=pretrain_steps,
-            demo_ratio=demo_ratio,
-            buffer_mode=buffer_mode,
-            n_step=n_step,
-            lambda_nstep=lambda_nstep,
-            lambda_margin=lambda_margin,
-            margin=margin,
-            margin_normalization=margin_normalization,
-            reward_scale=reward_scale,
-            importance_weights=importance_weights,
-            l2_coef=l2_coef,
-            prioritized_alpha=prioritized_alpha,
-            prioritized_beta0=prioritized_beta0,
-            prioritized_beta_timesteps=prioritized_beta_timesteps,
-            eps_agent=eps_agent,
-            eps_demo=eps_demo,
-            exploration_decay=exploration_decay,
-        )
+        # the ForgER arguments, by name (FORGER_DEFAULTS lists them)
         self._init_forger(
-            settings,
+            {name: value for name, value in locals().items() if name in FORGER_DEFAULTS},
             buffer_size=buffer_size,
             batch_size=batch_size,
             gamma=gamma,
