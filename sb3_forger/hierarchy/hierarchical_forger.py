@@ -9,21 +9,23 @@ pseudo-reward of +1 per unit of its item gained, and its sub-episode ends (termi
 target. The environment's own episode end closes the active sub-episode with the environment's flag (death:
 terminated, time limit: truncated).
 
-How each model's Stable-Baselines3 internals are driven (the models never run their own ``learn()``):
+How each model is driven (the models never run their own ``learn()``): every use of Stable-Baselines3's internals
+is in :mod:`sb3_forger.hierarchy.sb3_adapter`, which says which private member each step relies on.
 
-- every model is built on a :class:`SubgoalVecEnv`, a one-env ``VecEnv`` with the spaces of the real (wrapped) env
-  whose ``reset()`` returns the hierarchy's current observation and whose ``step()`` refuses to run. So SB3's own
-  ``_setup_learn`` (buffers, counters, ForgER's imitating phase) runs unchanged on each model at every ``learn()``;
-- :meth:`HierarchicalForgER.learn` replays SB3's ``collect_rollouts`` step by step for the active model:
-  ``_sample_action`` (its ``learning_starts`` warm-up and its epsilon), the real ``env.step``, ``num_timesteps += 1``,
-  ``_update_info_buffer`` and ``_store_transition`` with the pseudo-reward and the sub-episode flags, ``_on_step``
-  (target-network updates every ``target_update_interval`` of its own steps, exploration), ``_episode_num += 1`` at a
-  sub-episode end, and ``train()`` once its own ``train_freq`` is complete (``gradient_steps`` as in SB3);
+- every model is built on a :class:`~sb3_forger.hierarchy.sb3_adapter.SubgoalVecEnv`, a one-env ``VecEnv`` with the
+  spaces of the real (wrapped) env whose ``reset()`` returns the hierarchy's current observation and whose ``step()``
+  refuses to run. So SB3's own set-up of ``learn()`` (buffers, counters, ForgER's imitating phase) runs unchanged on
+  each model at every :meth:`HierarchicalForgER.learn`;
+- :meth:`HierarchicalForgER.learn` replays SB3's ``collect_rollouts`` step by step for the active model, through its
+  :class:`~sb3_forger.hierarchy.sb3_adapter.SB3OffPolicyAdapter`: the model's exploring action (its
+  ``learning_starts`` warm-up and its epsilon), the real ``env.step``, then the transition stored with the
+  pseudo-reward and the sub-episode flags (step and episode counts, episode statistics, target-network updates every
+  ``target_update_interval`` of its own steps, exploration), and training once its own ``train_freq`` is complete
+  (``gradient_steps`` as in SB3);
 - learning-rate, exploration-fraction and PER-beta schedules follow the progress of the *hierarchy's* ``learn()``
   budget, since a subgoal model does not know how many of the steps it will get.
 """
 
-import copy
 import importlib
 import json
 import os
@@ -37,17 +39,15 @@ import warnings
 from collections import deque
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Type, TypeVar, Union, cast
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
-from stable_baselines3.common.logger import INFO, Logger
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TrainFreq
-from stable_baselines3.common.utils import configure_logger, safe_mean, set_random_seed, should_collect_more_steps
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.utils import configure_logger, safe_mean, set_random_seed
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_forger.common.type_aliases import PathType
@@ -61,6 +61,7 @@ from sb3_forger.demonstrations import (
 from sb3_forger.demonstrations.minari import is_minari_source
 from sb3_forger.dqn.forger_dqn import ForgERDQN
 from sb3_forger.forger.replay_buffer import ForgERReplayBuffer
+from sb3_forger.hierarchy.sb3_adapter import SB3OffPolicyAdapter, SubgoalVecEnv, episode_end_info, wrap_env
 from sb3_forger.hierarchy.subgoals import (
     SubgoalChain,
     decrease_penalties,
@@ -85,107 +86,6 @@ _SHARED_DEMOS_FILE = "shared_demonstrations.npz"
 _RESERVED_KWARGS = ("env", "demonstrations", "_init_setup_model", "tensorboard_log")
 # subgoal_kwargs entries that are not constructor arguments
 _SUBGOAL_ONLY_KWARGS = ("model", "model_class")
-
-
-class SubgoalVecEnv(VecEnv):
-    """
-    The environment a subgoal model is built on: one env with the spaces of the hierarchy's (wrapped) environment.
-
-    The model never steps it: :meth:`HierarchicalForgER.learn` steps the real environment and hands each transition to
-    the active model. ``reset()`` returns the hierarchy's current observation without touching the real environment,
-    so Stable-Baselines3's ``_setup_learn`` runs unchanged on the model; attribute queries go to the real environment.
-
-    :param owner: The hierarchy.
-    :param index: The subgoal's index in the chain.
-    :param observation_space: Observation space (of the wrapped real environment: images channel-first).
-    :param action_space: Action space.
-    """
-
-    def __init__(self, owner: "HierarchicalForgER", index: int, observation_space: spaces.Space, action_space: spaces.Space):
-        self._owner = owner
-        self.index = index
-        super().__init__(1, observation_space, action_space)
-
-    def _real_env(self) -> Optional[VecEnv]:
-        return getattr(self._owner, "env", None)
-
-    def reset(self) -> ObsDict:
-        obs = getattr(self._owner, "_last_obs", None)
-        if obs is None:
-            raise RuntimeError(
-                f"subgoal {self.index}'s environment has no current observation: subgoal models are stepped by "
-                "HierarchicalForgER.learn(), not by their own learn()"
-            )
-        return copy.deepcopy(obs)
-
-    def step_async(self, actions: np.ndarray) -> None:
-        raise RuntimeError(
-            f"subgoal {self.index}'s model cannot step its environment itself: train the hierarchy with "
-            "HierarchicalForgER.learn(), evaluate it with HierarchicalForgER.predict() on the real environment"
-        )
-
-    def step_wait(self) -> Any:
-        raise RuntimeError("SubgoalVecEnv cannot be stepped: use HierarchicalForgER.learn()")
-
-    def close(self) -> None:
-        pass  # the hierarchy owns (and closes) the real environment
-
-    def seed(self, seed: Optional[int] = None) -> List[Optional[int]]:
-        return [None]  # the hierarchy seeds the real environment once, not once per subgoal model
-
-    def get_attr(self, attr_name: str, indices: Any = None) -> List[Any]:
-        real = self._real_env()
-        if real is None:
-            if attr_name == "render_mode":
-                return [None]
-            raise AttributeError(f"subgoal {self.index}'s environment has no real environment (load with env=...)")
-        return real.get_attr(attr_name, indices)
-
-    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
-        real = self._real_env()
-        if real is not None:
-            real.set_attr(attr_name, value, indices)
-
-    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> List[Any]:
-        real = self._real_env()
-        if real is None:
-            raise AttributeError(f"subgoal {self.index}'s environment has no real environment (load with env=...)")
-        return real.env_method(method_name, *method_args, indices=indices, **method_kwargs)
-
-    def env_is_wrapped(self, wrapper_class: Type[gym.Wrapper], indices: Any = None) -> List[bool]:
-        real = self._real_env()
-        return real.env_is_wrapped(wrapper_class, indices) if real is not None else [False]
-
-
-class _SubgoalLogger(Logger):
-    """
-    The logger a subgoal model writes to: every key goes to the hierarchy's logger as ``subgoal_<i>/<key>``.
-
-    :param parent: The hierarchy's logger.
-    :param prefix: The key prefix, e.g. ``"subgoal_0/"``.
-    """
-
-    def __init__(self, parent: Logger, prefix: str) -> None:
-        super().__init__(folder=parent.get_dir(), output_formats=[])
-        self.parent = parent
-        self.prefix = prefix
-        self.level = parent.level
-
-    def record(self, key: str, value: Any, exclude: Optional[Union[str, Tuple[str, ...]]] = None) -> None:
-        self.parent.record(self.prefix + key, value, exclude)
-
-    def record_mean(self, key: str, value: Optional[float], exclude: Optional[Union[str, Tuple[str, ...]]] = None) -> None:
-        self.parent.record_mean(self.prefix + key, value, exclude)
-
-    def dump(self, step: int = 0) -> None:
-        # only ForgER's imitating phase dumps from inside a model (forging never calls the model's _dump_logs)
-        self.parent.dump(step)
-
-    def log(self, *args: Any, level: int = INFO) -> None:
-        self.parent.log(*args, level=level)
-
-    def close(self) -> None:
-        pass  # the hierarchy's logger is closed by its owner
 
 
 def _class_path(cls: type) -> str:
@@ -372,11 +272,6 @@ def _check_off_policy_class(model_class: Any, where: str) -> None:
         )
 
 
-def _wrap_env(env: Union[GymEnv, str], verbose: int) -> VecEnv:
-    """The env as Stable-Baselines3 wraps it for a model (made from its id if a string, Monitor, VecEnv)."""
-    return BaseAlgorithm._wrap_env(maybe_make_env(env, verbose), verbose, monitor_wrapper=True)
-
-
 def _declared_inventory(venv: VecEnv) -> Tuple[Optional[List[str]], Optional[List[str]]]:
     """
     What an env declares about its inventory vector, if anything: attributes ``inventory_keys`` (the item of each
@@ -486,7 +381,7 @@ class HierarchicalForgER:
         tensorboard_log: Optional[str] = None,
         device: Union[th.device, str] = "auto",
     ) -> None:
-        venv = _wrap_env(env, verbose)
+        venv = wrap_env(env, verbose)
         # an env may declare what its inventory counts (CrafterEnv does): the defaults of the two settings
         declared_keys, declared_ignore = _declared_inventory(venv)
         if inventory_keys is None:
@@ -536,8 +431,7 @@ class HierarchicalForgER:
         self._given: List[bool] = []
         self._demo_has_extra: List[bool] = [False] * len(self.chain)
         for i, (cls, kwargs, given) in enumerate(specs):
-            sub_env = SubgoalVecEnv(self, i, venv.observation_space, venv.action_space)
-            self._subgoal_envs.append(sub_env)
+            sub_env = self._new_subgoal_env(i, venv.observation_space, venv.action_space)
             if given is not None:
                 self.models.append(self._adopt_model(i, given, cls))
                 self._given.append(True)
@@ -582,6 +476,8 @@ class HierarchicalForgER:
         self._stats_window_size = int(stats_window_size)
         self.env: Optional[VecEnv] = None
         self._subgoal_envs: List[SubgoalVecEnv] = []
+        # what drives each model (by subgoal index), made for it at its first use: see _adapter
+        self._adapters: Dict[int, SB3OffPolicyAdapter] = {}
         self.num_timesteps = 0
         self._episode_num = 0
         self._total_timesteps = 0
@@ -601,11 +497,9 @@ class HierarchicalForgER:
         self._active = 0
         self._sub_return = 0.0
         self._sub_length = 0
-        self._rollout_steps: List[int] = []
-        self._rollout_episodes: List[int] = []
 
     def _wrapped_and_checked(self, env: Union[GymEnv, str]) -> VecEnv:
-        venv = _wrap_env(env, self.verbose)
+        venv = wrap_env(env, self.verbose)
         self._check_env(venv)
         return venv
 
@@ -775,6 +669,25 @@ class HierarchicalForgER:
     def _set_real_env(self, venv: VecEnv) -> None:
         self.env = venv
 
+    def _current_obs(self) -> Optional[ObsDict]:
+        return self._last_obs
+
+    def _new_subgoal_env(self, index: int, observation_space: spaces.Space, action_space: spaces.Space) -> SubgoalVecEnv:
+        """The environment subgoal ``index``'s model is built on: its reset is the hierarchy's current observation."""
+        sub_env = SubgoalVecEnv(index, observation_space, action_space, current_obs=self._current_obs, real_env=self.get_env)
+        self._subgoal_envs.append(sub_env)
+        return sub_env
+
+    def _adapter(self, index: int) -> SB3OffPolicyAdapter:
+        """
+        What drives subgoal ``index``'s model (and counts its steps and episodes since it last trained); a model put in
+        ``models`` some other way than through the hierarchy gets a new one.
+        """
+        adapter = self._adapters.get(index)
+        if adapter is None or adapter.model is not self.models[index]:
+            adapter = self._adapters[index] = SB3OffPolicyAdapter(self.models[index])
+        return adapter
+
     def _adopt_model(self, index: int, model: Union[OffPolicyAlgorithm, PathType], cls: Type[OffPolicyAlgorithm]) -> Any:
         sub_env = self._subgoal_envs[index]
         if isinstance(model, (str, os.PathLike)):
@@ -891,8 +804,7 @@ class HierarchicalForgER:
         self.models[index] = self._adopt_model(index, model, cls)
         self._given[index] = True
         self._demo_has_extra[index] = False
-        if index < len(self._rollout_steps):
-            self._rollout_steps[index] = self._rollout_episodes[index] = 0
+        self._adapters.pop(index, None)  # the new model starts its own train_freq count, even if it was there already
         if self._active == index and self._last_obs is not None:
             self._hand_over(index, self._last_obs)
 
@@ -1045,12 +957,9 @@ class HierarchicalForgER:
         self._hand_over(index, obs)
 
     def _hand_over(self, index: int, obs: ObsDict) -> None:
-        """Give subgoal ``index``'s model the current observation (what SB3's rollout loop keeps in ``_last_obs``)."""
+        """Give subgoal ``index``'s model the current observation: its sub-episode starts there."""
         if index < len(self.models):
-            model = self.models[index]
-            model._last_obs = obs  # type: ignore[assignment]
-            model._last_original_obs = obs  # type: ignore[assignment]
-            model._last_episode_starts = np.ones((1,), dtype=bool)
+            self._adapter(index).begin_sub_episode(obs)
 
     def _setup_learn(
         self, total_timesteps: int, callback: MaybeCallback, reset_num_timesteps: bool, tb_log_name: str, progress_bar: bool
@@ -1077,17 +986,15 @@ class HierarchicalForgER:
         if self._last_obs is None:
             self._last_obs = self.env.reset()  # type: ignore[assignment]
             self._start_episode(self._last_obs)  # type: ignore[arg-type]
-        if len(self._rollout_steps) != len(self.models):
-            self._rollout_steps = [0] * len(self.models)
-            self._rollout_episodes = [0] * len(self.models)
-        for i, model in enumerate(self.models):
-            model.set_logger(_SubgoalLogger(self.logger, f"subgoal_{i}/"))
-            # SB3's own set-up: counters, info buffers, _last_obs (our env returns the current observation), and
+        for i in range(len(self.models)):
+            adapter = self._adapter(i)
+            adapter.log_to(self.logger, f"subgoal_{i}/")
+            # the model's own set-up: counters, info buffers, its observation (our env returns the current one), and
             # ForgER's imitating phase (the remaining pretrain_steps, with the augmentation data still in the store)
-            model._setup_learn(total_timesteps, None, reset_num_timesteps, tb_log_name, progress_bar)
+            adapter.start_learning(
+                total_timesteps, reset_num_timesteps, tb_log_name, progress_bar, self._current_progress_remaining
+            )
             self._drop_extra_demonstrations(i)
-            model._current_progress_remaining = self._current_progress_remaining
-            model.policy.set_training_mode(False)
         self._hand_over(self._active, self._last_obs)  # type: ignore[arg-type]
         return total_timesteps, self._init_callback(callback, progress_bar)
 
@@ -1102,11 +1009,14 @@ class HierarchicalForgER:
         return callback
 
     def _select_action(self, index: int) -> Tuple[np.ndarray, np.ndarray]:
-        """The action of subgoal ``index``'s model (SB3's ``_sample_action``); after the chain, the last model's."""
+        """
+        The exploring action of subgoal ``index``'s model and the one to store (they differ for Box actions); after
+        the chain, the last model's action, stored nowhere.
+        """
+        assert self._last_obs is not None
         if index < len(self.models):
-            model = self.models[index]
-            return model._sample_action(model.learning_starts, None, 1)
-        action, _ = self.models[-1].predict(self._last_obs, deterministic=False)  # type: ignore[arg-type]
+            return self._adapter(index).choose_action(self._last_obs)
+        action, _ = self.models[-1].predict(self._last_obs, deterministic=False)
         return action, action
 
     def learn(
@@ -1197,7 +1107,7 @@ class HierarchicalForgER:
         if not callback.on_step():
             return False
         if active_subgoal < n_subgoals:
-            self._train_if_due(active_subgoal)
+            self._adapter(active_subgoal).train_if_due()  # SB3's learn loop: once the model's train_freq is complete
         return True
 
     def _store(
@@ -1212,50 +1122,24 @@ class HierarchicalForgER:
         truncated: bool,
     ) -> None:
         """Hand one transition to subgoal ``index``'s model, as SB3's ``collect_rollouts`` does after ``env.step``."""
-        model = self.models[index]
         sub_done = reached or done
         self._sub_return += pseudo_reward
         self._sub_length += 1
         info: Dict[str, Any] = {}
         if sub_done:
             # reaching the target is a true terminal of the subgoal, whatever the environment does at that step
-            info = {
-                "terminal_observation": final_obs,
-                "TimeLimit.truncated": bool(truncated and not reached),
-                "is_success": bool(reached),
-                "episode": {
-                    "r": self._sub_return,
-                    "l": self._sub_length,
-                    "t": round((time.time_ns() - self.start_time) / 1e9, 6),
-                },
-            }
-        dones = np.array([sub_done])
-        model.num_timesteps += 1
-        model._update_info_buffer([info], dones)
-        assert model.replay_buffer is not None
-        model._store_transition(
-            model.replay_buffer, buffer_actions, new_obs, np.array([pseudo_reward], dtype=np.float32), dones, [info]
+            info = episode_end_info(
+                final_obs,
+                truncated=truncated and not reached,
+                success=reached,
+                episode_return=self._sub_return,
+                episode_length=self._sub_length,
+                elapsed=(time.time_ns() - self.start_time) / 1e9,
+            )
+        # each sub-episode is one episode of the model: for ForgER's forgetting schedule and exploration decay
+        self._adapter(index).store_transition(
+            buffer_actions, new_obs, pseudo_reward, sub_done, info, self._current_progress_remaining
         )
-        model._current_progress_remaining = self._current_progress_remaining
-        model._on_step()
-        self._rollout_steps[index] += 1
-        if sub_done:
-            model._episode_num += 1  # ForgER's forgetting schedule and exploration decay count sub-episodes
-            self._rollout_episodes[index] += 1
-
-    def _train_if_due(self, index: int) -> None:
-        """SB3's ``learn`` loop for one model: train once its own ``train_freq`` worth of steps/episodes is collected."""
-        model = self.models[index]
-        assert isinstance(model.train_freq, TrainFreq)  # converted by the model's _setup_model
-        if should_collect_more_steps(model.train_freq, self._rollout_steps[index], self._rollout_episodes[index]):
-            return
-        collected_steps = self._rollout_steps[index]
-        self._rollout_steps[index] = self._rollout_episodes[index] = 0
-        if model.num_timesteps > 0 and model.num_timesteps > model.learning_starts:
-            gradient_steps = model.gradient_steps if model.gradient_steps >= 0 else collected_steps
-            if gradient_steps > 0:
-                model.train(batch_size=model.batch_size, gradient_steps=gradient_steps)
-                model.policy.set_training_mode(False)
 
     def _update_info_buffer(self, infos: List[Dict[str, Any]], dones: np.ndarray) -> None:
         for info, done in zip(infos, dones):
@@ -1290,7 +1174,7 @@ class HierarchicalForgER:
                 logger.record(prefix + "rollout/ep_len_mean", safe_mean([info["l"] for info in model.ep_info_buffer]))
             if model.ep_success_buffer:
                 logger.record(prefix + "rollout/success_rate", safe_mean(list(model.ep_success_buffer)))
-            logger.record(prefix + "rollout/episodes", getattr(model, "num_episodes", model._episode_num))
+            logger.record(prefix + "rollout/episodes", self._adapter(i).episodes)
             logger.record(prefix + "time/num_timesteps", model.num_timesteps)
         logger.dump(step=self.num_timesteps)
 
@@ -1565,9 +1449,8 @@ class HierarchicalForgER:
 
         self.models, self._given, self._demo_has_extra = [], [], [False] * len(self.chain)
         for i, (entry, model, buffer_file) in enumerate(zip(entries, models, buffer_files)):
-            sub_env = SubgoalVecEnv(self, i, observation_space, action_space)
-            self._subgoal_envs.append(sub_env)
-            model.set_env(sub_env)  # checks the spaces against the given environment
+            # set_env checks the model's spaces against the given environment's
+            model.set_env(self._new_subgoal_env(i, observation_space, action_space))
             self.models.append(model)
             self._given.append(bool(entry["given"]))
             if buffer_file is not None:
