@@ -20,18 +20,19 @@ from sb3_forger.common.files import write_file_atomically
 from sb3_forger.common.json_utils import library_versions
 
 MEASURE = """
-import json, sys, time
+import hashlib, json, sys, time
 {block}
 import gymnasium as gym
 import sb3_forger  # noqa: F401  (registers the ids)
 env = gym.make("sb3_forger/CrafterObtainDiamond-v0")
 env.reset(seed=0)  # the first reset pays numba's compilation
-times = []
+times, worlds = [], hashlib.sha1()
 for seed in range(1, {resets} + 1):
     start = time.perf_counter()
     env.reset(seed=seed)
     times.append(time.perf_counter() - start)
-print(json.dumps({{"seconds": times, "numba": sys.modules.get("numba") is not None}}))
+    worlds.update(env.unwrapped._env._world._mat_map.tobytes())  # the terrain generated (crafter 1.8.3's layout)
+print(json.dumps({{"seconds": times, "numba": sys.modules.get("numba") is not None, "worlds": worlds.hexdigest()}}))
 """
 BLOCK_NUMBA = "sys.modules['numba'] = None  # `import numba` now raises ImportError, as if it were not installed"
 
@@ -42,7 +43,8 @@ def measure(resets: int, numba: bool) -> Dict[str, Any]:
 
     :param resets: Number of timed resets (seeds 1..resets).
     :param numba: Whether numba may be imported.
-    :return: ``seconds`` (one per reset), ``mean`` and whether numba was loaded.
+    :return: ``seconds`` (one per reset), ``mean``, whether numba was loaded, and ``worlds``, a hash of the terrain
+        of every timed world (the same with and without numba when both generate the same worlds).
     """
     script = MEASURE.format(block="" if numba else BLOCK_NUMBA, resets=resets)
     result = json.loads(subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout)
@@ -64,11 +66,12 @@ def main() -> None:
         "with_numba": with_numba,
         "without_numba": without,
         "ratio_without_over_with": without["mean"] / with_numba["mean"],
+        "same_worlds": with_numba["worlds"] == without["worlds"],
         "versions": library_versions(),
     }
     print(
         f"Crafter reset: {with_numba['mean']:.3f} s with numba, {without['mean']:.3f} s without "
-        f"({report['ratio_without_over_with']:.1f}x)"
+        f"({report['ratio_without_over_with']:.1f}x); same worlds: {report['same_worlds']}"
     )
     if args.out:
         write_file_atomically(args.out, lambda file: file.write((json.dumps(report, indent=2) + "\n").encode()))

@@ -15,3 +15,5 @@ def test_the_variants_differ_only_in_numba():
     assert without["numba"] is False and len(without["seconds"]) == 1 and without["mean"] > 0
     with_numba = script.measure(1, numba=True)
     assert with_numba["numba"] is (importlib.util.find_spec("numba") is not None)
+    # numba changes how fast the terrain is generated, not which terrain
+    assert with_numba["worlds"] == without["worlds"]
