@@ -1,5 +1,5 @@
 """
-The Crafter evaluation of HierarchicalForgER (see ``benchmarks/harness/crafter.py``), resuming where it stopped.
+The Crafter evaluation of HierarchicalForgER (see ``benchmarks/harness/crafter/``), resuming where it stopped.
 
     python benchmarks/crafter_hierarchy.py --workers 2                      # every run of the committed results, two at a time
     python benchmarks/crafter_hierarchy.py --experiments main --methods hier-extract forger

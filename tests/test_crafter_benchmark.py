@@ -17,7 +17,6 @@ from harness.crafter import (
     CrafterExtractor,
     CrafterRunSpec,
     CrafterSettings,
-    _flat_env,
     clipped_reward,
     count_items,
     crafter_runs,
@@ -29,6 +28,7 @@ from harness.crafter import (
     stone_chain,
     summarize_episodes,
 )
+from harness.crafter.training import _flat_env
 from harness.runner import grid_status, run_path
 
 from sb3_forger.demonstrations import Episode, save_demonstrations_npz
