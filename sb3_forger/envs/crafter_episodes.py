@@ -2,7 +2,7 @@
 Playing Crafter episodes in seeded worlds and recording what each one unlocked, what took the player's health and
 what killed it: the episode loop shared by the scripted expert's measurement
 (:func:`sb3_forger.experts.crafter.evaluate_crafter_expert`) and the benchmark's evaluation pool
-(the Crafter benchmark in ``benchmarks/harness/crafter.py``).
+(the Crafter benchmark in ``benchmarks/harness/crafter/``).
 """
 
 import time
