@@ -411,6 +411,23 @@ def gradient_step_inputs(settings: Settings, seed: int = 0) -> GradientInputs:
     return env_id, data, demos
 
 
+def forger_setup(forger: Any) -> Dict[str, Any]:
+    """
+    The ForgER settings a gradient-step measurement records (both learners are built with the same ones).
+
+    :param forger: The ForgER model being timed.
+    :return: Its demo ratio, n-step length, margin, L2 weight and prioritization exponents.
+    """
+    return {
+        "demo_ratio": DEMO_RATIO,
+        "n_step": N_STEP,
+        "margin": forger.margin,
+        "l2_coef": forger.l2_coef,
+        "alpha": forger.prioritized_alpha,
+        "beta": forger.current_beta(),
+    }
+
+
 def gradient_step_setup(settings: Settings, env_id: str, demos: List[Episode]) -> Dict[str, Any]:
     """The part of a gradient-step section's ``setup`` that both sections share."""
     return {
@@ -486,14 +503,7 @@ def bench_gradient_step(settings: Settings, seed: int = 0, inputs: Optional[Grad
     return {
         "setup": {
             **gradient_step_setup(settings, env_id, demos),
-            "forger": {
-                "demo_ratio": DEMO_RATIO,
-                "n_step": N_STEP,
-                "margin": forger.margin,
-                "l2_coef": forger.l2_coef,
-                "alpha": forger.prioritized_alpha,
-                "beta": forger.current_beta(),
-            },
+            "forger": forger_setup(forger),
             "reps": settings.grad_reps,
             "steps_per_rep": steps,
             "warmup_steps": settings.grad_warmup_steps,
@@ -574,14 +584,7 @@ def bench_qrdqn_gradient_step(settings: Settings, seed: int = 0, inputs: Optiona
             **gradient_step_setup(settings, env_id, demos),
             "n_quantiles": N_QUANTILES,
             "network_source": "RL Zoo 2.2.1 hyperparams/qrdqn.yml, LunarLander-v2: net_arch=[256, 256], n_quantiles=170",
-            "forger": {
-                "demo_ratio": DEMO_RATIO,
-                "n_step": N_STEP,
-                "margin": forger.margin,
-                "l2_coef": forger.l2_coef,
-                "alpha": forger.prioritized_alpha,
-                "beta": forger.current_beta(),
-            },
+            "forger": forger_setup(forger),
             "reps": settings.grad_reps,
             "steps_per_rep": steps,
             "warmup_steps": settings.grad_warmup_steps,
