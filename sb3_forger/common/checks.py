@@ -1,5 +1,6 @@
 """Argument checks that name the argument, the value and what would be accepted, raised before any work is done."""
 
+import numbers
 from typing import Any, Optional, Sequence
 
 import numpy as np
@@ -46,3 +47,16 @@ def check_range(
         ok = value <= high
     if not ok:
         raise ValueError(f"{name}={value!r} is invalid: expected {expected}.")
+
+
+def is_integral(value: Any) -> bool:
+    """
+    Whether ``value`` is a whole number: an int, a numpy integer or an integral finite float; not a bool, a string or
+    ``None`` (JSON files written by hand hold ``3.0`` as often as ``3``).
+
+    :param value: The value.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.number)):
+        return False
+    number = float(value)
+    return bool(np.isfinite(number)) and number.is_integer()

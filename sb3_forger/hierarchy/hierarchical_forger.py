@@ -68,6 +68,7 @@ from sb3_forger.hierarchy.subgoals import (
     decrease_weights,
     extract_chain,
     slice_demonstrations,
+    slice_survival_demonstrations,
 )
 
 __all__ = ["HIERARCHY_FORMAT", "HierarchicalForgER", "SubgoalVecEnv"]
@@ -300,6 +301,15 @@ class HierarchicalForgER:
     - **Routing**: the active subgoal is ``chain.active_index(collected counts)``, where the collected counts are the
       episode's first inventory plus every gain since (consumption not subtracted). After the whole chain is met, the
       last subgoal's model keeps acting until the episode ends; those steps are stored in no buffer.
+    - **Survival options** (the chain's :attr:`~sb3_forger.hierarchy.SubgoalChain.survival`, part of its file): while
+      a vital entry of the inventory is low (below an option's ``below``, until it is back at its ``until``), the
+      option's own model is in control, before the chain's next subgoal; the first option of the list wins. Its
+      pseudo-reward is the vital's change (minus the ``decrease_penalty``), its sub-episode ends as terminated when
+      the vital is back at ``until``. A subgoal interrupted by a survival option (or an option by an earlier one) ends
+      its sub-episode as a cut (truncated, so its targets bootstrap) and starts a new one when it gets control back.
+      The option's model imitates the demonstrator's own survival segments
+      (:func:`~sb3_forger.hierarchy.slice_survival_demonstrations`) and forges like the subgoal models. Models are
+      numbered subgoals first, then options (``len(chain) + j`` for option ``j``).
     - **Pseudo-rewards and sub-episodes**: a subgoal's model is trained on its own steps only, with a reward of +1 per
       unit of its item gained in the step (the environment's reward is not used), minus the ``decrease_penalty`` of
       the inventory entries that went down in the step (none by default, as in the paper). Its sub-episode ends as
@@ -332,8 +342,9 @@ class HierarchicalForgER:
     :param model_kwargs: Keyword arguments of every subgoal model's constructor (e.g. ``pretrain_steps``,
         ``demo_ratio``, ``buffer_size``, ``policy_kwargs``). ``env``, ``demonstrations`` and ``tensorboard_log`` are set
         by the hierarchy.
-    :param subgoal_kwargs: Per-subgoal overrides: ``{subgoal index or item name: kwargs}`` (an index wins over an item
-        name, an item name applies to every subgoal of that item). Besides constructor arguments an entry may hold
+    :param subgoal_kwargs: Per-model overrides: ``{model index, item name or survival option name: kwargs}`` (an
+        index wins over a name, an item name applies to every subgoal of that item; model ``len(chain) + j`` is survival
+        option ``j``). Besides constructor arguments an entry may hold
         ``"model_class"`` and ``"model"``: a model instance or the path of a saved model, used as it is (see
         :meth:`set_subgoal_model`).
     :param augmentation: Add the other subgoals' demonstrations, with their item reward 0 and margin loss off, to each
@@ -414,9 +425,7 @@ class HierarchicalForgER:
             episodes = self._prepare_demonstrations(demonstrations, venv.observation_space, venv.action_space)
         self.chain = self._resolve_chain(chain, episodes, extract_kwargs)
         self.demonstrations = self._demonstration_source(demonstrations, episodes)
-        self.subgoal_demonstrations: List[List[Episode]] = (
-            self._slice(episodes) if episodes is not None else [[] for _ in self.chain]
-        )
+        self._slice_all(episodes)
         shared = None
         if shared_demonstrations is not None:
             shared = self._prepare_demonstrations(
@@ -429,7 +438,7 @@ class HierarchicalForgER:
         self._set_real_env(venv)
         self.models: List[OffPolicyAlgorithm] = []
         self._given: List[bool] = []
-        self._demo_has_extra: List[bool] = [False] * len(self.chain)
+        self._demo_has_extra: List[bool] = [False] * self.n_models
         for i, (cls, kwargs, given) in enumerate(specs):
             sub_env = self._new_subgoal_env(i, venv.observation_space, venv.action_space)
             if given is not None:
@@ -609,7 +618,8 @@ class HierarchicalForgER:
         subgoal_kwargs: Optional[Mapping[Union[int, str], Dict[str, Any]]],
         device: Union[th.device, str],
     ) -> List[Tuple[Type[OffPolicyAlgorithm], Dict[str, Any], Any]]:
-        """Per subgoal: (model class, constructor kwargs, given model or None); every entry checked."""
+        """Per model (subgoals, then survival options): (model class, constructor kwargs, given model or None); every
+        entry checked."""
         base = dict(model_kwargs or {})
         for name in (*_RESERVED_KWARGS, *_SUBGOAL_ONLY_KWARGS):
             if name in base:
@@ -618,24 +628,32 @@ class HierarchicalForgER:
                     "subgoal model; give a model or model class for one subgoal with subgoal_kwargs={i: {...}}"
                 )
         by_index: Dict[int, Dict[str, Any]] = {}
-        by_item: Dict[str, Dict[str, Any]] = {}
+        by_name: Dict[str, Dict[str, Any]] = {}
+        names = [*self.chain.items, *(option.label for option in self.chain.survival)]
         for key, kwargs in dict(subgoal_kwargs or {}).items():
             if not isinstance(kwargs, Mapping):
                 raise ValueError(f"subgoal_kwargs[{key!r}] must be a dict of keyword arguments, got {type(kwargs).__name__}")
             if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
-                if not 0 <= int(key) < len(self.chain):
-                    raise ValueError(f"subgoal_kwargs key {key} is not a subgoal index: the chain has {len(self.chain)}")
+                if not 0 <= int(key) < self.n_models:
+                    raise ValueError(
+                        f"subgoal_kwargs key {key} is not a model index: the chain has {len(self.chain)} subgoals and "
+                        f"{len(self.chain.survival)} survival options"
+                    )
                 by_index[int(key)] = dict(kwargs)
             elif isinstance(key, str):
-                if key not in self.chain.items:
-                    raise ValueError(f"subgoal_kwargs key {key!r} is not an item of the chain {self.chain.items}")
-                by_item[key] = dict(kwargs)
+                if key not in names:
+                    raise ValueError(
+                        f"subgoal_kwargs key {key!r} is neither an item of the chain {self.chain.items} nor a survival "
+                        f"option's name {names[len(self.chain):]}"
+                    )
+                by_name[key] = dict(kwargs)
             else:
-                raise ValueError(f"subgoal_kwargs keys must be subgoal indices or item names, got {key!r}")
+                raise ValueError(f"subgoal_kwargs keys must be model indices, item names or option names, got {key!r}")
         specs = []
-        for i, subgoal in enumerate(self.chain):
+        for i, name in enumerate(names):
+            subgoal = self._model_label(i)
             kwargs = {"verbose": self.verbose, "device": device, **base}
-            kwargs.update({**by_item.get(subgoal.item, {}), **by_index.get(i, {})})
+            kwargs.update({**by_name.get(name, {}), **by_index.get(i, {})})
             for name in _RESERVED_KWARGS:
                 if name in kwargs:
                     raise ValueError(f"subgoal_kwargs for subgoal {i} ({subgoal}) may not set {name!r}")
@@ -656,12 +674,17 @@ class HierarchicalForgER:
                 if self.seed is not None:
                     kwargs.setdefault("seed", self.seed + i)
                 pretrain_steps = kwargs.get("pretrain_steps", 0)
-                if issubclass(cls, ForgERDQN) and pretrain_steps and not self.subgoal_demonstrations[i]:
+                if issubclass(cls, ForgERDQN) and pretrain_steps and not self._segments(i):
+                    reason = (
+                        "the demonstrations never meet its condition"
+                        if i >= len(self.chain)
+                        else f"none of the {sum(len(s) for s in self.subgoal_demonstrations)} segments reaches it in chain "
+                        "order"
+                    )
                     raise ValueError(
-                        f"subgoal {i} ({subgoal}) has pretrain_steps={pretrain_steps} but no demonstration segment "
-                        f"(none of the {sum(len(s) for s in self.subgoal_demonstrations)} segments reaches it in chain "
-                        f"order, or no demonstrations were given): set subgoal_kwargs={{{i}: {{'pretrain_steps': 0}}}}, "
-                        "lower its count, or give more demonstrations"
+                        f"model {i} ({subgoal}) has pretrain_steps={pretrain_steps} but no demonstration segment "
+                        f"({reason}, or no demonstrations were given): set subgoal_kwargs={{{i}: {{'pretrain_steps': 0}}}}, "
+                        "change the chain, or give more demonstrations"
                     )
             specs.append((cls, kwargs, given))
         return specs
@@ -704,14 +727,23 @@ class HierarchicalForgER:
     # ------------------------------------------------------------------------------------------------------------
     # Demonstration stores
     # ------------------------------------------------------------------------------------------------------------
-    def _slice(self, episodes: Sequence[Any]) -> List[List[Episode]]:
-        return slice_demonstrations(
-            episodes,
-            self.chain,
-            keys=self.inventory_keys,
-            obs_key=self.inventory_obs_key,
-            decrease_penalty=self.decrease_penalty,
+    def _slice_all(self, episodes: Optional[Sequence[Any]]) -> None:
+        """Cut the demonstrations into each subgoal's and each survival option's segments (none without episodes)."""
+        self.subgoal_demonstrations: List[List[Episode]] = [[] for _ in self.chain]
+        self.survival_demonstrations: List[List[Episode]] = [[] for _ in self.chain.survival]
+        if episodes is None:
+            return
+        kwargs: Dict[str, Any] = dict(
+            keys=self.inventory_keys, obs_key=self.inventory_obs_key, decrease_penalty=self.decrease_penalty
         )
+        self.subgoal_demonstrations = slice_demonstrations(episodes, self.chain, **kwargs)
+        if self.chain.survival:
+            self.survival_demonstrations = slice_survival_demonstrations(episodes, self.chain, **kwargs)
+
+    def _segments(self, index: int) -> List[Episode]:
+        """The demonstration segments of model ``index`` (a subgoal's, then a survival option's)."""
+        n = len(self.chain)
+        return self.subgoal_demonstrations[index] if index < n else self.survival_demonstrations[index - n]
 
     def _penalties(self, inventories: np.ndarray) -> np.ndarray:
         """The ``decrease_penalty`` of each step between consecutive rows of an inventory table."""
@@ -733,13 +765,13 @@ class HierarchicalForgER:
         ]
 
     def _extra_demonstrations(self, index: int) -> List[Episode]:
-        """The other subgoals' segments, item-free and ending as cuts: their end is no terminal of this subgoal."""
-        others = [segment for j, segments in enumerate(self.subgoal_demonstrations) if j != index for segment in segments]
+        """The other models' segments, item-free and ending as cuts: their end is no terminal of this model."""
+        others = [segment for j in range(self.n_models) if j != index for segment in self._segments(j)]
         return self._item_free(others, cut=True)
 
     def _own_demonstrations(self, index: int) -> List[Episode]:
-        """What subgoal ``index`` imitates in both phases: its own segments, then the shared demonstrations."""
-        return [*self.subgoal_demonstrations[index], *self._shared_episodes]
+        """What model ``index`` imitates in both phases: its own segments, then the shared demonstrations."""
+        return [*self._segments(index), *self._shared_episodes]
 
     def _uses_demo_store(self, index: int) -> bool:
         model = self.models[index]
@@ -793,30 +825,60 @@ class HierarchicalForgER:
         hierarchy's segments of this subgoal still serve as augmentation data of the other subgoals). It is stepped
         and trained by :meth:`learn` like the others. Its spaces must match the hierarchy's environment.
 
-        :param index: The subgoal's index in the chain.
+        :param index: The subgoal's index in the chain, or ``len(chain) + j`` for survival option ``j``.
         :param model: An SB3 off-policy model, or the path of one saved with ``model.save``.
         :param model_class: The class to load a path with (default: the hierarchy's ``model_class``).
         """
-        if not 0 <= index < len(self.chain):
-            raise ValueError(f"subgoal index {index} is out of range: the chain has {len(self.chain)} subgoals")
+        if not 0 <= index < self.n_models:
+            raise ValueError(
+                f"model index {index} is out of range: the chain has {len(self.chain)} subgoals and "
+                f"{len(self.chain.survival)} survival options"
+            )
         cls = model_class or self.model_class
         _check_off_policy_class(cls, "model_class")
         self.models[index] = self._adopt_model(index, model, cls)
         self._given[index] = True
         self._demo_has_extra[index] = False
         self._adapters.pop(index, None)  # the new model starts its own train_freq count, even if it was there already
-        if self._active == index and self._last_obs is not None:
-            self._hand_over(index, self._last_obs)
+        if self._model_of(self._active) == index and self._last_obs is not None:
+            self._hand_over(self._active, self._last_obs)
 
     @property
     def n_subgoals(self) -> int:
-        """Number of subgoals (and models)."""
+        """Number of subgoals of the chain."""
         return len(self.chain)
 
     @property
+    def n_models(self) -> int:
+        """Number of models: one per subgoal, then one per survival option."""
+        return len(self.chain) + len(self.chain.survival)
+
+    @property
     def active_subgoal(self) -> int:
-        """The subgoal active in the training episode (``len(chain)`` once the whole chain is met)."""
+        """
+        Who is in control in the training episode, as :meth:`route` numbers it: a subgoal's index, ``len(chain)``
+        once the whole chain is met, ``len(chain) + 1 + j`` while survival option ``j`` is.
+        """
         return self._active
+
+    def _model_of(self, route: int) -> Optional[int]:
+        """The index in :attr:`models` of the model a route index gives control to; None after the whole chain."""
+        n = len(self.chain)
+        return route if route < n else (route - 1 if route > n else None)
+
+    def _acting_model(self, route: int) -> int:
+        """The model that acts for a route index: after the whole chain, the last subgoal's (storing nothing)."""
+        model = self._model_of(route)
+        return len(self.chain) - 1 if model is None else model
+
+    def _model_label(self, index: int) -> str:
+        """How logs and messages name model ``index``."""
+        n = len(self.chain)
+        return str(self.chain[index]) if index < n else f"survival option {self.chain.survival[index - n]}"
+
+    def _log_prefix(self, index: int) -> str:
+        n = len(self.chain)
+        return f"subgoal_{index}/" if index < n else f"survival_{self.chain.survival[index - n].label}/"
 
     @property
     def logger(self) -> Logger:
@@ -867,59 +929,73 @@ class HierarchicalForgER:
     def _counts(self, inventory: Any) -> np.ndarray:
         return np.rint(np.asarray(inventory, dtype=np.float64)).astype(np.int64)
 
-    def _route(self, collected: np.ndarray) -> int:
-        return int(self.chain.active_indices(collected[None, :], self.inventory_keys)[0])
+    def _route(self, collected: np.ndarray, inventory: np.ndarray, previous: int) -> int:
+        return int(
+            self.chain.route_indices(collected[None, :], inventory[None, :], np.array([previous]), self.inventory_keys)[0]
+        )
 
     def route(
         self,
         observation: Dict[str, np.ndarray],
-        state: Optional[Tuple[np.ndarray, np.ndarray]] = None,
+        state: Optional[Tuple[np.ndarray, ...]] = None,
         episode_start: Optional[np.ndarray] = None,
-    ) -> Tuple[np.ndarray, Tuple[np.ndarray, np.ndarray]]:
+    ) -> Tuple[np.ndarray, Tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """
-        The active subgoal of each env, from the inventories in ``observation`` and the collected counts in ``state``.
+        Who is in control of each env (:meth:`SubgoalChain.route_indices`), from the inventories in ``observation``
+        and the collected counts and previous routes in ``state``.
 
-        The state is ``(collected counts, last inventory)``, one row per env. Without a state the inventory is taken
-        as the collected counts: exact at the start of an episode, or when no chain item was consumed yet. Rows whose
-        ``episode_start`` is true restart from their inventory. Pass the returned state back at the next call (as
-        :func:`stable_baselines3.common.evaluation.evaluate_policy` does) so that consumed items still count.
+        The state is ``(collected counts, last inventory, last route)``, one row per env. Without a state the
+        inventory is taken as the collected counts (exact at the start of an episode, or when no chain item was
+        consumed yet) and no survival option as in control. Rows whose ``episode_start`` is true restart from their
+        inventory. Pass the returned state back at the next call (as
+        :func:`stable_baselines3.common.evaluation.evaluate_policy` does) so that consumed items still count and a
+        survival option keeps control until its vital is back at ``until``.
 
         :param observation: A Dict observation, batched (``(n_envs, ...)`` per key) or not.
         :param state: The state returned by the previous call, or None.
         :param episode_start: Per env, whether ``observation`` is the first of an episode.
-        :return: The active subgoal index of each env (``len(chain)`` where the whole chain is met) and the new state.
+        :return: Per env, the active subgoal's index (``len(chain)`` where the whole chain is met, ``len(chain) + 1 + j``
+            where survival option ``j`` is in control), and the new state.
         """
         if not isinstance(observation, Mapping) or self.inventory_obs_key not in observation:
             raise ValueError(f"predict/route need a Dict observation with the {self.inventory_obs_key!r} inventory vector")
         inventory = self._counts(observation[self.inventory_obs_key]).reshape(-1, len(self.inventory_keys))
+        previous = np.zeros(len(inventory), dtype=np.int64)  # a subgoal: no survival option in control
         if state is None:
             collected = inventory.copy()
         else:
-            previous_collected, previous_inventory = (np.asarray(part, dtype=np.int64) for part in state)
+            if len(state) not in (2, 3):
+                raise ValueError("state must be the tuple returned by the previous predict() or route(), or None")
+            previous_collected, previous_inventory = (np.asarray(part, dtype=np.int64) for part in state[:2])
             if previous_collected.shape != inventory.shape or previous_inventory.shape != inventory.shape:
                 raise ValueError(
                     f"state holds counts of shape {previous_collected.shape} for {inventory.shape[0]} envs: pass the state "
                     "returned by the previous predict() on the same envs, or None"
                 )
             collected = previous_collected + np.maximum(inventory - previous_inventory, 0)
+            if len(state) == 3:
+                previous = np.asarray(state[2], dtype=np.int64).reshape(-1)
         if episode_start is not None:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             collected[starts] = inventory[starts]
-        return self.chain.active_indices(collected, self.inventory_keys), (collected, inventory)
+            previous[starts] = 0
+        routes = self.chain.route_indices(collected, inventory, previous, self.inventory_keys)
+        return routes, (collected, inventory, routes)
 
     def predict(
         self,
         observation: Dict[str, np.ndarray],
-        state: Optional[Tuple[np.ndarray, np.ndarray]] = None,
+        state: Optional[Tuple[np.ndarray, ...]] = None,
         episode_start: Optional[np.ndarray] = None,
         deterministic: bool = False,
-    ) -> Tuple[np.ndarray, Tuple[np.ndarray, np.ndarray]]:
+    ) -> Tuple[np.ndarray, Tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """
-        The action of the active subgoal's model in each env, routed as :meth:`route` says; the last subgoal's model
-        acts once the whole chain is met.
+        The action of the model in control of each env, routed as :meth:`route` says; the last subgoal's model acts
+        once the whole chain is met (unless a survival option is in control).
 
         :param observation: A Dict observation, batched or not (any number of envs).
-        :param state: The routing state returned by the previous call (collected counts per env), or None.
+        :param state: The routing state returned by the previous call (collected counts, inventory and route per env),
+            or None.
         :param episode_start: Per env, whether ``observation`` is the first of an episode.
         :param deterministic: Greedy actions (else the models' epsilon-greedy exploration).
         :return: The actions and the routing state to pass to the next call.
@@ -930,7 +1006,7 @@ class HierarchicalForgER:
         actions: Optional[np.ndarray] = None
         for index in np.unique(indices).tolist():
             rows = np.flatnonzero(indices == index)
-            model = self.models[min(index, len(self.models) - 1)]
+            model = self.models[self._acting_model(index)]
             chosen, _ = model.predict({key: value[rows] for key, value in batch.items()}, deterministic=deterministic)
             chosen = np.asarray(chosen).reshape(len(rows), *np.shape(chosen)[1:])
             if actions is None:
@@ -948,18 +1024,19 @@ class HierarchicalForgER:
     def _start_episode(self, obs: ObsDict) -> None:
         self._inventory = self._read_inventory(_unbatch(obs))
         self._collected = self._inventory.copy()
-        self._activate(self._route(self._collected), obs)
+        self._activate(self._route(self._collected, self._inventory, 0), obs)
 
-    def _activate(self, index: int, obs: ObsDict) -> None:
-        """Hand control to subgoal ``index`` at ``obs``: its sub-episode starts here."""
-        self._active = index
+    def _activate(self, route: int, obs: ObsDict) -> None:
+        """Hand control to route ``route`` (see :meth:`route`) at ``obs``: its model's sub-episode starts here."""
+        self._active = route
         self._sub_return, self._sub_length = 0.0, 0
-        self._hand_over(index, obs)
+        self._hand_over(route, obs)
 
-    def _hand_over(self, index: int, obs: ObsDict) -> None:
-        """Give subgoal ``index``'s model the current observation: its sub-episode starts there."""
-        if index < len(self.models):
-            self._adapter(index).begin_sub_episode(obs)
+    def _hand_over(self, route: int, obs: ObsDict) -> None:
+        """Give the model of route ``route`` the current observation: its sub-episode starts there."""
+        model = self._model_of(route)
+        if model is not None:
+            self._adapter(model).begin_sub_episode(obs)
 
     def _setup_learn(
         self, total_timesteps: int, callback: MaybeCallback, reset_num_timesteps: bool, tb_log_name: str, progress_bar: bool
@@ -988,7 +1065,7 @@ class HierarchicalForgER:
             self._start_episode(self._last_obs)  # type: ignore[arg-type]
         for i in range(len(self.models)):
             adapter = self._adapter(i)
-            adapter.log_to(self.logger, f"subgoal_{i}/")
+            adapter.log_to(self.logger, self._log_prefix(i))
             # the model's own set-up: counters, info buffers, its observation (our env returns the current one), and
             # ForgER's imitating phase (the remaining pretrain_steps, with the augmentation data still in the store)
             adapter.start_learning(
@@ -1008,15 +1085,16 @@ class HierarchicalForgER:
         callback.init_callback(self)  # type: ignore[arg-type]
         return callback
 
-    def _select_action(self, index: int) -> Tuple[np.ndarray, np.ndarray]:
+    def _select_action(self, route: int) -> Tuple[np.ndarray, np.ndarray]:
         """
-        The exploring action of subgoal ``index``'s model and the one to store (they differ for Box actions); after
-        the chain, the last model's action, stored nowhere.
+        The exploring action of the model in control and the one to store (they differ for Box actions); after the
+        chain, the last subgoal model's action, stored nowhere.
         """
         assert self._last_obs is not None
-        if index < len(self.models):
-            return self._adapter(index).choose_action(self._last_obs)
-        action, _ = self.models[-1].predict(self._last_obs, deterministic=False)
+        model = self._model_of(route)
+        if model is not None:
+            return self._adapter(model).choose_action(self._last_obs)
+        action, _ = self.models[self._acting_model(route)].predict(self._last_obs, deterministic=False)
         return action, action
 
     def learn(
@@ -1040,7 +1118,8 @@ class HierarchicalForgER:
 
         Logged: ``rollout/ep_rew_mean`` and ``rollout/ep_len_mean`` (the environment's reward), ``hier/active_subgoal``,
         ``hier/subgoals_reached`` (mean number of subgoals reached per episode), ``hier/reached_<i>`` (share of
-        episodes that reached subgoal ``i``), and each model's keys under ``subgoal_<i>/`` (``train/loss``,
+        episodes that reached subgoal ``i``), and each model's keys under ``subgoal_<i>/`` (``survival_<name>/`` for a
+        survival option's) (``train/loss``,
         ``train/demo_ratio``, ``rollout/ep_rew_mean`` of its pseudo-rewards per sub-episode, ``rollout/success_rate``,
         ...), every ``log_interval`` episodes.
 
@@ -1067,7 +1146,7 @@ class HierarchicalForgER:
         """One environment step; the names of its locals are what callbacks see in ``self.locals``."""
         assert self.env is not None and self._collected is not None and self._inventory is not None
         active_subgoal = self._active
-        n_subgoals = len(self.models)
+        model_index = self._model_of(active_subgoal)
         actions, buffer_actions = self._select_action(active_subgoal)
         step_obs, rewards, dones, infos = self.env.step(actions)
         new_obs = cast(ObsDict, step_obs)  # a Dict observation space (checked at construction)
@@ -1077,25 +1156,24 @@ class HierarchicalForgER:
         truncated = done and bool(infos[0].get("TimeLimit.truncated", False))
         final_obs = infos[0]["terminal_observation"] if done else _unbatch(new_obs)
         # collected counts: gains only, so crafting (which consumes items) never undoes a subgoal
-        inventory = self._read_inventory(final_obs)
-        gains = np.maximum(inventory - self._inventory, 0)
-        penalty = float(self._penalties(np.stack([self._inventory, inventory]))[0])
+        previous_inventory, inventory = self._inventory, self._read_inventory(final_obs)
+        gains = np.maximum(inventory - previous_inventory, 0)
+        penalty = float(self._penalties(np.stack([previous_inventory, inventory]))[0])
         self._collected += gains
         self._inventory = inventory
-        next_subgoal = self._route(self._collected)
+        next_subgoal = self._route(self._collected, inventory, active_subgoal)
 
         pseudo_reward = 0.0
-        if active_subgoal < n_subgoals:
-            column = self.inventory_keys.index(self.chain[active_subgoal].item)
-            pseudo_reward = float(gains[column]) - penalty
-            reached = next_subgoal != active_subgoal  # the first unmet subgoal moved on: its target is met
-            self._store(active_subgoal, buffer_actions, new_obs, final_obs, pseudo_reward, reached, done, truncated)
+        if model_index is not None:
+            pseudo_reward, reached = self._outcome(model_index, previous_inventory, inventory, penalty)
+            handed_over = next_subgoal != active_subgoal
+            self._store(model_index, buffer_actions, final_obs, new_obs, pseudo_reward, reached, handed_over, done, truncated)
 
         self.logger.record("hier/active_subgoal", active_subgoal)
         self._update_info_buffer(infos, dones)
         if done:
             self._episode_num += 1
-            self.subgoals_reached_buffer.append(next_subgoal)
+            self.subgoals_reached_buffer.append(int(self.chain.active_indices(self._collected[None], self.inventory_keys)[0]))
             self._start_episode(new_obs)
             if log_interval is not None and self._episode_num % log_interval == 0:
                 self._dump_logs()
@@ -1106,31 +1184,53 @@ class HierarchicalForgER:
         callback.update_locals(locals())
         if not callback.on_step():
             return False
-        if active_subgoal < n_subgoals:
-            self._adapter(active_subgoal).train_if_due()  # SB3's learn loop: once the model's train_freq is complete
+        if model_index is not None:
+            self._adapter(model_index).train_if_due()  # SB3's learn loop: once the model's train_freq is complete
         return True
+
+    def _outcome(self, index: int, before: np.ndarray, after: np.ndarray, penalty: float) -> Tuple[float, bool]:
+        """
+        Model ``index``'s pseudo-reward for a step from inventory ``before`` to ``after``, and whether the step met
+        its goal: a subgoal's target on the collected counts, a survival option's vital back at ``until``.
+        """
+        n = len(self.chain)
+        if index < n:
+            column = self.inventory_keys.index(self.chain[index].item)
+            assert self._collected is not None
+            return float(max(after[column] - before[column], 0)) - penalty, bool(
+                self._collected[column] >= self.chain[index].count
+            )
+        option = self.chain.survival[index - n]
+        column = self.inventory_keys.index(option.vital)
+        return float(after[column] - before[column]) - penalty, bool(after[column] >= option.until)
 
     def _store(
         self,
         index: int,
         buffer_actions: np.ndarray,
-        new_obs: ObsDict,
         final_obs: ObsDict,
+        new_obs: ObsDict,
         pseudo_reward: float,
         reached: bool,
+        handed_over: bool,
         done: bool,
         truncated: bool,
     ) -> None:
-        """Hand one transition to subgoal ``index``'s model, as SB3's ``collect_rollouts`` does after ``env.step``."""
-        sub_done = reached or done
+        """
+        Hand one transition to model ``index``, as SB3's ``collect_rollouts`` does after ``env.step``. Its
+        sub-episode ends at the step that meets its goal (terminated), hands control to another model (a cut: a
+        survival option took over, or gave control back before its vital recovered) or ends the episode (as the
+        environment says).
+        """
+        sub_done = reached or handed_over or done
         self._sub_return += pseudo_reward
         self._sub_length += 1
         info: Dict[str, Any] = {}
         if sub_done:
-            # reaching the target is a true terminal of the subgoal, whatever the environment does at that step
+            # reaching the goal is a true terminal of the model, whatever the environment does at that step
             info = episode_end_info(
                 final_obs,
-                truncated=truncated and not reached,
+                truncated=not reached and (truncated if done else True),
                 success=reached,
                 episode_return=self._sub_return,
                 episode_length=self._sub_length,
@@ -1165,10 +1265,10 @@ class HierarchicalForgER:
         if self.subgoals_reached_buffer:
             reached = np.asarray(self.subgoals_reached_buffer)
             logger.record("hier/subgoals_reached", float(reached.mean()))
-            for i in range(len(self.models)):
+            for i in range(len(self.chain)):
                 logger.record(f"hier/reached_{i}", float((reached > i).mean()))
         for i, model in enumerate(self.models):
-            prefix = f"subgoal_{i}/"
+            prefix = self._log_prefix(i)
             if model.ep_info_buffer:
                 logger.record(prefix + "rollout/ep_rew_mean", safe_mean([info["r"] for info in model.ep_info_buffer]))
                 logger.record(prefix + "rollout/ep_len_mean", safe_mean([info["l"] for info in model.ep_info_buffer]))
@@ -1183,10 +1283,11 @@ class HierarchicalForgER:
     # ------------------------------------------------------------------------------------------------------------
     def save(self, path: PathType, include_replay_buffers: bool = False) -> None:
         """
-        Save the hierarchy into the folder ``path``: ``subgoal_<i>.zip`` (each an SB3 zip), ``chain.json``,
+        Save the hierarchy into the folder ``path``: ``subgoal_<i>.zip`` and ``survival_<j>.zip`` (each an SB3 zip),
+        ``chain.json`` (with the survival options),
         ``hierarchy.json`` (settings and counters), ``demonstrations.npz`` and ``shared_demonstrations.npz``
         (in-memory demonstrations; a path is kept as a path) and, with ``include_replay_buffers``,
-        ``subgoal_<i>_replay_buffer.pkl``.
+        ``subgoal_<i>_replay_buffer.pkl`` (``survival_<j>_replay_buffer.pkl``).
 
         The folder is written under a temporary name of its own beside ``path`` (``.<name>.<random>.partial``) and
         renamed into place, so an interrupted save never leaves a half-written folder at ``path``; an existing folder
@@ -1250,14 +1351,15 @@ class HierarchicalForgER:
         """
         subgoals = []
         for i, model in enumerate(self.models):
-            model.save(folder / f"subgoal_{i}.zip")
+            stem = f"subgoal_{i}" if i < len(self.chain) else f"survival_{i - len(self.chain)}"
+            model.save(folder / f"{stem}.zip")
             buffer_file = None
             if include_replay_buffers and getattr(model, "replay_buffer", None) is not None:
-                buffer_file = f"subgoal_{i}_replay_buffer.pkl"
+                buffer_file = f"{stem}_replay_buffer.pkl"
                 model.save_replay_buffer(folder / buffer_file)
             subgoals.append(
                 {
-                    "file": f"subgoal_{i}.zip",
+                    "file": f"{stem}.zip",
                     "class": _class_path(type(model)),
                     "given": self._given[i],
                     "demo_has_extra": self._demo_has_extra[i],
@@ -1383,7 +1485,7 @@ class HierarchicalForgER:
         chain_path = _file_in_folder(root, _CHAIN_FILE, "the chain file", meta_path)
         entries = meta["subgoals"]
         if not isinstance(entries, list) or not all(isinstance(entry, dict) for entry in entries):
-            raise ValueError(f"{meta_path}: subgoals must be a list of one entry per subgoal model")
+            raise ValueError(f"{meta_path}: subgoals must be a list of one entry per model (subgoals, then survival options)")
         model_classes = [
             _saved_class(entry["class"], OffPolicyAlgorithm, f"subgoals[{i}].class", meta_path, trusted)
             for i, entry in enumerate(entries)
@@ -1428,8 +1530,11 @@ class HierarchicalForgER:
         self.subgoals_reached_buffer.extend(counters["subgoals_reached"])
         self.ep_info_buffer.extend(counters["ep_info_buffer"])
 
-        if len(entries) != len(self.chain):
-            raise ValueError(f"{meta_path} lists {len(entries)} subgoal models for a chain of {len(self.chain)}")
+        if len(entries) != self.n_models:
+            raise ValueError(
+                f"{meta_path} lists {len(entries)} models for a chain of {len(self.chain)} subgoals and "
+                f"{len(self.chain.survival)} survival options"
+            )
         models: List[OffPolicyAlgorithm] = [
             cast(Type[OffPolicyAlgorithm], model_cls).load(model_file, device=device, custom_objects=custom_objects)
             for model_cls, model_file in zip(model_classes, model_files)
@@ -1441,13 +1546,13 @@ class HierarchicalForgER:
         self._check_obs_space(observation_space)
 
         self.demonstrations, episodes = self._load_source(*demonstrations, _DEMOS_FILE, observation_space, action_space)
-        self.subgoal_demonstrations = self._slice(episodes) if episodes is not None else [[] for _ in self.chain]
+        self._slice_all(episodes)
         self.shared_demonstrations, shared = self._load_source(
             *shared_demonstrations, _SHARED_DEMOS_FILE, observation_space, action_space
         )
         self._shared_episodes = self._item_free(shared or [])
 
-        self.models, self._given, self._demo_has_extra = [], [], [False] * len(self.chain)
+        self.models, self._given, self._demo_has_extra = [], [], [False] * self.n_models
         for i, (entry, model, buffer_file) in enumerate(zip(entries, models, buffer_files)):
             # set_env checks the model's spaces against the given environment's
             model.set_env(self._new_subgoal_env(i, observation_space, action_space))

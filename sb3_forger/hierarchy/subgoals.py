@@ -20,8 +20,10 @@ from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tupl
 
 import numpy as np
 
+from sb3_forger.common.checks import is_integral
 from sb3_forger.common.type_aliases import PathType
 from sb3_forger.demonstrations import Episode, load_demonstrations
+from sb3_forger.hierarchy.survival import NO_OPTION, SurvivalOption, survival_route
 
 __all__ = [
     "CHAIN_FORMAT",
@@ -38,6 +40,7 @@ __all__ = [
     "gain_events",
     "inventories",
     "slice_demonstrations",
+    "slice_survival_demonstrations",
     "trajectory_subgoals",
 ]
 
@@ -408,14 +411,6 @@ def trajectory_subgoals(
 # ----------------------------------------------------------------------------------------------------------------
 
 
-def _is_integral(value: Any) -> bool:
-    """An int, a numpy integer or an integral float; not a bool, a string or ``None``."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.number)):
-        return False
-    number = float(value)
-    return bool(np.isfinite(number)) and number.is_integer()
-
-
 @dataclasses.dataclass(frozen=True)
 class Subgoal:
     """
@@ -439,12 +434,12 @@ class Subgoal:
     def __post_init__(self) -> None:
         if not isinstance(self.item, str) or not self.item:
             raise ValueError(f"Subgoal item must be a non-empty string, got {self.item!r}")
-        if not _is_integral(self.count):
+        if not is_integral(self.count):
             raise ValueError(f"Subgoal {self.item!r}: count must be an integer, got {self.count!r}")
         object.__setattr__(self, "count", int(self.count))
         actions = []
         for action in self.actions:
-            if not _is_integral(action):
+            if not is_integral(action):
                 raise ValueError(f"Subgoal {self.item!r}: actions must be integer action ids, got {action!r}")
             actions.append(int(action))
         object.__setattr__(self, "actions", tuple(sorted(set(actions))))
@@ -454,17 +449,49 @@ class Subgoal:
         return f"{self.name} ({target})" if self.name else target
 
 
+def _entry(entry: Any, field: str, required: Sequence[str], optional: Sequence[str]) -> Mapping:
+    """An entry of a chain file: an object with the ``required`` fields and no others than ``optional``."""
+    if not isinstance(entry, Mapping) or any(key not in entry for key in required):
+        fields = " and ".join(map(repr, required))
+        raise ValueError(f"{field} must be an object with {fields} (optional: {', '.join(optional)})")
+    unknown = set(entry) - set(required) - set(optional)
+    if unknown:
+        raise ValueError(f"{field} has unknown fields {sorted(unknown)}: allowed are {', '.join([*required, *optional])}")
+    return entry
+
+
+def _action_ids_of(entry: Mapping, field: str, by_name: Mapping[str, int]) -> Tuple[int, ...]:
+    """The ``actions`` of a chain-file entry as ids: each an id, or a name of the file's ``action_names``."""
+    actions = []
+    for action in entry.get("actions") or []:
+        if isinstance(action, str) and action in by_name:
+            actions.append(by_name[action])
+        elif isinstance(action, int) and not isinstance(action, bool):
+            actions.append(action)
+        else:
+            raise ValueError(
+                f"{field}.actions: unknown action {action!r}: use an action id or a name of action_names {sorted(by_name)}"
+            )
+    return tuple(actions)
+
+
 class SubgoalChain(Sequence[Subgoal]):
     """
-    A sequence of subgoals, followed in order.
+    A sequence of subgoals, followed in order, and the survival options that may interrupt them.
+
+    As a sequence it holds the subgoals only (``len(chain)`` subgoals); :attr:`survival` holds the options.
 
     :param subgoals: The subgoals.
     :param action_names: Optional ``{action id: name}``, used for printing and in saved files.
+    :param survival: :class:`~sb3_forger.hierarchy.SurvivalOption` s, in priority order (see :meth:`route_indices`).
     """
 
-    def __init__(self, subgoals: Iterable[Subgoal], action_names: Optional[Mapping] = None) -> None:
+    def __init__(
+        self, subgoals: Iterable[Subgoal], action_names: Optional[Mapping] = None, survival: Iterable[SurvivalOption] = ()
+    ) -> None:
         self.subgoals: Tuple[Subgoal, ...] = tuple(subgoals)
         self.action_names: Dict[int, str] = {int(i): str(name) for i, name in (action_names or {}).items()}
+        self.survival: Tuple[SurvivalOption, ...] = tuple(survival)
 
     # Sequence protocol --------------------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -478,7 +505,7 @@ class SubgoalChain(Sequence[Subgoal]):
 
     def __getitem__(self, index: Union[int, slice]) -> Union[Subgoal, "SubgoalChain"]:
         if isinstance(index, slice):
-            return SubgoalChain(self.subgoals[index], self.action_names)
+            return SubgoalChain(self.subgoals[index], self.action_names, self.survival)
         return self.subgoals[index]
 
     def __iter__(self) -> Iterator[Subgoal]:
@@ -487,10 +514,11 @@ class SubgoalChain(Sequence[Subgoal]):
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, SubgoalChain):
             return NotImplemented
-        return self.subgoals == other.subgoals and self.action_names == other.action_names
+        return self.subgoals == other.subgoals and self.action_names == other.action_names and self.survival == other.survival
 
     def __repr__(self) -> str:
-        return f"SubgoalChain({list(self.subgoals)!r}, action_names={self.action_names!r})"
+        survival = f", survival={list(self.survival)!r}" if self.survival else ""
+        return f"SubgoalChain({list(self.subgoals)!r}, action_names={self.action_names!r}{survival})"
 
     def __str__(self) -> str:
         lines = []
@@ -499,6 +527,7 @@ class SubgoalChain(Sequence[Subgoal]):
             if subgoal.actions:
                 line += "  [actions: " + ", ".join(self._action_label(a) for a in subgoal.actions) + "]"
             lines.append(line)
+        lines += [f"survival {option}" for option in self.survival]
         return "\n".join(lines)
 
     def _action_label(self, action: int) -> str:
@@ -509,6 +538,15 @@ class SubgoalChain(Sequence[Subgoal]):
         """The item of each subgoal, in chain order."""
         return [subgoal.item for subgoal in self.subgoals]
 
+    def with_survival(self, survival: Iterable[SurvivalOption]) -> "SubgoalChain":
+        """
+        The same subgoals with these survival options (replacing any it had).
+
+        :param survival: The options, in priority order.
+        :return: A new chain (not validated: see :meth:`validate`).
+        """
+        return SubgoalChain(self.subgoals, self.action_names, survival)
+
     # Checks and routing -------------------------------------------------------------------------------------------
     def validate(self, known_items: Optional[Iterable[str]] = None) -> None:
         """
@@ -516,7 +554,9 @@ class SubgoalChain(Sequence[Subgoal]):
 
         Errors: an empty chain; a count that is not positive; an item not in ``known_items`` (when given); an item
         repeated with a count not above its previous target (counts are cumulative, such a subgoal is met before it
-        starts: write ``wood x 5`` then ``wood x 7`` for "2 more wood").
+        starts: write ``wood x 5`` then ``wood x 7`` for "2 more wood"); a survival option whose vital is not in
+        ``known_items``, whose vital is an item of the chain, or whose name is used twice or is an item of the chain
+        (names key ``subgoal_kwargs`` beside the items).
 
         :param known_items: The items the inventory has (e.g. the names from :func:`inventories`).
         """
@@ -543,6 +583,23 @@ class SubgoalChain(Sequence[Subgoal]):
                     f"(e.g. {subgoal.item} x {previous + subgoal.count} for {subgoal.count} more)"
                 )
             last_target[subgoal.item] = (i, subgoal.count)
+        names: Dict[str, int] = {}
+        for j, option in enumerate(self.survival):
+            where = f"survival option {j} ({option})"
+            if known is not None and option.vital not in known:
+                raise ValueError(f"{where} names the unknown inventory entry {option.vital!r}: known are {sorted(known)}")
+            if option.vital in last_target:
+                raise ValueError(
+                    f"{where} serves {option.vital!r}, an item of the chain's subgoals: a survival option serves a vital "
+                    "statistic the chain does not collect"
+                )
+            if option.label in names or option.label in last_target:
+                raise ValueError(
+                    f"{where}: the name {option.label!r} is already used by "
+                    + (f"survival option {names[option.label]}" if option.label in names else "a subgoal's item")
+                    + ': give it a distinct "name"'
+                )
+            names[option.label] = j
 
     def _targets(self, names: Sequence[str]) -> Tuple[np.ndarray, np.ndarray]:
         """Column of each subgoal's item in ``names`` (-1 when absent) and the target counts."""
@@ -593,6 +650,29 @@ class SubgoalChain(Sequence[Subgoal]):
         met = np.concatenate([met, np.zeros((met.shape[0], 1), dtype=bool)], axis=1)  # sentinel: len(chain)
         return np.argmin(met, axis=1).astype(np.int64)
 
+    def route_indices(
+        self, collected: np.ndarray, inventory: np.ndarray, previous: np.ndarray, names: Sequence[str]
+    ) -> np.ndarray:
+        """
+        Who is in control of each row: survival option ``j`` (returned as ``len(chain) + 1 + j``) where
+        :func:`~sb3_forger.hierarchy.survival.survival_route` says so, else :meth:`active_indices` (``len(chain)``
+        once every subgoal is met).
+
+        :param collected: Collected counts, one row per env, shape ``(N, len(names))`` (subgoal targets are on these).
+        :param inventory: The current inventory, same shape (survival conditions are on these).
+        :param previous: Per row, what this method returned at the previous step (any value ``<= len(chain)`` when
+            no survival option was in control, e.g. at an episode's start).
+        :param names: The inventory entry of each column.
+        :return: int64 array of shape ``(N,)``.
+        """
+        n = len(self.subgoals)
+        previous = np.asarray(previous, dtype=np.int64).reshape(-1)
+        chain_index = self.active_indices(collected, names)
+        if not self.survival:
+            return chain_index
+        option = survival_route(inventory, np.where(previous > n, previous - n - 1, NO_OPTION), self.survival, names)
+        return np.where(option == NO_OPTION, chain_index, n + 1 + option)
+
     # Files --------------------------------------------------------------------------------------------------------
     def to_dict(self) -> Dict[str, Any]:
         """The chain as plain data (the content of :meth:`save`'s file); actions by name where one is known."""
@@ -607,12 +687,14 @@ class SubgoalChain(Sequence[Subgoal]):
             "format": CHAIN_FORMAT,
             "action_names": {str(i): name for i, name in sorted(self.action_names.items())},
             "subgoals": subgoals,
+            "survival": [option.to_dict(self.action_names) for option in self.survival],
         }
 
     @classmethod
     def from_dict(cls, data: Mapping, source: str = "chain") -> "SubgoalChain":
         """
-        Build a chain from :meth:`to_dict`'s data. Actions may be given by id or by a name of ``action_names``.
+        Build a chain from :meth:`to_dict`'s data. Actions may be given by id or by a name of ``action_names``. A
+        ``survival`` list is optional (chains saved before survival options existed have none).
 
         :param data: The data.
         :param source: What to call it in error messages (e.g. the file name).
@@ -630,42 +712,44 @@ class SubgoalChain(Sequence[Subgoal]):
         subgoals = []
         for i, entry in enumerate(data["subgoals"]):
             field = f"{source}: subgoals[{i}]"
-            if not isinstance(entry, Mapping) or "item" not in entry or "count" not in entry:
-                raise ValueError(f"{field} must be an object with 'item' and 'count' (and optional 'actions', 'name')")
-            unknown = set(entry) - {"item", "count", "actions", "name"}
-            if unknown:
-                raise ValueError(f"{field} has unknown fields {sorted(unknown)}: allowed are item, count, actions, name")
-            actions = []
-            for action in entry.get("actions") or []:
-                if isinstance(action, str) and action in by_name:
-                    actions.append(by_name[action])
-                elif isinstance(action, int) and not isinstance(action, bool):
-                    actions.append(action)
-                else:
-                    raise ValueError(
-                        f"{field}.actions: unknown action {action!r}: use an action id or a name of action_names "
-                        f"{sorted(by_name)}"
-                    )
+            entry = _entry(entry, field, required=("item", "count"), optional=("actions", "name"))
+            actions = _action_ids_of(entry, field, by_name)
             try:
-                subgoals.append(Subgoal(str(entry["item"]), entry["count"], tuple(actions), entry.get("name")))
+                subgoals.append(Subgoal(str(entry["item"]), entry["count"], actions, entry.get("name")))
             except (TypeError, ValueError) as err:
                 raise ValueError(f"{field}: {err}") from err
-        return cls(subgoals, action_names)
+        survival = []
+        if not isinstance(data.get("survival", []), list):
+            raise ValueError(f"{source}: survival must be a list of options (vital, below, until, actions, name)")
+        for j, entry in enumerate(data.get("survival", [])):
+            field = f"{source}: survival[{j}]"
+            entry = _entry(entry, field, required=("vital", "below"), optional=("until", "actions", "name"))
+            actions = _action_ids_of(entry, field, by_name)
+            try:
+                survival.append(
+                    SurvivalOption(str(entry["vital"]), entry["below"], entry.get("until"), actions, entry.get("name"))
+                )
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"{field}: {err}") from err
+        return cls(subgoals, action_names, survival)
 
     def save(self, path: PathType) -> None:
         """
         Write the chain as a JSON file meant to be edited by hand (the paper's ForgER++): one line per subgoal,
-        in order; reorder, delete or add lines, change counts; actions are written by name where known.
+        in order, then one per survival option; reorder, delete or add lines, change counts or thresholds; actions
+        are written by name where known.
 
         :param path: The file to write.
         """
         data = self.to_dict()
         lines = ["{", f'  "format": {json.dumps(data["format"])},', f'  "action_names": {json.dumps(data["action_names"])},']
-        entries = [json.dumps(entry) for entry in data["subgoals"]]
-        lines.append('  "subgoals": [' + ("" if entries else "]"))
-        lines += [f"    {entry}" + ("," if i + 1 < len(entries) else "") for i, entry in enumerate(entries)]
-        if entries:
-            lines.append("  ]")
+        for key in ("subgoals", "survival"):
+            entries = [json.dumps(entry) for entry in data[key]]
+            end = "," if key == "subgoals" else ""
+            lines.append(f'  "{key}": [' + ("" if entries else "]" + end))
+            lines += [f"    {entry}" + ("," if i + 1 < len(entries) else "") for i, entry in enumerate(entries)]
+            if entries:
+                lines.append("  ]" + end)
         lines.append("}")
         with open(path, "w", encoding="utf-8") as file:
             file.write("\n".join(lines) + "\n")
@@ -928,8 +1012,38 @@ def extract_chain(
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# Demonstrations per subgoal
+# Demonstrations per subgoal and per survival option
 # ----------------------------------------------------------------------------------------------------------------
+
+
+def _inventory_tables(
+    episodes: Sequence[Episode],
+    chain: SubgoalChain,
+    keys: Optional[Sequence[str]],
+    obs_key: Optional[str],
+    initial: Optional[Mapping],
+    decrease_penalty: Optional[Mapping],
+) -> List[Tuple[np.ndarray, List[str], np.ndarray]]:
+    """
+    Per episode: its inventories (:func:`inventories`), their names and each step's ``decrease_penalty``; the chain
+    is validated against the items seen, and the penalty's entries checked, before any slicing.
+    """
+    tables = []
+    known: set = set()
+    for i, episode in enumerate(episodes):
+        try:
+            counts, names = inventories(episode, keys=keys, obs_key=obs_key, initial=initial)
+        except ValueError as err:
+            raise ValueError(f"demonstrations[{i}]: {err}") from err
+        tables.append((counts, names))
+        known |= set(names)
+    chain.validate(known)
+    decrease_weights(decrease_penalty, sorted(known))  # unknown entries and bad values fail before any slicing
+    with_penalties = []
+    for counts, names in tables:
+        known_here = {name: value for name, value in (decrease_penalty or {}).items() if name in names}
+        with_penalties.append((counts, names, decrease_penalties(counts, decrease_weights(known_here, names))))
+    return with_penalties
 
 
 def slice_demonstrations(
@@ -970,24 +1084,11 @@ def slice_demonstrations(
     :return: ``segments[k]``: the list of :class:`~sb3_forger.demonstrations.Episode` of subgoal ``k``.
     """
     episodes = _episodes(episodes)
-    tables = []
-    known: set = set()
-    for i, episode in enumerate(episodes):
-        try:
-            counts, names = inventories(episode, keys=keys, obs_key=obs_key, initial=initial)
-        except ValueError as err:
-            raise ValueError(f"demonstrations[{i}]: {err}") from err
-        tables.append((counts, names))
-        known |= set(names)
-    chain.validate(known)
-    decrease_weights(decrease_penalty, sorted(known))  # unknown entries and bad values fail before any slicing
-
+    tables = _inventory_tables(episodes, chain, keys, obs_key, initial, decrease_penalty)
     segments: List[List[Episode]] = [[] for _ in chain]
-    for episode, (counts, names) in zip(episodes, tables):
+    for episode, (counts, names, penalties) in zip(episodes, tables):
         collected = collected_counts(counts)
         gains = np.maximum(np.diff(counts, axis=0), 0)
-        known_here = {name: value for name, value in (decrease_penalty or {}).items() if name in names}
-        penalties = decrease_penalties(counts, decrease_weights(known_here, names))
         cols, targets = chain._targets(names)
         n_steps = len(episode)
         start = 0
@@ -1010,4 +1111,70 @@ def slice_demonstrations(
                 )
             )
             start = stop
+    return segments
+
+
+def slice_survival_demonstrations(
+    episodes: Sequence[Any],
+    chain: SubgoalChain,
+    keys: Optional[Sequence[str]] = None,
+    obs_key: Optional[str] = "inventory",
+    initial: Optional[Mapping] = None,
+    decrease_penalty: Optional[Mapping] = None,
+) -> List[List[Episode]]:
+    """
+    Cut out of every demonstration the segments in which each survival option of ``chain`` would have been in
+    control: the demonstrator's own way of staying alive (drinking, eating, sleeping, fleeing), for the option's model.
+
+    Each demonstration is routed step by step as :meth:`SubgoalChain.route_indices` routes the agent (the option in
+    control at step ``t`` is decided on the inventory in which ``acts[t]`` was taken and on the option of step
+    ``t - 1``). Every maximal run of steps under option ``j`` becomes one segment of option ``j``:
+
+    - its pseudo-reward is the change of the option's vital at each step (minus the ``decrease_penalty``, as for the
+      subgoals);
+    - it is ``terminated`` when it ends with the vital back at ``until`` (the option's success, as online), or when
+      it runs to the end of a terminated demonstration (death); otherwise (another option took over, or the
+      demonstration was cut) it ends as a cut.
+
+    The subgoal segments of :func:`slice_demonstrations` are not changed: they keep the demonstrator's survival
+    steps too.
+
+    :param episodes: The demonstrations.
+    :param chain: The chain, with its survival options.
+    :param keys: Item names, see :func:`inventories`.
+    :param obs_key: Inventory key of a dict observation, see :func:`inventories`.
+    :param initial: Inventory before the first step when it comes from infos, see :func:`inventories`.
+    :param decrease_penalty: ``{inventory entry: reward subtracted per unit it decreases}``, or None.
+    :return: ``segments[j]``: the list of :class:`~sb3_forger.demonstrations.Episode` of survival option ``j``.
+    """
+    episodes = _episodes(episodes)
+    tables = _inventory_tables(episodes, chain, keys, obs_key, initial, decrease_penalty)
+    segments: List[List[Episode]] = [[] for _ in chain.survival]
+    for episode, (counts, names, penalties) in zip(episodes, tables):
+        missing = [option.vital for option in chain.survival if option.vital not in names]
+        if missing:
+            raise ValueError(f"a demonstration has no {missing} in its inventory: the survival options need them")
+        n_steps = len(episode)
+        in_control = np.full(n_steps, NO_OPTION, dtype=np.int64)
+        previous = np.array([NO_OPTION])
+        for t in range(n_steps):  # sequential: the hysteresis depends on the previous step's option
+            previous = survival_route(counts[t : t + 1], previous, chain.survival, names)
+            in_control[t] = previous[0]
+        # maximal runs of one option: boundaries where the option changes
+        changes = np.flatnonzero(np.diff(in_control)) + 1
+        for start, stop in zip(np.r_[0, changes], np.r_[changes, n_steps]):
+            j = int(in_control[start])
+            if j == NO_OPTION:
+                continue
+            option = chain.survival[j]
+            vital = counts[:, names.index(option.vital)]
+            segment = episode.steps(int(start), int(stop))
+            recovered = bool(vital[stop] >= option.until)
+            segments[j].append(
+                dataclasses.replace(
+                    segment,
+                    rews=(np.diff(vital[start : stop + 1]) - penalties[start:stop]).astype(np.float32),
+                    terminated=recovered or segment.terminated,
+                )
+            )
     return segments
