@@ -13,7 +13,8 @@ _CAR_RACING_IDS = ("CarRacing-v3", "CarRacing-v2")
 #: points are strings, so no environment module (nor Box2D or crafter) is imported before ``gym.make``.
 #: The discretized ids drive a continuous environment through the 4 actions of a nearest-action discretizer (see
 #: :mod:`sb3_forger.envs.discretize`); the Crafter ids are :class:`sb3_forger.envs.crafter.CrafterEnv` with an
-#: ObtainDiamond-like reward or Crafter's own (``pip install crafter``).
+#: ObtainDiamond-like reward or Crafter's own (``pip install crafter``), each also with a symbolic observation instead
+#: of pixels (:class:`sb3_forger.envs.crafter_symbolic.CrafterSymbolicEnv`, the ``CrafterSymbolic`` ids).
 GYM_IDS: Dict[str, Tuple[str, Dict[str, Any], Optional[int]]] = {
     "sb3_forger/LunarLanderContinuousDiscretized-v0": (
         "sb3_forger.envs.discretized:make_discretized",
@@ -32,6 +33,16 @@ GYM_IDS: Dict[str, Tuple[str, Dict[str, Any], Optional[int]]] = {
     ),
     "sb3_forger/Crafter-v0": (
         "sb3_forger.envs.crafter:CrafterEnv",
+        {"reward": "crafter", "terminate_on_diamond": False},
+        10_000,
+    ),
+    "sb3_forger/CrafterSymbolicObtainDiamond-v0": (
+        "sb3_forger.envs.crafter_symbolic:CrafterSymbolicEnv",
+        {"reward": "obtain_diamond", "terminate_on_diamond": True},
+        10_000,
+    ),
+    "sb3_forger/CrafterSymbolic-v0": (
+        "sb3_forger.envs.crafter_symbolic:CrafterSymbolicEnv",
         {"reward": "crafter", "terminate_on_diamond": False},
         10_000,
     ),

@@ -94,8 +94,8 @@ CRAFTER_BANDS: Dict[str, Band] = {
     # low: wood at least (1), at most the stone and coal a wood pickaxe mines (31)
     "low": (_obtain_diamond_return(_CRAFTER_WOOD[:1]), _obtain_diamond_return(_CRAFTER_WOOD)),
 }
-"""Return bands of ``sb3_forger/CrafterObtainDiamond-v0`` (see :data:`sb3_forger.envs.crafter.OBTAIN_DIAMOND_REWARDS`):
-high 287..799, medium 47..159, low 1..31."""
+"""Return bands of ``sb3_forger/CrafterObtainDiamond-v0`` and ``sb3_forger/CrafterSymbolicObtainDiamond-v0`` (see
+:data:`sb3_forger.envs.crafter.OBTAIN_DIAMOND_REWARDS`): high 287..799, medium 47..159, low 1..31."""
 CRAFTER_INFO_KEYS = ("inventory", "achievements", "discount")
 """Info entries kept in Crafter datasets: the inventories the hierarchy reads, the achievements and the death flag
 (crafter's ``semantic`` map and ``player_pos`` are left out)."""
@@ -150,11 +150,20 @@ _PRESETS = (
         CRAFTER_BANDS,
         info_keys=CRAFTER_INFO_KEYS,
     ),
+    # the same worlds, rewards and expert (which reads the world, not the observation), with symbolic observations
+    EnvPreset(
+        "CrafterSymbolicObtainDiamond",
+        ("sb3_forger/CrafterSymbolicObtainDiamond-v0",),
+        {"max_episode_steps": CRAFTER_MAX_RECORD_STEPS},
+        _crafter,
+        CRAFTER_BANDS,
+        info_keys=CRAFTER_INFO_KEYS,
+    ),
 )
 ENV_PRESETS: Dict[str, EnvPreset] = {preset.name: preset for preset in _PRESETS}
 """Supported environments by base name (``CartPole``, ``MountainCar``, ``Acrobot``, ``LunarLander``,
-``LunarLanderContinuous``, ``CarRacing``, ``CrafterObtainDiamond``). Other registered ids work with a saved model as
-the expert (``--expert``) and an explicit return band."""
+``LunarLanderContinuous``, ``CarRacing``, ``CrafterObtainDiamond``, ``CrafterSymbolicObtainDiamond``). Other
+registered ids work with a saved model as the expert (``--expert``) and an explicit return band."""
 
 
 def resolve_env(env: str) -> Tuple[str, Dict[str, Any], Optional[EnvPreset]]:

@@ -17,7 +17,11 @@ Registered ids (see :data:`sb3_forger.registration.GYM_IDS`; making them needs c
 
 - ``sb3_forger/CrafterObtainDiamond-v0``: ``reward="obtain_diamond"``, the episode terminates when the diamond is
   obtained (or the player dies), truncated after 10000 steps;
-- ``sb3_forger/Crafter-v0``: crafter's own reward, crafter's default length of 10000 steps.
+- ``sb3_forger/Crafter-v0``: crafter's own reward, crafter's default length of 10000 steps;
+- ``sb3_forger/CrafterSymbolicObtainDiamond-v0`` and ``sb3_forger/CrafterSymbolic-v0``: the same two with a
+  symbolic observation (the cells around the player, one-hot, with the inventory, facing, daylight and sleep) that
+  is read from the world instead of rendered: cheaper, and easier to learn from than pixels, with the same worlds and
+  dynamics (:class:`sb3_forger.envs.crafter_symbolic.CrafterSymbolicEnv`).
 
 Time limit: the wrapper disables crafter's own ``length`` (crafter would report the time limit as an ordinary
 ``done``, which cannot be told apart from death) and leaves the limit to gymnasium's ``TimeLimit``, added by
@@ -119,11 +123,15 @@ TECH_TREE: Tuple[str, ...] = tuple(OBTAIN_DIAMOND_REWARDS)
 """The achievements of the tech tree, in order (those ``sb3_forger/CrafterObtainDiamond-v0`` rewards)."""
 
 CRAFTER_MAX_EPISODE_STEPS: int = GYM_IDS["sb3_forger/Crafter-v0"][2] or 10_000
-"""Time limit of both registered ids (crafter's default ``length``), enforced by gymnasium's ``TimeLimit``."""
+"""Time limit of every registered Crafter id (crafter's default ``length``), enforced by gymnasium's ``TimeLimit``."""
 
-#: The ids registered for :class:`CrafterEnv` (see :data:`sb3_forger.registration.GYM_IDS`), with their keyword arguments.
+_CRAFTER_ENTRY_POINTS = ("sb3_forger.envs.crafter:CrafterEnv", "sb3_forger.envs.crafter_symbolic:CrafterSymbolicEnv")
+
+#: The ids registered for :class:`CrafterEnv` and its symbolic subclass
+#: (:class:`sb3_forger.envs.crafter_symbolic.CrafterSymbolicEnv`; see :data:`sb3_forger.registration.GYM_IDS`), with
+#: their keyword arguments.
 CRAFTER_ENV_IDS: Dict[str, Dict[str, Any]] = {
-    env_id: kwargs for env_id, (entry_point, kwargs, _) in GYM_IDS.items() if entry_point.endswith(":CrafterEnv")
+    env_id: kwargs for env_id, (entry_point, kwargs, _) in GYM_IDS.items() if entry_point in _CRAFTER_ENTRY_POINTS
 }
 
 _INSTALL_HINT = "pip install crafter==1.8.3  (or: pip install 'sb3-forger[crafter]')"
@@ -282,10 +290,11 @@ class CrafterEnv(gym.Env):
     def _observation(self, pov: np.ndarray, inventory: Dict[str, int]) -> Dict[str, np.ndarray]:
         # crafter returns a transposed (non-contiguous) view; copy once so torch and the buffers get a plain array.
         self._pov = np.ascontiguousarray(pov, dtype=np.uint8)
-        return {
-            "pov": self._pov.copy(),
-            "inventory": np.array([inventory[k] for k in INVENTORY_KEYS], dtype=np.float32),
-        }
+        return {"pov": self._pov.copy(), "inventory": self._inventory_vector(inventory)}
+
+    @staticmethod
+    def _inventory_vector(inventory: Dict[str, int]) -> np.ndarray:
+        return np.array([inventory[k] for k in INVENTORY_KEYS], dtype=np.float32)
 
     def _player_info(self) -> Dict[str, Any]:
         player = self._env._player
