@@ -5,8 +5,8 @@ Usage::
     python benchmarks/crafter_expert.py [--episodes 100] [--first-seed 1000] [--max-episode-steps 3000] \\
         [--noise 0.0 0.15] [--out benchmarks/results/crafter/expert.json]
 
-Episode ``i`` of every configuration is played by :func:`sb3_forger.experts.crafter.evaluate_crafter_expert` with
-``n_episodes=1`` and ``seed=first_seed + i``: the world of ``reset(seed=first_seed + i)`` on
+Episode ``i`` of every configuration is played by :func:`harness.crafter.expert_evaluation.evaluate_crafter_expert`
+with ``n_episodes=1`` and ``seed=first_seed + i``: the world of ``reset(seed=first_seed + i)`` on
 ``sb3_forger/CrafterObtainDiamond-v0`` with a ``max_episode_steps`` time limit, the expert's exploration and the
 noise seeded with the same number. Each episode is therefore reproducible on its own, whatever ran before it.
 
@@ -34,10 +34,11 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 from gymnasium.utils import seeding
+from harness.crafter.expert_evaluation import evaluate_crafter_expert
 
 import sb3_forger
 from sb3_forger.common.files import write_file_atomically
-from sb3_forger.experts.crafter import TECH_TREE, evaluate_crafter_expert
+from sb3_forger.experts.crafter import TECH_TREE
 
 ENV_ID = "sb3_forger/CrafterObtainDiamond-v0"
 FORMAT = "sb3_forger.benchmarks.crafter_expert/1"

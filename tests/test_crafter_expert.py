@@ -260,7 +260,7 @@ def test_expert_replans_under_epsilon_noise():
 
 
 def test_expert_measurement_matches_a_hand_played_episode(capsys):
-    from sb3_forger.experts.crafter import evaluate_crafter_expert
+    from harness.crafter.expert_evaluation import evaluate_crafter_expert
 
     result = evaluate_crafter_expert(2, seed=3, max_episode_steps=40, verbose=True)
     # the same two worlds played step by step: the expert alone is deterministic for a world

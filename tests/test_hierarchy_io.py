@@ -287,17 +287,18 @@ def test_the_next_save_removes_what_interrupted_saves_to_the_same_folder_left(tm
     ]
     for name in keep_dirs:
         (tmp_path / name).mkdir()
-    (tmp_path / ".hier.old-feedbeef").write_text("a file, not a save's folder")
+    # a backup of a replaced target may be a file (folder_written_atomically replaces files too): a leftover as well
+    (tmp_path / ".hier.old-feedbeef").write_text("a file")
     (tmp_path / ".hier.link0000.partial").symlink_to(outside)
     try:
         hier.save(folder)
-        expected = sorted(["hier", os.path.basename(running), ".hier.old-feedbeef", ".hier.link0000.partial", *keep_dirs])
+        expected = sorted(["hier", os.path.basename(running), ".hier.link0000.partial", *keep_dirs])
         assert sorted(os.listdir(tmp_path)) == expected
         assert (outside / "keep").read_text() == "keep"
     finally:
         os.close(running_fd)
     hier.save(folder)  # the running save has ended without cleaning up: now its folder is a leftover too
-    assert sorted(os.listdir(tmp_path)) == sorted(["hier", ".hier.old-feedbeef", ".hier.link0000.partial", *keep_dirs])
+    assert sorted(os.listdir(tmp_path)) == sorted(["hier", ".hier.link0000.partial", *keep_dirs])
     loaded = HierarchicalForgER.load(folder)
     for expected_params, actual in zip(params(hier), params(loaded)):
         np.testing.assert_array_equal(actual, expected_params)

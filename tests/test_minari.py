@@ -269,6 +269,35 @@ def test_writer_refuses_an_existing_id_and_replaces_it_with_overwrite(minari_roo
     assert sorted(os.listdir(minari_root / "test")) == ["again-v0", "namespace_metadata.json"]
 
 
+def test_writer_builds_the_dataset_aside_and_keeps_the_old_one_when_it_fails(minari_root, monkeypatch):
+    episode = Episode(obs=np.zeros((3, 4), np.float32), acts=np.array([0, 1]), rews=np.ones(2), terminated=True)
+    save_minari_dataset([episode], "test/kept-v0", CARTPOLE_OBS, spaces.Discrete(2))
+    create = minari.create_dataset_from_buffers
+    seen = []
+
+    def fails_once_written(*args, **kwargs):
+        written = create(*args, **kwargs)
+        old = minari.MinariDataset(str(minari_root / "test" / "kept-v0" / "data"))
+        seen.append((written.total_episodes, old.total_episodes, os.environ["MINARI_DATASETS_PATH"]))
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(minari, "create_dataset_from_buffers", fails_once_written)
+    with pytest.raises(OSError, match="No space left on device"):
+        save_minari_dataset([episode, episode], "test/kept-v0", CARTPOLE_OBS, spaces.Discrete(2), overwrite=True)
+    # the new dataset was complete while the old one stayed in place, under a root of its own in a hidden folder
+    ((new_episodes, old_episodes, root),) = seen
+    assert (new_episodes, old_episodes) == (2, 1)
+    assert re.fullmatch(re.escape(str(minari_root / "test")) + r"/\.kept-v0\.[0-9a-f]{16}\.partial/root", root)
+    assert os.environ["MINARI_DATASETS_PATH"] == str(minari_root)
+    assert minari.load_dataset("test/kept-v0").total_episodes == 1
+    assert sorted(os.listdir(minari_root / "test")) == ["kept-v0", "namespace_metadata.json"]
+
+    monkeypatch.setattr(minari, "create_dataset_from_buffers", create)
+    save_minari_dataset([episode], "plain-v0", CARTPOLE_OBS, spaces.Discrete(2))  # no namespace
+    assert minari.load_dataset("plain-v0").total_episodes == 1
+    assert sorted(os.listdir(minari_root)) == ["plain-v0", "test"] and os.listdir(minari_root / "plain-v0") == ["data"]
+
+
 def test_round_trip_collect_load_train_save_reload(tmp_path, capsys):
     # the noise-free CartPole expert always balances for the 500-step limit: a band of [500, 500] gets truncated episodes
     argv = ["collect-demos", "--env", "CartPole-v1", "--return-range", "500", "500", "--episodes", "2"]

@@ -138,6 +138,46 @@ def test_metadata_round_trips(tmp_path):
     assert read_metadata(tmp_path / "d.npz")["seed"] == 4
 
 
+def _two_datasets():
+    """A 1-episode dataset of 2 steps (return 0.5) and a 2-episode one of 1 step each (returns 2)."""
+    one = Episode(obs=np.zeros((3, 2)), acts=np.array([0, 1]), rews=np.array([1.0, -0.5]), terminated=True, infos=[{}, {}])
+    two = Episode(obs=np.ones((2, 2)), acts=np.array([1]), rews=np.array([2.0]), terminated=False, infos=[{}])
+    return [one], [two, two]
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_overwrite_replaces_a_dataset_whole_and_leaves_nothing_beside_it(tmp_path, fmt):
+    if fmt == "imitation" and not _imitation_available():
+        pytest.skip("imitation is not installed")
+    old, new = _two_datasets()
+    data_path, _ = write_dataset(old, tmp_path / "d", {"seed": 3}, fmt=fmt)
+    write_dataset(new, tmp_path / "d", {"seed": 4}, fmt=fmt, overwrite=True)
+    meta = read_metadata(data_path)
+    assert (meta["seed"], meta["n_episodes"], meta["episode_returns"]) == (4, 2, [2.0, 2.0])
+    assert [len(episode) for episode in load_demonstrations(data_path)] == [1, 1]
+    assert _listing(tmp_path) == (["d"] if fmt == "imitation" else ["d.json", "d.npz"])
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_a_failed_overwrite_keeps_the_old_dataset(tmp_path, fmt, monkeypatch):
+    import sb3_forger.datasets.storage as storage
+
+    if fmt == "imitation" and not _imitation_available():
+        pytest.skip("imitation is not installed")
+    old, new = _two_datasets()
+    data_path, _ = write_dataset(old, tmp_path / "d", {"seed": 3}, fmt=fmt)
+
+    def full_disk(*args, **kwargs):
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(storage, "_quiet_save" if fmt == "imitation" else "save_demonstrations_npz", full_disk)
+    with pytest.raises(OSError, match="No space left on device"):
+        write_dataset(new, tmp_path / "d", {"seed": 4}, fmt=fmt, overwrite=True)
+    assert read_metadata(data_path)["seed"] == 3
+    assert [len(episode) for episode in load_demonstrations(data_path)] == [2]
+    assert _listing(tmp_path) == (["d"] if fmt == "imitation" else ["d.json", "d.npz"])
+
+
 def test_auto_format_falls_back_to_npz_without_imitation(tmp_path, monkeypatch):
     import sb3_forger.datasets.storage as storage
 

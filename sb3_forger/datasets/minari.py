@@ -12,7 +12,7 @@ import contextlib
 import os
 import shutil
 import tempfile
-import uuid
+import threading
 import warnings
 from collections.abc import Mapping
 from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_forger.common.files import folder_written_atomically
 from sb3_forger.demonstrations import TRUNCATION_KEY, Episode
 from sb3_forger.demonstrations.minari import (
     INFOS_PER_ACTION,
@@ -92,9 +93,35 @@ def _quiet_minari() -> Iterator[None]:
         yield
 
 
-def _hidden_path(parent: str, base: str, what: str) -> str:
-    # a hidden name: minari.list_local_datasets() skips folders starting with "."
-    return os.path.join(parent, f".{base}.{what}-{uuid.uuid4().hex[:8]}")
+_ROOT_VARIABLE = "MINARI_DATASETS_PATH"
+_ROOT_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _minari_root_at(root: str) -> Iterator[None]:
+    """
+    Minari's root moved to ``root`` for the block: Minari writes a new dataset only into its root, which it reads from
+    ``$MINARI_DATASETS_PATH`` at each call. The variable is the process's, so the writes of this module take turns.
+    """
+    with _ROOT_LOCK:
+        before = os.environ.get(_ROOT_VARIABLE)
+        os.environ[_ROOT_VARIABLE] = root
+        try:
+            yield
+        finally:
+            if before is None:
+                del os.environ[_ROOT_VARIABLE]
+            else:
+                os.environ[_ROOT_VARIABLE] = before
+
+
+def _ensure_namespace(dataset_id: str) -> None:
+    """Create the namespace of ``dataset_id`` in the local Minari root, as ``create_dataset_from_buffers`` does."""
+    from minari.namespace import create_namespace, list_local_namespaces
+
+    namespace = dataset_id.rpartition("/")[0]
+    if namespace and namespace not in list_local_namespaces():
+        create_namespace(namespace)
 
 
 def save_minari_dataset(
@@ -124,7 +151,11 @@ def save_minari_dataset(
     ``metadata`` goes under the dataset metadata's ``"sb3_forger"`` key. ``ref_min_score`` and ``ref_max_score`` are
     given together or not at all (``minari.get_normalized_score`` needs both).
 
-    A dataset that exists is replaced only with ``overwrite=True``, and only once the new one is written.
+    The dataset is written with :func:`~sb3_forger.common.files.folder_written_atomically`: under a hidden name
+    beside its folder (which Minari's listings skip), then moved into place complete, so a reader never sees a partial
+    dataset. One that exists is replaced only with ``overwrite=True``, and only once the new one is written. Minari
+    writes only into its root, so ``$MINARI_DATASETS_PATH`` points into the hidden folder while it does: the variable
+    is the process's, and another thread using Minari at that moment would see that root.
 
     :param episodes: The episodes (validated against the spaces first).
     :param dataset_id: ``(namespace/)name-v<version>``.
@@ -181,18 +212,17 @@ def save_minari_dataset(
             )
         )
     block["infos_dropped"] = sorted(dropped)
-    parent, base = os.path.split(folder)
-    backup = _hidden_path(parent, base, "old") if os.path.lexists(folder) else None
-    if backup is not None:
-        os.replace(folder, backup)
     scores: Dict[str, Any] = {}
     if ref_min_score is not None:
         scores = {"ref_min_score": float(ref_min_score), "ref_max_score": float(ref_max_score)}  # type: ignore[arg-type]
         if num_episodes_average_score is not None:
             scores["num_episodes_average_score"] = int(num_episodes_average_score)
-    try:
-        with _quiet_minari():
-            dataset = minari.create_dataset_from_buffers(
+    with folder_written_atomically(folder, overwrite=overwrite) as built:
+        # Minari writes <root>/<id>/data (and the namespace's metadata) under a root of its own inside the temporary
+        # folder; only the data folder is kept
+        scratch = built / "root"
+        with _quiet_minari(), _minari_root_at(os.fspath(scratch)):
+            written = minari.create_dataset_from_buffers(
                 dataset_id,
                 buffers,
                 env=env,
@@ -206,16 +236,12 @@ def save_minari_dataset(
                 description=description or f"{len(episodes)} episodes written by sb3_forger",
                 jpeg_encoding=False,
             )
-        # set here rather than through create_dataset_from_buffers, which keeps them only when it has an env
-        dataset.storage.update_metadata({METADATA_KEY: to_jsonable(block), **scores})
-    except BaseException:
-        shutil.rmtree(folder, ignore_errors=True)
-        if backup is not None:
-            os.replace(backup, folder)
-        raise
-    if backup is not None:
-        shutil.rmtree(backup, ignore_errors=True)
-    return dataset
+            # set here rather than through create_dataset_from_buffers, which keeps them only when it has an env
+            written.storage.update_metadata({METADATA_KEY: to_jsonable(block), **scores})
+        os.rename(scratch.joinpath(*dataset_id.split("/"), "data"), built / "data")
+        shutil.rmtree(scratch)
+        _ensure_namespace(dataset_id)
+    return minari.load_dataset(dataset_id)
 
 
 def reference_scores(

@@ -6,13 +6,12 @@ Dataset files and their metadata: :func:`write_dataset` stores episodes atomical
 import importlib.util
 import json
 import os
-import shutil
-import tempfile
 import warnings
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from sb3_forger.common.files import folder_written_atomically, write_file_atomically
 from sb3_forger.common.json_utils import to_jsonable
 from sb3_forger.common.type_aliases import PathType
 from sb3_forger.demonstrations import TRUNCATION_KEY, Episode, demonstrations_summary, save_demonstrations_npz
@@ -111,13 +110,6 @@ def episodes_to_trajectories(episodes: Sequence[Episode]) -> List[Any]:
     return trajectories
 
 
-def _remove(path: str) -> None:
-    if os.path.isdir(path) and not os.path.islink(path):
-        shutil.rmtree(path)
-    elif os.path.lexists(path):
-        os.remove(path)
-
-
 def write_dataset(
     episodes: Sequence[Episode],
     out: PathType,
@@ -132,8 +124,10 @@ def write_dataset(
     ``fmt="npz"`` writes :func:`~sb3_forger.demonstrations.save_demonstrations_npz`'s file ``out.npz`` (with infos)
     and ``out.json`` beside it; ``"auto"`` picks imitation when it is installed and npz otherwise (with a warning),
     and npz for ``Dict`` observations, which imitation's format cannot store (``"imitation"`` raises a ``ValueError``
-    for them). Everything is first built in a temporary path next to the target and moved into place at the end, so a failure
-    writes nothing partial. The metadata gets ``format``, ``storage`` and the dataset summary added.
+    for them). The imitation folder is written with :func:`~sb3_forger.common.files.folder_written_atomically` and
+    the npz files with :func:`~sb3_forger.common.files.write_file_atomically` (the data, then the metadata), so a
+    failure never leaves a partial file or folder. The metadata gets ``format``, ``storage`` and the dataset summary
+    added.
 
     :param episodes: The episodes.
     :param out: Output path.
@@ -155,32 +149,17 @@ def write_dataset(
     meta.update(_summary_metadata(episodes))
     meta["format"] = METADATA_FORMAT
     meta["storage"] = fmt
-    text = json.dumps(to_jsonable(meta), indent=2, sort_keys=True)
-    parent = os.path.dirname(os.path.abspath(data_path))
-    os.makedirs(parent, exist_ok=True)
-    tmp_dir = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(data_path)}.", suffix=".tmp")
-    try:
-        if fmt == "imitation":
-            from imitation.data import serialize
+    text = json.dumps(to_jsonable(meta), indent=2, sort_keys=True) + "\n"
+    if fmt == "imitation":
+        from imitation.data import serialize
 
-            built = os.path.join(tmp_dir, "dataset")
-            _quiet_save(serialize, built, episodes_to_trajectories(episodes))
-            with open(os.path.join(built, METADATA_FILE), "w") as file:
-                file.write(text + "\n")
-            if overwrite:
-                for path in existing:
-                    _remove(path)
-            os.replace(built, data_path)
-        else:
-            built = os.path.join(tmp_dir, "dataset.npz")
-            save_demonstrations_npz(episodes, built, include_infos=all(ep.infos is not None for ep in episodes))
-            built_meta = os.path.join(tmp_dir, "metadata.json")
-            with open(built_meta, "w") as file:
-                file.write(text + "\n")
-            os.replace(built, data_path)
-            os.replace(built_meta, meta_path)
-    finally:
-        shutil.rmtree(tmp_dir, ignore_errors=True)
+        with folder_written_atomically(data_path, overwrite=overwrite) as built:
+            _quiet_save(serialize, os.fspath(built), episodes_to_trajectories(episodes))
+            (built / METADATA_FILE).write_text(text, encoding="utf-8")
+    else:
+        # the data first: a failure there leaves the old pair (data and metadata) as it was
+        save_demonstrations_npz(episodes, data_path, include_infos=all(ep.infos is not None for ep in episodes))
+        write_file_atomically(meta_path, lambda file: file.write(text.encode("utf-8")))
     return data_path, meta_path
 
 

@@ -1,8 +1,8 @@
 """
 Playing Crafter episodes in seeded worlds and recording what each one unlocked, what took the player's health and
-what killed it: the episode loop shared by the scripted expert's measurement
-(:func:`sb3_forger.experts.crafter.evaluate_crafter_expert`) and the benchmark's evaluation pool
-(the Crafter benchmark in ``benchmarks/harness/crafter/``).
+what killed it: the episode loop shared by the scripted expert's measurement and the benchmark's evaluation pool
+(both in the Crafter benchmark, ``benchmarks/harness/crafter/``: ``evaluate_crafter_expert`` in
+``expert_evaluation.py``, the trained agents' evaluation in ``training.py``).
 """
 
 import time

@@ -13,21 +13,20 @@ the creatures, the player's position, facing and inventory) through ``env.unwrap
   followed by ``do`` (mine, cut, drink, hit) or a ``place_*``.
 
 Nothing is assumed about the previous action: the expert re-plans from the current state every call, so it can be
-wrapped in :class:`sb3_forger.experts.noise.NoisyExpert`. :func:`evaluate_crafter_expert` measures its per-item success rates.
+wrapped in :class:`sb3_forger.experts.noise.NoisyExpert`. Its per-item success rates are measured by the benchmark
+harness (``evaluate_crafter_expert`` in ``benchmarks/harness/crafter/expert_evaluation.py``).
 """
 
 import heapq
 import math
-import time
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import gymnasium as gym
 import numpy as np
 
 from sb3_forger.envs.crafter import ACTION_NAMES, TECH_TREE
-from sb3_forger.envs.crafter_episodes import evaluate_policy_on_pool
 
-__all__ = ["CrafterExpert", "DIRECTIONS", "TECH_TREE", "evaluate_crafter_expert", "plan_path"]
+__all__ = ["CrafterExpert", "DIRECTIONS", "TECH_TREE", "plan_path"]
 
 A: Dict[str, int] = {name: i for i, name in enumerate(ACTION_NAMES)}
 """Action name -> index."""
@@ -272,12 +271,12 @@ class CrafterExpert:
     them (a random action there could step into it). The ``make`` and ``place`` rules (costs, required tools and
     ``nearby`` stations, crafter checks the 3x3 square around the player) are read from ``crafter.constants``.
 
-    Measured with :func:`evaluate_crafter_expert` on ``sb3_forger/CrafterObtainDiamond-v0`` (crafter 1.8.3), worlds of
-    ``reset(seed=s)`` for ``s = 0..29``, limit 3000 steps: wood, table, wood pickaxe, stone, coal, stone pickaxe and
-    iron in 30/30 episodes, furnace 29/30, iron pickaxe 28/30, diamond 26/30 (seed 2's world has none); 4 deaths;
-    313.5 steps per episode on average (median ~190; the episode ends with the diamond). With
-    :class:`sb3_forger.experts.noise.NoisyExpert` ``"epsilon"`` noise 0.1 (seeds 0..9): iron pickaxe 9/10, diamond 7/10,
-    541 steps on average.
+    Measured with the benchmark harness's ``evaluate_crafter_expert`` (``benchmarks/harness/crafter/``) on
+    ``sb3_forger/CrafterObtainDiamond-v0`` (crafter 1.8.3), worlds of ``reset(seed=s)`` for ``s = 0..29``, limit 3000
+    steps: wood, table, wood pickaxe, stone, coal, stone pickaxe and iron in 30/30 episodes, furnace 29/30, iron
+    pickaxe 28/30, diamond 26/30 (seed 2's world has none); 4 deaths; 313.5 steps per episode on average (median ~190;
+    the episode ends with the diamond). With :class:`sb3_forger.experts.noise.NoisyExpert` ``"epsilon"`` noise 0.1
+    (seeds 0..9): iron pickaxe 9/10, diamond 7/10, 541 steps on average.
 
     :param env: The Crafter environment (:class:`sb3_forger.envs.crafter.CrafterEnv`, wrapped or not) whose world it reads.
     :param seed: Seed of the numpy Generator used for exploration targets (the expert is deterministic given it).
@@ -1040,80 +1039,3 @@ class CrafterExpert:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(make_swords={self.make_swords})"
-
-
-def evaluate_crafter_expert(
-    n_episodes: int = 100,
-    seed: int = 0,
-    env_id: str = "sb3_forger/CrafterObtainDiamond-v0",
-    max_episode_steps: Optional[int] = None,
-    noise: float = 0.0,
-    verbose: bool = False,
-    **expert_kwargs: Any,
-) -> Dict[str, Any]:
-    """
-    Per-item success of :class:`CrafterExpert`: episode ``i`` is played in the world of ``reset(seed=seed + i)``.
-
-    Example (the 100-episode measurement: a few seconds per episode that finds a diamond, world generation ~3 s
-    included; an episode without a reachable diamond can run to the 10000-step limit, ~2 min)::
-
-        python -c "from sb3_forger.experts.crafter import evaluate_crafter_expert
-        print(evaluate_crafter_expert(100, seed=0, verbose=True))"
-
-    :param n_episodes: Number of episodes.
-    :param seed: Seed of the first episode's world (the following ones use ``seed + 1``, ...).
-    :param env_id: The registered Crafter id.
-    :param max_episode_steps: Time limit (default: the registration's, 10000 steps).
-    :param noise: Level of :class:`sb3_forger.experts.noise.NoisyExpert`'s ``"epsilon"`` noise (0: the expert alone).
-    :param verbose: Print one line per episode.
-    :param expert_kwargs: Passed to :class:`CrafterExpert`.
-    :return: ``n_episodes``; ``success`` (achievement of :data:`TECH_TREE` -> number of episodes that reached it) and
-        ``success_rate``; ``length_mean``; ``return_mean``; ``deaths`` (episodes that ended with health 0);
-        ``seconds``; ``episodes`` (per episode, see :func:`~sb3_forger.envs.crafter_episodes.evaluate_policy_on_pool`:
-        ``seed``, ``length``, ``return``, ``died``, ``achievements``, ``first_step`` (achievement -> step it first
-        happened), ``health_lost``, ``death_cause`` and ``reset_seconds``).
-    """
-    import sb3_forger  # noqa: F401  (registers the ids)
-    from sb3_forger.experts.noise import NoisyExpert
-
-    kwargs: Dict[str, Any] = {} if max_episode_steps is None else {"max_episode_steps": int(max_episode_steps)}
-    env = gym.make(env_id, **kwargs)
-    expert = CrafterExpert(env, seed=seed, **expert_kwargs)
-    policy: Any = expert
-    if noise > 0.0:
-        policy = NoisyExpert(expert, env.action_space, mode="epsilon", level=noise, seed=seed)
-
-    def act(obs: Dict[str, np.ndarray], episode_start: bool) -> int:
-        return int(policy(obs))
-
-    def start_episode(env: gym.Env) -> None:
-        if isinstance(policy, NoisyExpert):
-            policy.start_episode()
-
-    def report(episode: Dict[str, Any]) -> None:
-        reached = [k for k in TECH_TREE if k in episode["first_step"]]
-        print(
-            f"episode {episode['seed'] - seed} (seed {episode['seed']}): {episode['length']} steps, return "
-            f"{episode['return']:.0f}, died {episode['died']}, last item {reached[-1] if reached else None}, "
-            f"{episode['first_step']}",
-            flush=True,
-        )
-
-    start = time.time()
-    try:
-        episodes = evaluate_policy_on_pool(
-            act, range(seed, seed + n_episodes), start_episode=start_episode, env=env, on_episode=report if verbose else None
-        )
-    finally:
-        env.close()
-    success = {k: sum(k in e["first_step"] for e in episodes) for k in TECH_TREE}
-    return {
-        "n_episodes": n_episodes,
-        "success": success,
-        "success_rate": {k: v / max(1, n_episodes) for k, v in success.items()},
-        "length_mean": float(np.mean([e["length"] for e in episodes])) if episodes else 0.0,
-        "return_mean": float(np.mean([e["return"] for e in episodes])) if episodes else 0.0,
-        "deaths": sum(e["died"] for e in episodes),
-        "seconds": time.time() - start,
-        "episodes": episodes,
-    }

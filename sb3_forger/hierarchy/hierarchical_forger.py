@@ -31,10 +31,7 @@ import json
 import os
 import pathlib
 import re
-import shutil
-import tempfile
 import time
-import uuid
 import warnings
 from collections import deque
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Type, TypeVar, Union, cast
@@ -50,6 +47,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import configure_logger, safe_mean, set_random_seed
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
+from sb3_forger.common.files import folder_written_atomically
 from sb3_forger.common.type_aliases import PathType
 from sb3_forger.demonstrations import (
     Episode,
@@ -195,62 +193,6 @@ def _saved_source_path(
             )
         return saved, False
     return os.fspath(_file_in_folder(root, saved, key, meta_path)), True
-
-
-def _lock_folder(folder: pathlib.Path, blocking: bool) -> Optional[int]:
-    """
-    Take an exclusive ``flock`` on the folder ``folder``: the open descriptor holding it (close it to release), or
-    None where it is held by another descriptor (``blocking=False``) or cannot be had (no ``fcntl``, a file system
-    without locks). The lock dies with its process, which is how :meth:`HierarchicalForgER.save` tells the temporary
-    folder of a running save from the leftover of a killed one.
-
-    :param folder: The folder.
-    :param blocking: Wait for the lock rather than give up when it is held.
-    :return: The descriptor, or None.
-    """
-    try:
-        import fcntl
-    except ImportError:  # not POSIX: no way to tell a running save's folders, so nothing is cleaned up
-        return None
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
-    except OSError:
-        os.close(fd)
-        return None
-    return fd
-
-
-def _remove_save_leftovers(final: pathlib.Path) -> None:
-    """
-    Remove what interrupted saves to ``final`` left beside it: their temporary folders (``.<name>.<random>.partial``)
-    that no running save holds a lock on, and their backups (``.<name>.old-<hex>``). Called by
-    :meth:`HierarchicalForgER.save` under the parent folder's lock, once ``final`` holds a complete save: backups only
-    exist during a swap, which runs under that lock, so any backup seen then is left over. Nothing else is touched:
-    only folders (not links) named after ``final`` this way.
-
-    :param final: The saved folder.
-    """
-    name = re.escape(final.name)
-    partial_name = re.compile(rf"\.{name}\.[A-Za-z0-9_]+\.partial")
-    backup_name = re.compile(rf"\.{name}\.old-[0-9a-f]+")
-    with os.scandir(final.parent) as entries:
-        leftovers = [entry for entry in entries if entry.is_dir(follow_symlinks=False)]
-    for entry in leftovers:
-        path = pathlib.Path(entry.path)
-        if backup_name.fullmatch(entry.name):
-            shutil.rmtree(path, ignore_errors=True)
-        elif partial_name.fullmatch(entry.name):
-            fd = _lock_folder(path, blocking=False)
-            if fd is None:
-                continue  # a save is still writing it (or there is no way to tell)
-            try:
-                shutil.rmtree(path, ignore_errors=True)
-            finally:
-                os.close(fd)
 
 
 def _unbatch(obs: ObsDict) -> ObsDict:
@@ -1289,13 +1231,13 @@ class HierarchicalForgER:
         (in-memory demonstrations; a path is kept as a path) and, with ``include_replay_buffers``,
         ``subgoal_<i>_replay_buffer.pkl`` (``survival_<j>_replay_buffer.pkl``).
 
-        The folder is written under a temporary name of its own beside ``path`` (``.<name>.<random>.partial``) and
-        renamed into place, so an interrupted save never leaves a half-written folder at ``path``; an existing folder
-        is replaced only once the new one is complete. Saves running at the same time, in threads or processes, each
-        write their own temporary folder; the last to finish wins. Once the new folder is in place, what earlier
-        interrupted saves to ``path`` left beside it (their temporary folders and backups) is removed (on systems with
-        ``fcntl``, which tells a killed save's folder from a running one's). The running episode is not saved: a
-        loaded hierarchy starts a new one.
+        The folder is written with :func:`~sb3_forger.common.files.folder_written_atomically`: under a temporary name
+        of its own beside ``path`` (``.<name>.<random>.partial``), then renamed into place, so an interrupted save never
+        leaves a half-written folder at ``path``; an existing folder is replaced only once the new one is complete.
+        Saves running at the same time, in threads or processes, each write their own temporary folder; the last to
+        finish wins. What earlier interrupted saves to ``path`` left beside it (their temporary folders and backups) is
+        removed (on systems with ``fcntl``, which tells a killed save's folder from a running one's). The running
+        episode is not saved: a loaded hierarchy starts a new one.
 
         :param path: The folder.
         :param include_replay_buffers: Also save each model's replay buffer (agent data and demonstration store).
@@ -1303,44 +1245,8 @@ class HierarchicalForgER:
         final = pathlib.Path(path)
         if final.exists() and not final.is_dir():
             raise ValueError(f"{final} exists and is not a folder: HierarchicalForgER.save writes a folder")
-        final.parent.mkdir(parents=True, exist_ok=True)
-        # the temporary folder is made and locked under the parent's lock, so that a save cleaning up (under the same
-        # lock) never sees it unlocked; its lock, held until this save ends, marks it as a running save's
-        parent_lock = _lock_folder(final.parent, blocking=True)
-        try:
-            partial = pathlib.Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent))
-            partial_lock = _lock_folder(partial, blocking=True)
-        finally:
-            if parent_lock is not None:
-                os.close(parent_lock)
-        try:
-            self._write_folder(partial, include_replay_buffers)
-            parent_lock = _lock_folder(final.parent, blocking=True)  # one swap at a time
-            try:
-                if final.exists():
-                    if not final.is_dir():
-                        raise ValueError(f"{final} exists and is not a folder: HierarchicalForgER.save writes a folder")
-                    # two renames: at every moment a complete folder exists (at path, or at the backup name)
-                    backup = final.with_name(f".{final.name}.old-{uuid.uuid4().hex}")
-                    os.rename(final, backup)
-                    try:
-                        os.rename(partial, final)
-                    except BaseException:
-                        os.rename(backup, final)  # the old folder goes back where it was
-                        raise
-                    shutil.rmtree(backup, ignore_errors=True)
-                else:
-                    os.rename(partial, final)
-                if parent_lock is not None:
-                    _remove_save_leftovers(final)
-            finally:
-                if parent_lock is not None:
-                    os.close(parent_lock)
-        finally:
-            if partial_lock is not None:
-                os.close(partial_lock)
-            if partial.exists():
-                shutil.rmtree(partial, ignore_errors=True)
+        with folder_written_atomically(final, overwrite=True) as folder:
+            self._write_folder(folder, include_replay_buffers)
 
     def _write_folder(self, folder: pathlib.Path, include_replay_buffers: bool) -> None:
         """
