@@ -26,11 +26,9 @@ is in :mod:`sb3_forger.hierarchy.sb3_adapter`, which says which private member e
   budget, since a subgoal model does not know how many of the steps it will get.
 """
 
-import importlib
 import json
 import os
 import pathlib
-import re
 import time
 import warnings
 from collections import deque
@@ -53,12 +51,12 @@ from sb3_forger.demonstrations import (
     Episode,
     load_demonstrations,
     match_image_layout,
-    save_demonstrations_npz,
     validate_demonstrations,
 )
 from sb3_forger.demonstrations.minari import is_minari_source
 from sb3_forger.dqn.forger_dqn import ForgERDQN
 from sb3_forger.forger.replay_buffer import ForgERReplayBuffer
+from sb3_forger.hierarchy.saved_folder import class_path, file_in_folder, save_source, saved_class, saved_source_path
 from sb3_forger.hierarchy.sb3_adapter import SB3OffPolicyAdapter, SubgoalVecEnv, episode_end_info, wrap_env
 from sb3_forger.hierarchy.subgoals import (
     SubgoalChain,
@@ -87,124 +85,8 @@ _RESERVED_KWARGS = ("env", "demonstrations", "_init_setup_model", "tensorboard_l
 _SUBGOAL_ONLY_KWARGS = ("model", "model_class")
 
 
-def _class_path(cls: type) -> str:
-    return f"{cls.__module__}:{cls.__qualname__}"
-
-
-# the packages whose classes a hierarchy.json may name: importing a module runs its code, so a name from anywhere else
-# is refused before anything is imported (classes of other packages are passed to load(trusted_classes=...))
-_TRUSTED_PACKAGES = ("stable_baselines3", "sb3_contrib", "sb3_forger")
-_DOTTED_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*")
-
-
-def _saved_class(saved: Any, base: type, key: str, meta_path: pathlib.Path, trusted: Mapping[str, type]) -> type:
-    """
-    The class a ``hierarchy.json`` entry names (``"module:QualName"``): one of ``trusted`` (by that name, without an
-    import), or a class of Stable-Baselines3, sb3-contrib or sb3_forger, imported only after its name is checked.
-
-    :param saved: The entry.
-    :param base: The class it must subclass (``OffPolicyAlgorithm`` for models, ``BasePolicy`` for policies).
-    :param key: What the errors call the entry, e.g. ``"subgoals[0].class"``.
-    :param meta_path: The ``hierarchy.json`` file, for the errors.
-    :param trusted: ``{"module:QualName": class}`` of the classes the caller vouches for.
-    :return: The class.
-    """
-    if not isinstance(saved, str):
-        raise ValueError(f"{meta_path}: {key}={saved!r} must be a class name 'module:QualName'")
-    cls: Any = trusted.get(saved)
-    if cls is None:
-        module_name, sep, qualname = saved.partition(":")
-        if not (sep and _DOTTED_NAME.fullmatch(module_name) and _DOTTED_NAME.fullmatch(qualname)) or (
-            module_name.split(".")[0] not in _TRUSTED_PACKAGES
-        ):
-            raise ValueError(
-                f"{meta_path}: {key}={saved!r} is not a class of {', '.join(_TRUSTED_PACKAGES)}, so it is not imported "
-                "(importing a module runs its code); if you trust this folder and the class is yours, pass it with "
-                "HierarchicalForgER.load(..., trusted_classes=[TheClass])"
-            )
-        try:
-            cls = importlib.import_module(module_name)
-            for part in qualname.split("."):
-                cls = getattr(cls, part)
-        except (ImportError, AttributeError) as err:
-            raise ValueError(f"{meta_path}: {key}={saved!r} cannot be imported ({err})") from err
-    if not (isinstance(cls, type) and issubclass(cls, base)):
-        raise ValueError(f"{meta_path}: {key}={saved!r} is {cls!r}, not a subclass of {base.__module__}.{base.__qualname__}")
-    return cls
-
-
-def _file_in_folder(root: pathlib.Path, saved: Any, key: str, meta_path: pathlib.Path) -> pathlib.Path:
-    """
-    The file a ``hierarchy.json`` entry names, checked to lie inside the saved folder: a relative path that resolves
-    (symbolic links followed) to an existing file under ``root``. Anything else raises a ``ValueError`` naming the entry.
-
-    :param root: The saved folder, resolved.
-    :param saved: The entry.
-    :param key: What the errors call the entry, e.g. ``"subgoals[0].replay_buffer"``.
-    :param meta_path: The ``hierarchy.json`` file, for the errors.
-    :return: The resolved path of the file.
-    """
-    if not isinstance(saved, str) or not saved:
-        raise ValueError(f"{meta_path}: {key}={saved!r} must be the name of a file in the folder")
-    if os.path.isabs(saved) or pathlib.PurePath(saved).is_absolute():
-        raise ValueError(
-            f"{meta_path}: {key}={saved!r} is an absolute path: a saved hierarchy names its files relative to its "
-            f"folder ({root}), and nothing outside it is read"
-        )
-    resolved = (root / saved).resolve()
-    if not resolved.is_relative_to(root):
-        raise ValueError(
-            f"{meta_path}: {key}={saved!r} resolves to {resolved}, outside the folder {root}: a saved hierarchy only "
-            "reads its own files (no '..', no symbolic links out of the folder)"
-        )
-    if not resolved.is_file():
-        raise ValueError(f"{meta_path}: {key}={saved!r} is not a file in {root} (the folder is incomplete)")
-    return resolved
-
-
-def _saved_source_path(
-    root: pathlib.Path, saved: Any, key: str, meta_path: pathlib.Path, allow_external: bool
-) -> Tuple[Optional[str], bool]:
-    """
-    Where a demonstration source that :meth:`HierarchicalForgER.save` recorded is read from: (path, in the folder).
-
-    ``save`` records a file it wrote in the folder by its name, and a source given as a path by that (absolute) path.
-    A name is checked with :func:`_file_in_folder`; an absolute path is read only with ``allow_external``.
-
-    :param root: The saved folder, resolved.
-    :param saved: The ``hierarchy.json`` entry (None: no demonstrations).
-    :param key: The entry's key, for the errors.
-    :param meta_path: The ``hierarchy.json`` file, for the errors.
-    :param allow_external: Read a source outside the folder.
-    :return: The path (None without demonstrations) and whether it is a file of the folder.
-    """
-    if saved is None:
-        return None, False
-    if isinstance(saved, str) and is_minari_source(saved):
-        return saved, False  # a dataset of the local Minari root, read without pickle like any demonstrations
-    if not isinstance(saved, str) or not saved:
-        raise ValueError(f"{meta_path}: {key}={saved!r} must be None, a file name in the folder or an absolute path")
-    if os.path.isabs(saved):
-        if not allow_external:
-            raise ValueError(
-                f"{meta_path}: {key}={saved!r} is outside the folder (the hierarchy was given its {key} as a path): "
-                f"it is not read unless you trust this folder and pass HierarchicalForgER.load(..., "
-                "allow_external_demonstrations=True)"
-            )
-        return saved, False
-    return os.fspath(_file_in_folder(root, saved, key, meta_path)), True
-
-
 def _unbatch(obs: ObsDict) -> ObsDict:
     return {key: value[0] for key, value in obs.items()}
-
-
-def _save_source(source: Any, path: pathlib.Path) -> Optional[str]:
-    """How :meth:`HierarchicalForgER.save` keeps a demonstration source: a path as it is, episodes in ``path``."""
-    if source is None or isinstance(source, str):
-        return source
-    save_demonstrations_npz(source, path)
-    return path.name
 
 
 def _check_off_policy_class(model_class: Any, where: str) -> None:
@@ -1266,26 +1148,26 @@ class HierarchicalForgER:
             subgoals.append(
                 {
                     "file": f"{stem}.zip",
-                    "class": _class_path(type(model)),
+                    "class": class_path(type(model)),
                     "given": self._given[i],
                     "demo_has_extra": self._demo_has_extra[i],
                     "replay_buffer": buffer_file,
                 }
             )
         self.chain.save(folder / _CHAIN_FILE)
-        demonstrations = _save_source(self.demonstrations, folder / _DEMOS_FILE)
-        shared_demonstrations = _save_source(self.shared_demonstrations, folder / _SHARED_DEMOS_FILE)
+        demonstrations = save_source(self.demonstrations, folder / _DEMOS_FILE)
+        shared_demonstrations = save_source(self.shared_demonstrations, folder / _SHARED_DEMOS_FILE)
         meta = {
             "format": HIERARCHY_FORMAT,
             "subgoals": subgoals,
             "settings": {
-                "model_class": _class_path(self.model_class),
+                "model_class": class_path(self.model_class),
                 "augmentation": self.augmentation,
                 "decrease_penalty": self.decrease_penalty,
                 "inventory_keys": self.inventory_keys,
                 "inventory_obs_key": self.inventory_obs_key,
                 "ignore": self.ignore,
-                "policy": self.policy if isinstance(self.policy, str) else _class_path(self.policy),
+                "policy": self.policy if isinstance(self.policy, str) else class_path(self.policy),
                 "stats_window_size": self._stats_window_size,
                 "seed": self.seed,
                 "verbose": self.verbose,
@@ -1315,7 +1197,7 @@ class HierarchicalForgER:
         action_space: spaces.Space,
     ) -> Tuple[Any, Optional[List[Episode]]]:
         """
-        A demonstration source as :meth:`save` recorded it, already checked by :func:`_saved_source_path`:
+        A demonstration source as :meth:`save` recorded it, already checked by :func:`saved_source_path`:
         (source, episodes). A file of the folder becomes in-memory episodes again; a path stays a path.
 
         :param source: Where to read the demonstrations (None: there are none).
@@ -1375,7 +1257,7 @@ class HierarchicalForgER:
         for trusted_class in trusted_classes:
             if not isinstance(trusted_class, type):
                 raise ValueError(f"trusted_classes holds {trusted_class!r}, which is not a class")
-            trusted[_class_path(trusted_class)] = trusted_class
+            trusted[class_path(trusted_class)] = trusted_class
 
         # ---- every path and class name is checked before anything is imported or read
         root = folder.resolve()
@@ -1383,35 +1265,35 @@ class HierarchicalForgER:
         policy = settings["policy"]
         if not isinstance(policy, str):
             raise ValueError(f"{meta_path}: settings.policy={policy!r} must be a policy alias or 'module:QualName'")
-        policy_class = _saved_class(policy, BasePolicy, "settings.policy", meta_path, trusted) if ":" in policy else None
-        model_class = _saved_class(settings["model_class"], OffPolicyAlgorithm, "settings.model_class", meta_path, trusted)
+        policy_class = saved_class(policy, BasePolicy, "settings.policy", meta_path, trusted) if ":" in policy else None
+        model_class = saved_class(settings["model_class"], OffPolicyAlgorithm, "settings.model_class", meta_path, trusted)
         tensorboard_log = settings["tensorboard_log"]
         if tensorboard_log is not None and not isinstance(tensorboard_log, str):
             raise ValueError(f"{meta_path}: settings.tensorboard_log={tensorboard_log!r} must be a folder name or null")
-        chain_path = _file_in_folder(root, _CHAIN_FILE, "the chain file", meta_path)
+        chain_path = file_in_folder(root, _CHAIN_FILE, "the chain file", meta_path)
         entries = meta["subgoals"]
         if not isinstance(entries, list) or not all(isinstance(entry, dict) for entry in entries):
             raise ValueError(f"{meta_path}: subgoals must be a list of one entry per model (subgoals, then survival options)")
         model_classes = [
-            _saved_class(entry["class"], OffPolicyAlgorithm, f"subgoals[{i}].class", meta_path, trusted)
+            saved_class(entry["class"], OffPolicyAlgorithm, f"subgoals[{i}].class", meta_path, trusted)
             for i, entry in enumerate(entries)
         ]
         model_files = [
-            _file_in_folder(root, entry["file"], f"subgoals[{i}].file", meta_path) for i, entry in enumerate(entries)
+            file_in_folder(root, entry["file"], f"subgoals[{i}].file", meta_path) for i, entry in enumerate(entries)
         ]
         buffer_files = [
             (
-                _file_in_folder(root, entry["replay_buffer"], f"subgoals[{i}].replay_buffer", meta_path)
+                file_in_folder(root, entry["replay_buffer"], f"subgoals[{i}].replay_buffer", meta_path)
                 if entry.get("replay_buffer")
                 else None
             )
             for i, entry in enumerate(entries)
         ]
-        demonstrations = _saved_source_path(
+        demonstrations = saved_source_path(
             root, meta["demonstrations"], "demonstrations", meta_path, allow_external_demonstrations
         )
         # absent from hierarchies saved before shared demonstrations existed
-        shared_demonstrations = _saved_source_path(
+        shared_demonstrations = saved_source_path(
             root, meta.get("shared_demonstrations"), "shared_demonstrations", meta_path, allow_external_demonstrations
         )
 
