@@ -6,6 +6,7 @@ Usage::
     python benchmarks/report.py [--results benchmarks/results/paper] [--out benchmarks] [--reps 2000] [--seed 0]
         [--earlier-results benchmarks/results/paper-loss1] [--ablation-results benchmarks/results/ablation]
         [--crafter-results benchmarks/results/crafter [benchmarks/results/crafter-200k ...]]
+        [--protocol-results benchmarks/results/crafter-protocol [...]]
 
 Reads every run file under ``<results>/runs`` (see :func:`harness.aggregate.load_runs`) and under
 ``<earlier-results>/runs``, the runs of the ForgER family made with the earlier loss (default: ``<results>-loss1``
@@ -25,7 +26,10 @@ writes
   then, for each folder of ``--crafter-results`` that holds Crafter runs (see ``benchmarks/crafter_hierarchy.py``;
   default: the ``crafter`` folder beside ``--results``, then the other ``crafter-*`` folders there, plans run with
   other settings, but ``crafter-smoke``), a Crafter section: per-item success table, Crafter score, augmentation
-  ablation, the verdict on the target, the missing runs, and ``<folder>/plots/crafter_items.png``.
+  ablation, the verdict on the target, the missing runs, and ``<folder>/plots/crafter_items.png``;
+  then, for each folder of ``--protocol-results`` with runs or side files of crafter's own protocol (see
+  ``benchmarks/crafter_protocol.py``; default: the ``crafter-protocol`` folder beside ``--results``, then the other
+  ``crafter-protocol-*`` folders but ``crafter-protocol-smoke``), its section (:func:`protocol_section`).
 
 ``REPORT.md`` is regenerated from scratch every time, so each number in it comes from the run files; the one
 hand-written part is the block between ``<!-- notes:start -->`` and ``<!-- notes:end -->``, which is carried over
@@ -82,6 +86,7 @@ from harness.crafter import (
     aggregate_crafter,
     load_crafter_records,
     missing_runs,
+    protocol_markdown,
     two_proportion_z,
 )
 from harness.plots import plot_all, plot_item_success
@@ -805,12 +810,47 @@ def default_crafter_results(results: str) -> List[str]:
     others = sorted(
         name
         for name in os.listdir(parent)
-        if name.startswith(f"{DEFAULT_CRAFTER_FOLDER}-")
-        and name != f"{DEFAULT_CRAFTER_FOLDER}-smoke"
-        and os.path.isdir(os.path.join(parent, name))
+        if name.startswith(f"{DEFAULT_CRAFTER_FOLDER}-") and name != f"{DEFAULT_CRAFTER_FOLDER}-smoke"
+        # the protocol's folders have a section of their own (protocol_section)
+        and not name.startswith(DEFAULT_PROTOCOL_FOLDER) and os.path.isdir(os.path.join(parent, name))
     )
     names = ([DEFAULT_CRAFTER_FOLDER] if os.path.isdir(os.path.join(parent, DEFAULT_CRAFTER_FOLDER)) else []) + others
     return [os.path.join(parent, name) for name in names]
+
+
+DEFAULT_PROTOCOL_FOLDER = "crafter-protocol"
+"""The folder of the protocol's committed plan (``benchmarks/results/crafter-protocol``)."""
+
+
+def default_protocol_results(results: str) -> List[str]:
+    """
+    The protocol's results folders beside a grid's results folder: ``crafter-protocol`` first, then the other
+    ``crafter-protocol-*`` folders (plans run with ``--set``) in name order; ``crafter-protocol-smoke`` is left out.
+
+    :param results: The grid's results folder (``benchmarks/results/paper``).
+    :return: The folders that exist.
+    """
+    parent = os.path.dirname(os.path.abspath(results))
+    names = sorted(
+        name
+        for name in os.listdir(parent)
+        if (name == DEFAULT_PROTOCOL_FOLDER or name.startswith(f"{DEFAULT_PROTOCOL_FOLDER}-"))
+        and name != f"{DEFAULT_PROTOCOL_FOLDER}-smoke"
+        and os.path.isdir(os.path.join(parent, name))
+    )
+    return [os.path.join(parent, name) for name in names]
+
+
+def protocol_section(protocol_results: str) -> str:
+    """
+    The section of REPORT.md of crafter's own protocol (:func:`harness.crafter.protocol_markdown`): per method the
+    Crafter score over the training episodes (mean and per seed), the per-achievement success rates, the score over
+    training, the evaluation table, the unfinished runs, and crafter's published scoreboard for reference.
+
+    :param protocol_results: The protocol's results folder (``benchmarks/results/crafter-protocol``).
+    :return: The markdown (empty string when the folder holds no run).
+    """
+    return protocol_markdown(protocol_results)
 
 
 def default_earlier_results(results: str) -> str:
@@ -849,6 +889,7 @@ def build_report(
     crafter_results: Sequence[str] = (),
     earlier_results: Optional[str] = None,
     ablation_results: Optional[str] = None,
+    protocol_results: Sequence[str] = (),
 ) -> Dict[str, Any]:
     """
     Load the runs of ``results`` (and of the earlier loss, ``earlier_results``) and write the tables, summary and
@@ -863,6 +904,7 @@ def build_report(
     :param earlier_results: Folder of the grid's runs made with the earlier loss (``benchmarks/results/paper-loss1``):
         a cell without current-loss runs is reported from it (none: every cell from ``results``).
     :param ablation_results: Folder of the ablation grid (``benchmarks/results/ablation``; none: its arms are not run).
+    :param protocol_results: The folders of crafter's own protocol, one section of REPORT.md each (none: no section).
     :return: The summary written to ``summary.json``.
     """
     if earlier_results is not None and os.path.abspath(earlier_results) == os.path.abspath(results):
@@ -961,6 +1003,7 @@ def build_report(
             *sections,
             _seed_table(tables["final_return"]),
             *[section for section in (crafter_section(folder, out) for folder in crafter_results) if section],
+            *[section for section in (protocol_section(folder) for folder in protocol_results) if section],
         ]
     )
     summary = {
@@ -1033,6 +1076,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         help="Crafter results folders, one section each (default: the 'crafter' folder beside --results, then the other "
         "'crafter-*' folders there but 'crafter-smoke'; folders without runs get no section)",
     )
+    parser.add_argument(
+        "--protocol-results",
+        nargs="+",
+        help="folders of crafter's own protocol (benchmarks/crafter_protocol.py), one section each (default: the "
+        "'crafter-protocol' folder beside --results, then the other 'crafter-protocol-*' folders there but "
+        "'crafter-protocol-smoke'; folders without runs get no section)",
+    )
     args = parser.parse_args(argv)
     folders = {}
     for name, given, default in (
@@ -1055,6 +1105,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         seed=args.seed,
         backend=args.backend,
         crafter_results=crafter_results,
+        protocol_results=args.protocol_results or default_protocol_results(args.results),
         earlier_results=folders["--earlier-results"],
         ablation_results=folders["--ablation-results"],
     )

@@ -22,6 +22,14 @@ Experiment ``ablation`` is the task-specific augmentation ablation on the stone 
 the edited chain up to its first ``stone`` subgoal, with ``augmentation`` on and off, over several seeds; it counts the
 evaluation episodes that obtained stone.
 
+Experiment ``protocol`` is crafter's own evaluation protocol (``benchmarks/crafter_protocol.py``, see
+:mod:`harness.crafter.protocol`): every method of :data:`PROTOCOL_METHODS` trains for 1M env steps on the symbolic
+``sb3_forger/CrafterSymbolic-v0`` with crafter's reward, and is scored on all its training episodes (the success rates
+of the 22 achievements and the Crafter score), then on the evaluation pool as above.
+
+The scripted demonstrator's own per-item success is measured by :func:`evaluate_crafter_expert`
+(``benchmarks/crafter_expert.py``).
+
 Runs go through :func:`harness.runner.run_grid` (one JSON file per finished run, written atomically, a
 repeated command skips finished runs). The demonstrations are recorded once, on first use, into the data folder.
 """
@@ -41,10 +49,24 @@ from harness.crafter.constants import (
     HEALTH_PENALTY,
     HIERARCHICAL_METHODS,
     ITEM_LABELS,
+    PROTOCOL_METHODS,
+    PROTOCOL_SEEDS,
+    PROTOCOL_SURVIVAL,
 )
-from harness.crafter.demonstrations import ensure_crafter_demonstrations
+from harness.crafter.demonstrations import crafter_rewards, ensure_crafter_demonstrations, with_crafter_rewards
 from harness.crafter.evaluation import epsilon_greedy, greedy_agreement, model_actor
+from harness.crafter.expert_evaluation import evaluate_crafter_expert
 from harness.crafter.network import CrafterExtractor
+from harness.crafter.protocol import execute_protocol_run, protocol_executor
+from harness.crafter.protocol_aggregation import aggregate_protocol, load_protocol_records, protocol_markdown
+from harness.crafter.protocol_settings import (
+    PROTOCOL_SMOKE_SETTINGS,
+    PROTOCOL_STANDARD_SETTINGS,
+    ProtocolRunSpec,
+    ProtocolSettings,
+    partial_stats_path,
+    protocol_runs,
+)
 from harness.crafter.scores import count_items, crafter_score, summarize_episodes
 from harness.crafter.settings import SMOKE_SETTINGS, STANDARD_SETTINGS, CrafterRunSpec, CrafterSettings, crafter_runs
 from harness.crafter.training import (
@@ -58,6 +80,7 @@ from harness.crafter.training import (
     load_crafter_records,
     stone_chain,
 )
+from harness.crafter.training_episodes import TrainingEpisodeRecorder, success_rates, training_summary
 from sb3_forger.envs.crafter_episodes import death_cause, evaluate_policy_on_pool
 
 __all__ = [
@@ -75,31 +98,51 @@ __all__ = [
     "HEALTH_PENALTY",
     "HIERARCHICAL_METHODS",
     "ITEM_LABELS",
+    "PROTOCOL_METHODS",
+    "PROTOCOL_SEEDS",
+    "PROTOCOL_SMOKE_SETTINGS",
+    "PROTOCOL_STANDARD_SETTINGS",
+    "PROTOCOL_SURVIVAL",
     "SMOKE_SETTINGS",
     "STANDARD_SETTINGS",
     "CrafterExtractor",
     "CrafterRunSpec",
     "CrafterSettings",
+    "ProtocolRunSpec",
+    "ProtocolSettings",
+    "TrainingEpisodeRecorder",
     "aggregate_crafter",
+    "aggregate_protocol",
     "build_hierarchy",
     "clipped_reward",
     "count_items",
+    "crafter_rewards",
     "crafter_runs",
     "crafter_score",
     "death_cause",
     "ensure_crafter_demonstrations",
     "epsilon_greedy",
+    "evaluate_crafter_expert",
     "evaluate_policy_on_pool",
     "execute_crafter_run",
+    "execute_protocol_run",
     "extract_kwargs",
     "fight_fragments",
     "flat_demonstrations",
     "forger_kwargs",
     "greedy_agreement",
     "load_crafter_records",
+    "load_protocol_records",
     "missing_runs",
     "model_actor",
+    "partial_stats_path",
+    "protocol_executor",
+    "protocol_markdown",
+    "protocol_runs",
     "stone_chain",
+    "success_rates",
     "summarize_episodes",
+    "training_summary",
     "two_proportion_z",
+    "with_crafter_rewards",
 ]

@@ -1,14 +1,17 @@
 """The Crafter benchmark's demonstrations, recorded once into the data folder."""
 
+import dataclasses
 import os
 import time
-from typing import Any, Callable
+from typing import Any, Callable, List, Optional, Sequence
 
 import gymnasium as gym
+import numpy as np
 
 from harness.crafter.constants import ENV_ID
 from harness.crafter.scores import count_items
 from harness.crafter.settings import CrafterSettings
+from sb3_forger.envs.crafter import INVENTORY_KEYS
 
 # ----------------------------------------------------------------------------------------------------------------
 # Demonstrations
@@ -16,8 +19,10 @@ from harness.crafter.settings import CrafterSettings
 
 
 def _demo_file_name(settings: CrafterSettings) -> str:
+    # the pixel env keeps the name its files were recorded under; any other env is named in the file
+    env = "" if settings.demo_env_id == ENV_ID else "-" + settings.demo_env_id.split("/")[-1]
     return (
-        f"crafter-benchmark-eps{settings.demo_noise:g}-n{settings.n_demos}-seed{settings.demo_first_seed}"
+        f"crafter-benchmark{env}-eps{settings.demo_noise:g}-n{settings.n_demos}-seed{settings.demo_first_seed}"
         f"-T{settings.demo_max_steps}.npz"
     )
 
@@ -33,7 +38,7 @@ def ensure_crafter_demonstrations(settings: CrafterSettings, data_dir: str, log:
     """
     The path of the demonstrations of ``settings``, recorded first if the file does not exist yet.
 
-    ``n_demos`` episodes of :class:`~sb3_forger.experts.crafter.CrafterExpert` under
+    ``n_demos`` episodes on ``demo_env_id`` of :class:`~sb3_forger.experts.crafter.CrafterExpert` under
     :class:`~sb3_forger.experts.noise.NoisyExpert` epsilon noise (``demo_noise``), the first in the world of
     ``reset(seed=demo_first_seed)``, each cut at ``demo_max_steps``. The infos are kept with the inventory and the
     achievements only. The file name holds the settings, and it is written atomically, so a recording interrupted
@@ -52,7 +57,7 @@ def ensure_crafter_demonstrations(settings: CrafterSettings, data_dir: str, log:
         return path
     os.makedirs(data_dir, exist_ok=True)
     start = time.time()
-    env = gym.make(ENV_ID, max_episode_steps=settings.demo_max_steps)
+    env = gym.make(settings.demo_env_id, max_episode_steps=settings.demo_max_steps)
     demonstrator = demonstrator_actor(env, settings, settings.demo_first_seed)
     episodes, final = [], []
     for i in range(settings.n_demos):
@@ -74,3 +79,61 @@ def ensure_crafter_demonstrations(settings: CrafterSettings, data_dir: str, log:
     reached = count_items(final)
     log(f"recorded {len(episodes)} Crafter demonstrations in {time.time() - start:.0f} s -> {path}; items: {reached}")
     return path
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Crafter's own reward in demonstrations recorded with another
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def crafter_rewards(episode: Any) -> np.ndarray:
+    """
+    Crafter's own reward at each step of a demonstration, from its infos: ``(health_{t+1} - health_t) / 10``, plus 1
+    at each step that unlocks an achievement for the first time in the episode (one or more: crafter pays 1 per
+    step, ``crafter.Env.step``).
+
+    :param episode: An :class:`~sb3_forger.demonstrations.Episode` recorded from a Crafter env with its infos
+        (``inventory`` and ``achievements`` after each step, as :func:`ensure_crafter_demonstrations` keeps them) and a
+        ``Dict`` observation with the ``inventory`` vector, whose first row gives the health before the first step.
+    :return: float32 rewards, one per step.
+    """
+    infos = episode.infos
+    if infos is None or len(infos) != len(episode) or any("inventory" not in i or "achievements" not in i for i in infos):
+        raise ValueError(
+            "crafter_rewards needs each step's info with 'inventory' and 'achievements' (record the demonstrations "
+            "from a Crafter env and save them with include_infos=True)"
+        )
+    if not isinstance(episode.obs, dict) or "inventory" not in episode.obs:
+        raise ValueError("crafter_rewards reads the health before the first step from obs['inventory']: a Dict observation")
+    health = np.array(
+        [float(episode.obs["inventory"][0][INVENTORY_KEYS.index("health")])] + [float(i["inventory"]["health"]) for i in infos]
+    )
+    rewards = np.diff(health) / 10.0
+    # a new world starts with every achievement at 0, and counts never go down: "first time" is "up from 0"
+    unlocked_before: set = set()
+    for t, info in enumerate(infos):
+        unlocked = {name for name, count in info["achievements"].items() if count > 0}
+        if unlocked - unlocked_before:
+            rewards[t] += 1.0
+        unlocked_before |= unlocked
+    return rewards.astype(np.float32)
+
+
+def with_crafter_rewards(episodes: Sequence[Any]) -> List[Any]:
+    """
+    Demonstrations recorded on an ObtainDiamond env, as if recorded on the same env with crafter's own reward
+    (``sb3_forger/CrafterSymbolic-v0``, ``sb3_forger/Crafter-v0``): rewards from :func:`crafter_rewards`, and
+    ``terminated`` only when the player died, since that env does not end the episode at the diamond (an episode cut
+    there ends as a cut).
+
+    :param episodes: The demonstrations.
+    :return: New :class:`~sb3_forger.demonstrations.Episode` s (the observations and infos shared with the input).
+    """
+    relabelled = []
+    for episode in episodes:
+        last: Optional[dict] = episode.infos[-1] if episode.infos else None
+        died = bool(last is not None and last["inventory"]["health"] <= 0)
+        relabelled.append(
+            dataclasses.replace(episode, rews=crafter_rewards(episode), terminated=bool(episode.terminated and died))
+        )
+    return relabelled

@@ -1,13 +1,23 @@
 """The Crafter benchmark's settings and its runs."""
 
 import dataclasses
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, ClassVar, Dict, List, Optional, Sequence, TypeVar
 
-from harness.crafter.constants import CRAFTER_EXPERIMENTS, CRAFTER_METHODS, EVALUATION_ONLY
+from harness.crafter.constants import CRAFTER_EXPERIMENTS, CRAFTER_METHODS, ENV_ID, EVALUATION_ONLY
+from sb3_forger.envs.crafter import CRAFTER_ENV_IDS
 
 # ----------------------------------------------------------------------------------------------------------------
 # Settings and runs
 # ----------------------------------------------------------------------------------------------------------------
+
+
+SettingsT = TypeVar("SettingsT", bound="CrafterSettings")
+
+
+def _check_crafter_id(name: str, value: object) -> None:
+    """Raise unless ``value`` is one of the registered Crafter ids (pixel or symbolic)."""
+    if value not in CRAFTER_ENV_IDS:
+        raise ValueError(f"{name}={value!r} must be a registered Crafter id: one of {sorted(CRAFTER_ENV_IDS)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +54,8 @@ class CrafterSettings:
         from clipped scores. Its doubling values (up to 1024) give n-step targets in the hundreds, whose TD loss drowns
         the large-margin loss: the flat ForgERDQN then hardly imitates at all. The subgoal models have their
         pseudo-rewards (+1 per unit of their item) either way, and the evaluation counts items, not reward.
+    :param demo_env_id: The registered env the demonstrations are recorded on (part of their file name unless it is
+        :data:`~harness.crafter.constants.ENV_ID`, so that pixel and symbolic demonstrations never mix).
     """
 
     budget: int = 10_000
@@ -69,14 +81,21 @@ class CrafterSettings:
     ablation_eval_episodes: int = 20
     ablation_eval_max_steps: int = 300
     clip_flat_reward: bool = True
+    demo_env_id: str = ENV_ID
+
+    #: whether runs of these settings include the ablation (whose fields are then checked against the pool)
+    runs_ablation: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         may_be_zero = ("budget", "ablation_budget", "pretrain_steps", "subgoal_pretrain_steps", "learning_starts")
-        for field in dataclasses.fields(self):
+        # the fields of this class only: a subclass checks the fields it adds
+        for field in dataclasses.fields(CrafterSettings):
             value = getattr(self, field.name)
             if field.name == "clip_flat_reward":
                 if not isinstance(value, bool):
                     raise ValueError(f"CrafterSettings.clip_flat_reward={value!r} must be True or False")
+            elif field.name == "demo_env_id":
+                _check_crafter_id(field.name, value)
             elif field.name in ("eval_epsilon", "demo_noise", "demo_ratio_floor", "learning_rate"):
                 if not 0.0 <= float(value) <= 1.0:
                     raise ValueError(f"CrafterSettings.{field.name}={value} must lie in [0, 1]")
@@ -85,7 +104,7 @@ class CrafterSettings:
                     raise ValueError(f"CrafterSettings.{field.name}={value} must be >= 0")
             elif int(value) < 1:
                 raise ValueError(f"CrafterSettings.{field.name}={value} must be >= 1")
-        if self.ablation_eval_episodes > self.eval_episodes:
+        if self.runs_ablation and self.ablation_eval_episodes > self.eval_episodes:
             raise ValueError(
                 f"ablation_eval_episodes={self.ablation_eval_episodes} exceeds eval_episodes={self.eval_episodes}: the "
                 "ablation uses the first worlds of the evaluation pool"
@@ -100,15 +119,18 @@ class CrafterSettings:
         """
         The settings as JSON types.
 
-        ``demo_ratio_floor`` is left out at 0: run files written before it existed ran with that value, and their
-        stored settings must keep matching the settings that would rerun them.
+        ``demo_ratio_floor`` is left out at 0, and ``demo_env_id`` at :data:`~harness.crafter.constants.ENV_ID`: run
+        files written before they existed ran with those values, and their stored settings must keep matching the
+        settings that would rerun them.
         """
         fields = dataclasses.asdict(self)
         if fields["demo_ratio_floor"] == 0.0:
             del fields["demo_ratio_floor"]
+        if fields["demo_env_id"] == ENV_ID:
+            del fields["demo_env_id"]
         return fields
 
-    def with_assignments(self, assignments: Sequence[str]) -> "CrafterSettings":
+    def with_assignments(self: SettingsT, assignments: Sequence[str]) -> SettingsT:
         """
         These settings with some fields replaced, from ``name=value`` strings (the command line's ``--set``).
 
@@ -116,7 +138,7 @@ class CrafterSettings:
         :return: The new settings (validated like any other).
         """
         names = sorted(field.name for field in dataclasses.fields(self))
-        kinds = {bool: "true or false", int: "an integer", float: "a number"}
+        kinds = {bool: "true or false", int: "an integer", float: "a number", str: "a name"}
         changes: Dict[str, Any] = {}
         for assignment in assignments:
             name, separator, text = (part.strip() for part in assignment.partition("="))

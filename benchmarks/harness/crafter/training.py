@@ -20,6 +20,7 @@ from harness.crafter.constants import (
     FIGHT_WINDOW,
     HEALTH_PENALTY,
     HIERARCHICAL_METHODS,
+    PROTOCOL_EXPERIMENT,
 )
 from harness.crafter.demonstrations import demonstrator_actor, ensure_crafter_demonstrations
 from harness.crafter.evaluation import epsilon_greedy, hierarchy_actor, model_actor
@@ -368,7 +369,8 @@ def execute_crafter_run(spec: CrafterRunSpec, data_dir: Optional[str] = None) ->
 
 def load_crafter_records(results_dir: str) -> List[Dict[str, Any]]:
     """
-    Every Crafter run file under ``<results_dir>/runs`` (files of other formats are skipped).
+    Every Crafter run file under ``<results_dir>/runs`` (files of other formats, and the ``protocol`` experiment's,
+    are skipped).
 
     :param results_dir: The results folder (e.g. ``benchmarks/results/crafter``).
     :return: The records, sorted by run id.
@@ -381,6 +383,11 @@ def load_crafter_records(results_dir: str) -> List[Dict[str, Any]]:
                 continue
             with open(os.path.join(folder, name)) as file:
                 record = json.load(file)
-            if record.get("format") == RUN_FORMAT and record.get("grid", "").startswith("crafter"):
+            # the protocol's runs (crafter-protocol grids) are scored otherwise: see harness.crafter.protocol_aggregation
+            if (
+                record.get("format") == RUN_FORMAT
+                and record.get("grid", "").startswith("crafter")
+                and record.get("experiment") != PROTOCOL_EXPERIMENT
+            ):
                 records.append(record)
     return sorted(records, key=lambda record: record["run_id"])

@@ -1,0 +1,175 @@
+"""The settings and runs of the Crafter benchmark's ``protocol`` experiment (crafter's own evaluation protocol)."""
+
+import dataclasses
+import os
+from typing import Any, ClassVar, Dict, List, Optional, Sequence
+
+from harness.crafter.constants import (
+    PROTOCOL_DEMO_ENV_ID,
+    PROTOCOL_ENV_ID,
+    PROTOCOL_EVAL_ENV_ID,
+    PROTOCOL_EXPERIMENT,
+    PROTOCOL_METHODS,
+    PROTOCOL_SEEDS,
+)
+from harness.crafter.settings import CrafterSettings, _check_crafter_id
+
+__all__ = [
+    "PROTOCOL_SMOKE_SETTINGS",
+    "PROTOCOL_STANDARD_SETTINGS",
+    "ProtocolRunSpec",
+    "ProtocolSettings",
+    "partial_stats_path",
+    "protocol_runs",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class ProtocolSettings(CrafterSettings):
+    """
+    The settings of the ``protocol`` runs: the Crafter benchmark's (:class:`~harness.crafter.settings.CrafterSettings`,
+    whose ``budget`` is here crafter's 1M env steps and ``train_max_steps`` crafter's 10000-step episodes) and these.
+    The ``ablation_*`` fields are not used.
+
+    :param env_id: The training env (crafter's own reward).
+    :param eval_env_id: The env of the evaluation table (the pool's worlds, cut at ``eval_max_steps``).
+    :param stats_interval: Env steps between two writes of the run's side file of training-episode statistics.
+    :param mlp_width: Units of each hidden layer of every agent's MLP (the observation is symbolic: no CNN).
+    :param mlp_depth: Hidden layers of that MLP.
+    :param ppo_n_steps: Env steps per PPO rollout (Stable-Baselines3's default; a smaller one for smoke runs, whose
+        budget is smaller than one default rollout).
+    """
+
+    budget: int = 1_000_000
+    train_max_steps: int = 10_000
+    # 50k transitions of the symbolic observation are ~0.45 GB per model (observation and next observation): a
+    # hierarchy has one model per subgoal and per survival option
+    buffer_size: int = 50_000
+    # crafter's reward is already small (+1 per new achievement, +-0.1 per health point)
+    clip_flat_reward: bool = False
+    demo_env_id: str = PROTOCOL_DEMO_ENV_ID
+    env_id: str = PROTOCOL_ENV_ID
+    eval_env_id: str = PROTOCOL_EVAL_ENV_ID
+    stats_interval: int = 50_000
+    mlp_width: int = 256
+    mlp_depth: int = 2
+    ppo_n_steps: int = 2048
+
+    runs_ablation: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("env_id", "eval_env_id"):
+            _check_crafter_id(name, getattr(self, name))
+        for name in ("stats_interval", "mlp_width", "mlp_depth", "ppo_n_steps"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"ProtocolSettings.{name}={getattr(self, name)} must be >= 1")
+
+    @property
+    def net_arch(self) -> List[int]:
+        """The hidden layers of every agent's MLP."""
+        return [int(self.mlp_width)] * int(self.mlp_depth)
+
+
+PROTOCOL_STANDARD_SETTINGS = ProtocolSettings()
+"""The settings of the protocol's results (``python benchmarks/crafter_protocol.py``)."""
+
+PROTOCOL_SMOKE_SETTINGS = ProtocolSettings(
+    budget=300,
+    train_max_steps=60,
+    eval_episodes=2,
+    eval_max_steps=30,
+    n_demos=2,
+    demo_max_steps=150,
+    pretrain_steps=4,
+    subgoal_pretrain_steps=2,
+    demo_ratio_episodes=2,
+    buffer_size=300,
+    learning_starts=20,
+    batch_size=4,
+    target_update_interval=50,
+    stats_interval=100,
+    mlp_width=32,
+    ppo_n_steps=64,
+)
+"""A tiny budget that runs every method in a few minutes (tests, a first check of a set-up)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ProtocolRunSpec:
+    """
+    One ``protocol`` run, as :func:`harness.runner.run_grid` takes it (``run_id`` and ``to_dict``).
+
+    :param grid: ``"crafter-protocol"`` or ``"crafter-protocol-smoke"``.
+    :param method: A key of :data:`~harness.crafter.constants.PROTOCOL_METHODS`.
+    :param seed: The run's seed.
+    :param settings: The settings.
+    """
+
+    grid: str
+    method: str
+    seed: int
+    settings: ProtocolSettings
+
+    def __post_init__(self) -> None:
+        if self.method not in PROTOCOL_METHODS:
+            raise ValueError(f"unknown protocol method {self.method!r}: choose one of {list(PROTOCOL_METHODS)}")
+
+    @property
+    def experiment(self) -> str:
+        """Always :data:`~harness.crafter.constants.PROTOCOL_EXPERIMENT`."""
+        return PROTOCOL_EXPERIMENT
+
+    @property
+    def run_id(self) -> str:
+        """``protocol/<method>/seed<k>``."""
+        return f"{PROTOCOL_EXPERIMENT}/{self.method}/seed{self.seed}"
+
+    def to_dict(self) -> Dict[str, Any]:
+        """The spec as stored in the run's file."""
+        return {
+            "grid": self.grid,
+            "experiment": PROTOCOL_EXPERIMENT,
+            "method": self.method,
+            "seed": self.seed,
+            "settings": self.settings.to_dict(),
+        }
+
+
+def partial_stats_path(results_dir: str, run_id: str) -> str:
+    """
+    The side file of a run's training-episode statistics: ``<results_dir>/runs/<run_id>.partial.json``, beside the
+    run's file (``<run_id>.json``, see :func:`harness.runner.run_path`).
+    """
+    return os.path.join(results_dir, "runs", run_id + ".partial.json")
+
+
+def protocol_runs(
+    seeds: Sequence[int] = PROTOCOL_SEEDS,
+    methods: Optional[Sequence[str]] = None,
+    smoke: bool = False,
+    settings: Optional[ProtocolSettings] = None,
+) -> List[ProtocolRunSpec]:
+    """
+    The protocol's runs, seed by seed, each seed's methods in :data:`~harness.crafter.constants.PROTOCOL_METHODS`
+    order (so that a stopped grid has whole seeds of every method).
+
+    :param seeds: The seeds.
+    :param methods: Only these methods (default all).
+    :param smoke: Use :data:`PROTOCOL_SMOKE_SETTINGS` (grid ``crafter-protocol-smoke``).
+    :param settings: Settings (default :data:`PROTOCOL_STANDARD_SETTINGS`, or the smoke ones).
+    :return: The runs.
+    """
+    unknown = sorted(set(methods or ()) - set(PROTOCOL_METHODS))
+    if unknown:
+        raise ValueError(f"unknown protocol methods {unknown}: choose from {list(PROTOCOL_METHODS)}")
+    if len(set(seeds)) != len(seeds) or any(int(s) < 0 for s in seeds):
+        raise ValueError(f"seeds={list(seeds)}: give distinct non-negative seeds")
+    chosen = settings or (PROTOCOL_SMOKE_SETTINGS if smoke else PROTOCOL_STANDARD_SETTINGS)
+    grid = "crafter-protocol-smoke" if smoke else "crafter-protocol"
+    return [
+        ProtocolRunSpec(grid, method, int(seed), chosen)
+        for seed in seeds
+        for method in PROTOCOL_METHODS
+        if methods is None or method in methods
+    ]

@@ -1,0 +1,329 @@
+import json
+import math
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from benchmark_scripts import load_benchmark_script
+from gymnasium import spaces
+from harness.crafter import (
+    CRAFTER_ACHIEVEMENTS,
+    PROTOCOL_METHODS,
+    PROTOCOL_SMOKE_SETTINGS,
+    PROTOCOL_STANDARD_SETTINGS,
+    CrafterSettings,
+    TrainingEpisodeRecorder,
+    aggregate_protocol,
+    crafter_rewards,
+    crafter_score,
+    load_crafter_records,
+    load_protocol_records,
+    partial_stats_path,
+    protocol_markdown,
+    protocol_runs,
+    success_rates,
+    training_summary,
+    with_crafter_rewards,
+)
+from harness.crafter.demonstrations import _demo_file_name
+from harness.crafter.protocol_aggregation import score_curve
+from harness.crafter.training_episodes import achievement_mask, mask_achievements
+from harness.runner import grid_status, run_path
+
+from sb3_forger.demonstrations import Episode
+from sb3_forger.envs.crafter import INVENTORY_KEYS
+
+
+def rates_with(**given):
+    return {name: float(given.get(name, 0.0)) for name in CRAFTER_ACHIEVEMENTS}
+
+
+def test_crafter_score_is_crafters_geometric_mean_with_a_one_percent_offset():
+    # 100%, 50% and 20% and nineteen 0%: exp(mean ln(1 + s)) - 1 = (101 * 51 * 21)^(1/22) - 1
+    rates = rates_with(collect_wood=100, place_table=50, collect_sapling=20)
+    assert crafter_score(rates) == pytest.approx((101 * 51 * 21) ** (1 / 22) - 1, rel=1e-12)
+    assert crafter_score(rates) == pytest.approx(0.69365, abs=1e-5)
+    # crafter's own formula (danijar/crafter analysis/common.py compute_scores), on the same percentages
+    percents = np.array([rates[name] for name in CRAFTER_ACHIEVEMENTS])
+    assert crafter_score(rates) == pytest.approx(float(np.exp(np.nanmean(np.log(1 + percents))) - 1), rel=1e-12)
+    assert crafter_score(rates_with()) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_success_rates_count_episodes_that_unlocked_each_achievement_at_least_once():
+    episodes = [
+        {"collect_wood": 2, "place_table": 1},
+        {"collect_wood": 1},
+        {},
+        {"collect_wood": 0, "wake_up": 3},  # a count of 0 is not an unlock
+    ]
+    masks = [achievement_mask(e) for e in episodes]
+    assert mask_achievements(masks[0]) == ["collect_wood", "place_table"]
+    assert masks[2] == 0
+    rates = success_rates(masks)
+    assert rates == rates_with(collect_wood=50.0, place_table=25.0, wake_up=25.0)
+    log = {
+        "end_step": [10, 30, 35, 60],
+        "length": [10, 20, 5, 25],
+        "return": [2.0, 1.0, -0.5, 0.5],
+        "achievements": masks,
+        "death_cause": ["attack", None, "attack", "lava"],
+    }
+    summary = training_summary(log)
+    assert summary["n_episodes"] == 4 and summary["deaths"] == 3
+    assert summary["death_causes"] == {"attack": 2, "attack_asleep": 0, "needs": 0, "lava": 1}
+    assert summary["length_mean"] == 15.0 and summary["return_mean"] == 0.75
+    assert summary["crafter_score"] == pytest.approx((51 * 26 * 26) ** (1 / 22) - 1)
+    empty = training_summary({name: [] for name in log})
+    assert empty["n_episodes"] == 0 and empty["crafter_score"] is None and empty["achievement_rates"] is None
+    with pytest.raises(ValueError, match="unknown achievements"):
+        achievement_mask({"collect_gold": 1})
+
+
+class ScriptedCrafter(gym.Env):
+    """Episodes of given lengths, with the infos a Crafter env gives at their last step."""
+
+    observation_space = spaces.Box(0.0, 1.0, (1,), np.float32)
+    action_space = spaces.Discrete(17)
+
+    def __init__(self, episodes):
+        self.episodes = episodes  # (length, achievements at the end, died)
+        self.k = -1
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        self.k, self.t = self.k + 1, 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        length, achievements, died = self.episodes[self.k]
+        self.t += 1
+        done = self.t == length
+        info = {
+            "achievements": achievements if done else {},
+            "inventory": {"health": 0 if done and died else 9},
+            "health_lost": {"attack": 9 if done and died else 0},
+            "reward": 1.0 if done else 0.0,  # crafter's own reward, whatever the env pays
+        }
+        return np.zeros(1, np.float32), 0.0, done and died, done and not died, info
+
+
+def test_recorder_counts_the_episodes_that_end_within_the_budget():
+    env = ScriptedCrafter([(3, {"collect_wood": 1}, True), (4, {}, False), (5, {"collect_wood": 2, "place_table": 1}, False)])
+    seen = []
+    recorder = TrainingEpisodeRecorder(env, budget=8, interval=4, on_interval=lambda r: seen.append((r.steps, len(r.log))))
+    recorder.reset()
+    for _ in range(12):
+        _obs, _reward, terminated, truncated, _info = recorder.step(0)
+        if terminated or truncated:
+            recorder.reset()
+    # episodes end at steps 3 and 7; the third ends at step 12, after the budget of 8: not counted
+    columns = recorder.log.to_dict()
+    assert columns["end_step"] == [3, 7] and columns["length"] == [3, 4]
+    assert columns["achievements"] == [64, 0]  # bit 6 is collect_wood
+    assert CRAFTER_ACHIEVEMENTS[6] == "collect_wood"
+    assert columns["death_cause"] == ["attack", None] and columns["return"] == [1.0, 1.0]
+    assert seen == [(4, 1), (8, 2)]  # every 4 steps within the budget, not at 12
+    assert recorder.steps == 12
+
+
+def hand_episode(healths, achievements, terminated):
+    """An episode whose step t leaves the player with healths[t + 1] health and the achievement counts achievements[t]."""
+    n = len(achievements)
+    inventory = np.zeros((n + 1, len(INVENTORY_KEYS)), np.float32)
+    inventory[:, INVENTORY_KEYS.index("health")] = healths
+    infos = [
+        {"inventory": {"health": int(health)}, "achievements": dict(counts)}
+        for health, counts in zip(healths[1:], achievements)
+    ]
+    return Episode(
+        obs={"inventory": inventory},
+        acts=np.zeros(n, np.int64),
+        rews=np.array([0, 1, 0, 2, 0, 0][:n], np.float32),  # an ObtainDiamond-like reward, replaced
+        terminated=terminated,
+        infos=infos,
+    )
+
+
+def test_crafter_reward_relabelled_from_the_infos_of_a_hand_made_episode():
+    healths = [9, 9, 9, 8, 8, 9, 0]
+    achievements = [
+        {},
+        {"collect_wood": 1},  # first wood: +1
+        {"collect_wood": 2},  # more wood: nothing new, and 1 health lost: -0.1
+        {"collect_wood": 2, "place_table": 1},  # the table is new: +1
+        {"collect_wood": 2, "place_table": 1, "collect_sapling": 1, "place_plant": 1},  # two new at once: +1 once, +0.1
+        {"collect_wood": 2, "place_table": 1, "collect_sapling": 1, "place_plant": 1},  # dies: all 9 health lost, -0.9
+    ]
+    died = hand_episode(healths, achievements, terminated=True)
+    expected = [0.0, 1.0, -0.1, 1.0, 1.1, -0.9]
+    np.testing.assert_allclose(crafter_rewards(died), expected, atol=1e-6)
+    # an ObtainDiamond episode ended by the diamond goes on in crafter's env: it becomes a cut; a death stays terminal
+    alive = hand_episode([9, 9, 9, 9], [{}, {"collect_wood": 1}, {"collect_wood": 1, "collect_diamond": 1}], True)
+    relabelled = with_crafter_rewards([died, alive])
+    assert [e.terminated for e in relabelled] == [True, False]
+    np.testing.assert_allclose(relabelled[1].rews, [0.0, 1.0, 1.0])
+    assert died.rews.tolist() == [0, 1, 0, 2, 0, 0]  # the input is left as it was
+    with pytest.raises(ValueError, match="each step's info"):
+        crafter_rewards(Episode(obs=np.zeros((2, 1)), acts=np.zeros(1, np.int64), rews=np.zeros(1), terminated=False))
+
+
+def test_relabelled_reward_is_crafters_on_a_recorded_demonstration():
+    pytest.importorskip("crafter")
+    from harness.crafter.demonstrations import demonstrator_actor
+
+    from sb3_forger.experts.rollouts import collect_episodes
+
+    env = gym.make("sb3_forger/CrafterSymbolicObtainDiamond-v0", max_episode_steps=80)
+    episode = collect_episodes(env, demonstrator_actor(env, CrafterSettings(), seed=3), 1, seed=10_000)[0]
+    env.close()
+    # the env reports crafter's own reward in its infos, whatever reward it pays: the relabelling must agree
+    assert episode.rews.sum() > 0 and sum(info["reward"] for info in episode.infos) > 0
+    np.testing.assert_allclose(crafter_rewards(episode), [info["reward"] for info in episode.infos], atol=1e-6)
+
+
+def test_settings_keep_older_files_current_and_name_the_demonstrations_env():
+    # the pixel benchmark's settings and demonstration files are those of the runs recorded before the field existed
+    assert "demo_env_id" not in CrafterSettings().to_dict()
+    assert _demo_file_name(CrafterSettings()) == "crafter-benchmark-eps0.1-n100-seed10000-T1000.npz"
+    symbolic = _demo_file_name(PROTOCOL_STANDARD_SETTINGS)
+    assert symbolic == "crafter-benchmark-CrafterSymbolicObtainDiamond-v0-eps0.1-n100-seed10000-T1000.npz"
+    settings = PROTOCOL_STANDARD_SETTINGS
+    assert settings.budget == 1_000_000 and settings.train_max_steps == 10_000 and settings.net_arch == [256, 256]
+    assert settings.to_dict()["env_id"] == "sb3_forger/CrafterSymbolic-v0"
+    assert settings.with_assignments(["env_id=sb3_forger/Crafter-v0"]).env_id == "sb3_forger/Crafter-v0"
+    with pytest.raises(ValueError, match="registered Crafter id"):
+        settings.with_assignments(["env_id=CartPole-v1"])
+    specs = protocol_runs()
+    assert [s.run_id for s in specs[:5]] == [f"protocol/{m}/seed0" for m in PROTOCOL_METHODS]
+    assert len(specs) == 15 and {s.seed for s in specs} == {0, 1, 2}
+
+
+def fake_record(method, seed, score, masks, ends, budget=100):
+    return {
+        "format": "sb3_forger.benchmark.run/1",
+        "run_id": f"protocol/{method}/seed{seed}",
+        "spec": {"grid": "crafter-protocol", "experiment": "protocol", "method": method, "seed": seed, "settings": {}},
+        "grid": "crafter-protocol",
+        "method": method,
+        "seed": seed,
+        "budget": budget,
+        "env_steps": budget,
+        "train": {
+            "n_episodes": len(masks),
+            "crafter_score": score,
+            "achievement_rates": success_rates(masks),
+            "return_mean": 1.0,
+            "death_causes": {"attack": 1, "attack_asleep": 0, "needs": 0, "lava": 0},
+            "episodes": {"end_step": ends, "achievements": masks},
+        },
+        "eval": {"success": dict.fromkeys(TECH, 1), "n_episodes": 10, "deaths": 2, "crafter_score": 0.5},
+        "wall_seconds": {"train": 1800.0},
+        "steps_per_second": 100.0,
+    }
+
+
+TECH = (
+    "collect_wood",
+    "place_table",
+    "make_wood_pickaxe",
+    "collect_stone",
+    "collect_coal",
+    "make_stone_pickaxe",
+    "place_furnace",
+    "collect_iron",
+    "make_iron_pickaxe",
+    "collect_diamond",
+)
+
+
+def test_aggregation_takes_the_mean_and_std_of_the_per_seed_scores():
+    wood = achievement_mask({"collect_wood": 1})
+    # episodes ending at steps 30 (wood), 60 (nothing) and 90 (wood); windows (0, 50] and (50, 100]
+    curve = score_curve({"end_step": [30, 60, 90], "achievements": [wood, 0, wood]}, budget=100, bins=2)
+    assert curve == pytest.approx([101 ** (1 / 22) - 1, 51 ** (1 / 22) - 1])
+    assert score_curve({"end_step": [30], "achievements": [wood]}, budget=100, bins=2)[1] is None
+    records = [
+        fake_record("dqn", 0, 1.0, [wood, 0], [30, 90]),
+        fake_record("dqn", 1, 3.0, [wood, wood], [30, 90]),
+        fake_record("ppo", 0, 2.0, [0], [50]),
+    ]
+    tables = aggregate_protocol(records, curve_bins=2)
+    dqn, ppo = tables["methods"][0], tables["methods"][1]
+    assert [row["method"] for row in tables["methods"]] == ["dqn", "ppo"]  # PROTOCOL_METHODS order
+    assert dqn["scores"] == {0: 1.0, 1: 3.0} and dqn["score_mean"] == 2.0 and dqn["score_std"] == 1.0  # numpy std, ddof 0
+    assert dqn["achievement_rates"]["collect_wood"] == 75.0  # the mean of 50% and 100%
+    assert dqn["train_episodes"] == 4 and dqn["eval_success"]["collect_wood"] == 2 and dqn["eval_episodes"] == 20
+    # per window the mean of the seeds' scores: seed 0 has wood in 100% then 0%, seed 1 in 100% then 100%
+    assert dqn["curve"] == pytest.approx([101 ** (1 / 22) - 1, (101 ** (1 / 22) - 1) / 2])
+    assert ppo["curve"][1] is None and ppo["score_std"] == 0.0
+    assert dqn["train_hours"] == 1.0
+
+
+def test_a_run_rewrites_its_partial_statistics_while_it_trains(tmp_path, monkeypatch):
+    pytest.importorskip("crafter")
+    from harness.crafter import protocol
+
+    spec = protocol_runs(seeds=[0], methods=["dqn"], smoke=True)[0]
+    side_file = partial_stats_path(str(tmp_path), spec.run_id)
+    seen = []
+    write = protocol.write_training_stats
+
+    def spy(path, header, recorder, complete):
+        write(path, header, recorder, complete)
+        with open(path) as file:  # on disk at once, while the run goes on
+            stored = json.load(file)
+        seen.append((stored["env_steps"], stored["complete"], stored["n_episodes"]))
+
+    monkeypatch.setattr(protocol, "write_training_stats", spy)
+    record = protocol.execute_protocol_run(spec, data_dir=str(tmp_path / "demos"), results_dir=str(tmp_path))
+    assert PROTOCOL_SMOKE_SETTINGS.budget == 300 and PROTOCOL_SMOKE_SETTINGS.stats_interval == 100
+    assert [(steps, complete) for steps, complete, _ in seen] == [(100, False), (200, False), (300, False), (300, True)]
+    assert [n for *_, n in seen] == sorted(n for *_, n in seen)
+    assert not os.path.exists(tmp_path / "demos")  # dqn needs no demonstrations
+    with open(side_file) as file:
+        stored = json.load(file)
+    assert stored["run_id"] == "protocol/dqn/seed0" and stored["episodes"] == record["train"]["episodes"]
+    lengths, ends = record["train"]["episodes"]["length"], record["train"]["episodes"]["end_step"]
+    # every episode is cut at 60 steps: what the budget left after the last counted one is shorter than that
+    assert record["env_steps"] == 300 and 0 <= 300 - sum(lengths) < 60 and ends[-1] == sum(lengths)
+    assert record["train"]["n_episodes"] == len(lengths) == seen[-1][2]
+
+
+@pytest.mark.slow
+def test_smoke_grid_runs_every_method_to_a_complete_run_file(tmp_path, capsys):
+    pytest.importorskip("crafter")
+    results, data = tmp_path / "crafter-protocol-smoke", tmp_path / "demos"
+    cli = load_benchmark_script("crafter_protocol")
+    args = ["--smoke", "--seeds", "0", "--results", str(results), "--data-dir", str(data)]
+    assert cli.main(args) == 0
+    specs = protocol_runs(seeds=[0], smoke=True)
+    assert len(specs) == len(PROTOCOL_METHODS) == 5
+    assert len(grid_status(specs, str(results)).done) == 5  # every file complete and current
+    records, partials = load_protocol_records(str(results))
+    assert [r["run_id"] for r in records] == sorted(spec.run_id for spec in specs) and partials == []
+    budget = PROTOCOL_SMOKE_SETTINGS.budget
+    for spec, record in zip(sorted(specs, key=lambda s: s.run_id), records):
+        train = record["train"]
+        assert record["run_id"] == spec.run_id and os.path.isfile(run_path(str(results), spec))
+        assert train["n_episodes"] == len(train["episodes"]["end_step"]) >= 1
+        assert all(end <= budget for end in train["episodes"]["end_step"])  # PPO plays past the budget: not counted
+        assert set(train["achievement_rates"]) == set(CRAFTER_ACHIEVEMENTS) and math.isfinite(train["crafter_score"])
+        assert record["eval"]["n_episodes"] == PROTOCOL_SMOKE_SETTINGS.eval_episodes
+        with open(partial_stats_path(str(results), spec.run_id)) as file:
+            side = json.load(file)
+        assert side["complete"] and side["episodes"] == train["episodes"]
+    by_method = {r["method"]: r for r in records}
+    assert by_method["ppo"]["env_steps"] == 320  # 5 rollouts of 64 steps
+    assert "survival" in by_method["hier-survival"]["agent"] and "survival" not in by_method["hier"]["agent"]
+    assert len(list(data.glob("*CrafterSymbolicObtainDiamond-v0*.npz"))) == 1  # recorded once, on the symbolic env
+    assert load_crafter_records(str(results)) == []  # never mixed into the main benchmark's tables
+    # the same command again runs nothing
+    capsys.readouterr()
+    assert cli.main(args) == 0
+    assert "5 runs: 5 done, 0 to run" in capsys.readouterr().out
+    section = protocol_markdown(str(results))
+    assert all(f"(`{method}`)" in section for method in PROTOCOL_METHODS) and "| PPO | 4.6 ± 0.3 |" in section
+    report = load_benchmark_script("report")
+    assert report.default_protocol_results(str(tmp_path / "paper")) == []  # the smoke folder gets no section
+    assert report.protocol_section(str(results)) == section
