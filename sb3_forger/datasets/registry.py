@@ -66,7 +66,8 @@ DATASETS: Dict[str, DatasetSpec] = {
 """Every preset environment in every quality tier: ``cartpole-high``, ..., ``lunarlandercontinuous-low``
 (relabelled to the 4 LunarLander actions), ``carracing-high`` (relabelled to ``car-racing-4``), ...,
 ``crafterobtaindiamond-low`` (``Dict`` observations with the inventory vector, infos with the inventories and
-achievements, 3000-step episodes)."""
+achievements, 3000-step episodes), ``craftersymbolicobtaindiamond-high`` .. ``-low`` (the same expert and bands on the
+symbolic observation)."""
 
 
 def is_dataset_name(source: object) -> bool:
