@@ -89,6 +89,7 @@ from harness.crafter import (
     protocol_markdown,
     two_proportion_z,
 )
+from harness.crafter.aggregation import plan_status_lines
 from harness.plots import plot_all, plot_item_success
 
 from sb3_forger.common.files import write_file_atomically
@@ -781,14 +782,7 @@ def crafter_section(crafter_results: str, report_dir: str) -> str:
         if folder == DEFAULT_CRAFTER_FOLDER
         else f" with this plan's `--set` values, `--methods` of its runs and `--results {os.path.relpath(crafter_results)}`"
     )
-    if missing:
-        lines += [
-            f"**Missing runs** ({len(missing)} of the plan): " + ", ".join(f"`{m}`" for m in missing) + ". "
-            f"{command} runs them (finished runs are skipped), then `python benchmarks/report.py`.",
-            "",
-        ]
-    else:
-        lines += [f"Every run of the plan ({command}) has finished.", ""]
+    lines += plan_status_lines(missing, command)
     hours = sum(r["wall_seconds"]["train"] + r["wall_seconds"]["eval"] for r in records) / 3600.0
     lines += [f"Compute: {len(records)} run files, {hours:.1f} h of training and evaluation in all.", ""]
     return "\n".join(lines)

@@ -228,3 +228,20 @@ def missing_runs(records: Sequence[Mapping[str, Any]], methods: Optional[Sequenc
     grid = "crafter-smoke" if smoke else "crafter"
     done = {r["run_id"] for r in records if r.get("grid") == grid}
     return [spec.run_id for spec in crafter_runs(smoke=smoke, methods=methods) if spec.run_id not in done]
+
+
+def plan_status_lines(missing: Sequence[str], command: str) -> List[str]:
+    """
+    The lines of a report section that say which runs of a plan are missing and how to run them (or that all ran).
+
+    :param missing: The missing run ids.
+    :param command: The command that runs the plan, in markdown.
+    :return: The markdown lines, ending with an empty line.
+    """
+    if missing:
+        return [
+            f"**Missing runs** ({len(missing)} of the plan): " + ", ".join(f"`{m}`" for m in missing) + ". "
+            f"{command} runs them (finished runs are skipped), then `python benchmarks/report.py`.",
+            "",
+        ]
+    return [f"Every run of the plan ({command}) has finished.", ""]

@@ -11,6 +11,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from harness.crafter.aggregation import plan_status_lines
 from harness.crafter.constants import (
     CRAFTER_ACHIEVEMENTS,
     CRAFTER_SCOREBOARD,
@@ -313,14 +314,7 @@ def protocol_markdown(results_dir: str) -> str:
     command = "`python benchmarks/crafter_protocol.py`"
     if folder != "crafter-protocol":
         command += f" with this plan's `--set` values and `--results {os.path.relpath(results_dir)}`"
-    if missing:
-        lines += [
-            f"**Missing runs** ({len(missing)} of the plan): " + ", ".join(f"`{m}`" for m in missing) + ". "
-            f"{command} runs them (finished runs are skipped), then `python benchmarks/report.py`.",
-            "",
-        ]
-    else:
-        lines += [f"Every run of the plan ({command}) has finished.", ""]
+    lines += plan_status_lines(missing, command)
     hours = sum(row["train_hours"] for row in rows)
     lines += [f"Compute: {len(records)} run files, {hours:.1f} h of training in all.", ""]
     return "\n".join(lines)
