@@ -304,6 +304,23 @@ def test_augmentation_really_zeroes_reward_and_margin(demos):
         assert priorities.min() < priorities.max()
 
 
+def test_each_model_resolves_the_auto_reward_scale_from_its_own_segments(demos, tmp_path):
+    # worked by hand: the wood segments end with the expert's two CHOPs at the last cell, rewards (..., 1, 1), so the
+    # largest discounted return-to-go is 1 + gamma (at the first CHOP); the plank segment's one reward gives 1. The
+    # other subgoal's segments (augmentation, reward 0) do not enter the scale.
+    gamma = 0.9
+    hier = small_hier(demonstrations=demos, model_kwargs=dict(pretrain_steps=5, gamma=gamma))
+    for segment in hier.subgoal_demonstrations[0]:
+        np.testing.assert_array_equal(segment.rews[-2:], [1.0, 1.0])
+    assert hier.models[0].effective_reward_scale == pytest.approx(1.0 / (1.0 + gamma))
+    assert hier.models[1].effective_reward_scale == pytest.approx(1.0)
+    hier.learn(4)  # the imitating phase ran and the extra data left the store: the scale stays
+    assert hier.models[0].effective_reward_scale == pytest.approx(1.0 / (1.0 + gamma))
+    hier.save(tmp_path / "hier")
+    loaded = HierarchicalForgER.load(tmp_path / "hier", env=make_env())
+    assert loaded.models[0].effective_reward_scale == pytest.approx(1.0 / (1.0 + gamma))
+
+
 def test_augmentation_keeps_the_decrease_penalty_of_the_other_subgoals_data(demos):
     hier = small_hier(demonstrations=demos, decrease_penalty={"wood": 0.5}, model_kwargs=dict(pretrain_steps=20))
     chop_segments, craft_segments = hier.subgoal_demonstrations

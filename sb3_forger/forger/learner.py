@@ -347,7 +347,21 @@ class ForgERMixin(_AlgorithmBase):
             self.demonstrations = os.path.abspath(os.fsdecode(demonstrations))  # type: ignore[arg-type]
         else:
             self.demonstrations = episodes
-        self.replay_buffer.set_demonstrations(episodes)
+        self.store_demonstrations(episodes)
+
+    def store_demonstrations(self, episodes: Sequence[Any], extra_episodes: Sequence[Any] = ()) -> None:
+        """
+        Replace what the demonstration store holds, without changing the model's ``demonstrations``: for a caller that
+        keeps and saves the demonstrations itself (:class:`~sb3_forger.hierarchy.HierarchicalForgER` gives each of its
+        models its own segments). ``reward_scale="auto"`` is resolved from ``episodes``, as
+        :meth:`set_demonstrations` does, so a model filled this way scales its rewards the same way.
+
+        :param episodes: Validated episodes (see :func:`~sb3_forger.demonstrations.validate_demonstrations`), stored
+            with the large-margin loss on.
+        :param extra_episodes: Validated episodes stored with the large-margin loss off (margin weight 0), e.g. other
+            subgoals' segments with their item reward zeroed; they do not enter the reward scale.
+        """
+        self.replay_buffer.set_demonstrations(episodes, extra_episodes=extra_episodes)
         self._demo_reward_scale = demonstration_reward_scale(episodes, self.gamma)
 
     @property

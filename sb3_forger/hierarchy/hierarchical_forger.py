@@ -55,6 +55,7 @@ from sb3_forger.demonstrations import (
 )
 from sb3_forger.demonstrations.minari import is_minari_source
 from sb3_forger.dqn.forger_dqn import ForgERDQN
+from sb3_forger.forger.learner import ForgERMixin
 from sb3_forger.forger.replay_buffer import ForgERReplayBuffer
 from sb3_forger.hierarchy.saved_folder import class_path, file_in_folder, save_source, saved_class, saved_source_path
 from sb3_forger.hierarchy.sb3_adapter import SB3OffPolicyAdapter, SubgoalVecEnv, episode_end_info, wrap_env
@@ -598,8 +599,7 @@ class HierarchicalForgER:
         return [*self._segments(index), *self._shared_episodes]
 
     def _uses_demo_store(self, index: int) -> bool:
-        model = self.models[index]
-        return not self._given[index] and isinstance(getattr(model, "replay_buffer", None), ForgERReplayBuffer)
+        return not self._given[index] and isinstance(self.models[index], ForgERMixin)
 
     def _forger_buffer(self, index: int) -> ForgERReplayBuffer:
         buffer = self.models[index].replay_buffer
@@ -616,8 +616,9 @@ class HierarchicalForgER:
             return
         with_extra = self.augmentation and self._pretrain_pending(index)
         extra = self._extra_demonstrations(index) if with_extra else []
-        # margin weight 1 for the subgoal's own segments, 0 for the extra data (ForgERReplayBuffer.set_demonstrations)
-        self._forger_buffer(index).set_demonstrations(self._own_demonstrations(index), extra_episodes=extra)
+        # margin weight 1 for the subgoal's own segments, 0 for the extra data; the model's reward_scale="auto" is
+        # resolved from its own segments
+        cast(ForgERMixin, self.models[index]).store_demonstrations(self._own_demonstrations(index), extra_episodes=extra)
         self._demo_has_extra[index] = bool(extra)
 
     def _drop_extra_demonstrations(self, index: int) -> None:
@@ -628,7 +629,7 @@ class HierarchicalForgER:
         old = buffer.demo
         own = self._own_demonstrations(index)
         n_own = sum(len(segment) for segment in own)
-        buffer.set_demonstrations(own)
+        cast(ForgERMixin, self.models[index]).store_demonstrations(own)
         if buffer.demo is not None and old is not None and n_own:
             # the own segments were written first, at flat indices 0 .. n_own-1 of both stores
             rows = np.arange(n_own)
