@@ -27,38 +27,20 @@ from harness.crafter import (
     crafter_runs,
     execute_crafter_run,
 )
-from harness.runner import grid_status, print_outcome, run_grid
+from harness.crafter.command_line import add_grid_arguments, results_folder, run_or_list, settings_from_arguments
 
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--smoke", action="store_true", help="tiny budget and pool (grid crafter-smoke)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds of the main experiment (default 0 1)")
     parser.add_argument("--ablation-seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds of the ablation")
     parser.add_argument("--experiments", nargs="+", choices=sorted(CRAFTER_EXPERIMENTS), help="only these experiments")
     parser.add_argument("--methods", nargs="+", choices=list(CRAFTER_METHODS), help="only these methods")
-    parser.add_argument("--workers", type=int, default=1, help="parallel runs (each one process, one thread)")
-    parser.add_argument("--results", help="results folder (default benchmarks/results/crafter[-smoke])")
-    parser.add_argument("--data-dir", help="demonstrations folder")
-    parser.add_argument("--rerun-stale", action="store_true", help="rerun runs whose file holds another spec")
-    parser.add_argument("--dry-run", action="store_true", help="print what is done and what is left, run nothing")
-    parser.add_argument(
-        "--set",
-        nargs="+",
-        default=[],
-        metavar="NAME=VALUE",
-        help="change CrafterSettings fields, e.g. --set budget=200000 buffer_size=100000 (needs --results)",
-    )
+    add_grid_arguments(parser, "crafter", "CrafterSettings", "budget=200000 buffer_size=100000")
     args = parser.parse_args(argv)
-    if args.set and not args.results:
-        parser.error("--set changes the settings of every run: give them a --results folder of their own")
-    try:
-        settings = (SMOKE_SETTINGS if args.smoke else STANDARD_SETTINGS).with_assignments(args.set)
-    except ValueError as error:
-        parser.error(str(error))
-
+    settings = settings_from_arguments(parser, args, SMOKE_SETTINGS, STANDARD_SETTINGS)
     specs = crafter_runs(
         seeds=args.seeds,
         ablation_seeds=args.ablation_seeds,
@@ -67,25 +49,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         smoke=args.smoke,
         settings=settings,
     )
-    results = args.results or os.path.join(BENCHMARKS_DIR, "results", "crafter-smoke" if args.smoke else "crafter")
-    data_dir = args.data_dir or os.environ.get("SB3_FORGER_DATA") or os.path.join(BENCHMARKS_DIR, "demos")
-    if args.dry_run:
-        status = grid_status(specs, results)  # type: ignore[arg-type]
-        print(f"{len(specs)} runs in {results}: {len(status.done)} done, {len(status.todo)} to run, {len(status.stale)} stale")
-        for spec in status.todo + status.stale:
-            print("  to run:", spec.run_id)
-        return 0
-    written, failed = run_grid(
-        specs,  # type: ignore[arg-type]
-        results,
-        workers=args.workers,
-        data_dir=data_dir,
-        rerun_stale=args.rerun_stale,
-        progress_bar=False,
-        log=lambda line: print(line, flush=True),
-        execute=execute_crafter_run,
-    )
-    return print_outcome(written, failed, results)
+    results = results_folder(args, BENCHMARKS_DIR, "crafter")
+    return run_or_list(specs, args, results, BENCHMARKS_DIR, execute_crafter_run)
 
 
 if __name__ == "__main__":
