@@ -19,7 +19,7 @@ import sys
 from typing import Optional, Sequence
 
 from harness.grids import GRIDS, grid_runs
-from harness.runner import grid_status, print_outcome, run_grid
+from harness.runner import print_outcome, print_status, run_grid
 
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 
@@ -56,11 +56,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     results = args.results or os.path.join(BENCHMARKS_DIR, "results", grid)
     data_dir = args.data_dir or os.environ.get("SB3_FORGER_DATA") or os.path.join(BENCHMARKS_DIR, "demos")
     if args.dry_run:
-        status = grid_status(specs, results)
-        print(f"{len(specs)} runs in {results}: {len(status.done)} done, {len(status.todo)} to run, {len(status.stale)} stale")
-        for spec in status.todo + status.stale:
-            print("  to run:", spec.run_id)
-        return 0
+        return print_status(specs, results)
     written, failed = run_grid(
         specs,
         results,

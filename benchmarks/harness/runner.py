@@ -44,6 +44,8 @@ __all__ = [
     "MeasurementFile",
     "execute_run",
     "grid_status",
+    "print_outcome",
+    "print_status",
     "run_grid",
     "run_path",
 ]
@@ -447,6 +449,21 @@ class _TerminationHandler:
             yield
         finally:
             self.waiting = False
+
+
+def print_status(specs: Sequence[RunSpec], results_dir: str) -> int:
+    """
+    Print what :func:`grid_status` finds (the scripts' ``--dry-run``): the counts, then every run still to do or stale.
+
+    :param specs: The grid's runs.
+    :param results_dir: Results folder.
+    :return: 0, the exit status of a dry run.
+    """
+    status = grid_status(specs, results_dir)
+    print(f"{len(specs)} runs in {results_dir}: {len(status.done)} done, {len(status.todo)} to run, {len(status.stale)} stale")
+    for spec in status.todo + status.stale:
+        print("  to run:", spec.run_id)
+    return 0
 
 
 def print_outcome(written: Sequence[Any], failed: Sequence[Tuple[str, str]], results: Any) -> int:

@@ -4,7 +4,7 @@ import argparse
 import os
 from typing import Any, Callable, Dict, Sequence
 
-from harness.runner import grid_status, print_outcome, run_grid
+from harness.runner import print_outcome, print_status, run_grid
 
 __all__ = ["add_grid_arguments", "results_folder", "run_or_list", "settings_from_arguments"]
 
@@ -89,11 +89,7 @@ def run_or_list(
     """
     data_dir = args.data_dir or os.environ.get("SB3_FORGER_DATA") or os.path.join(benchmarks_dir, "demos")
     if args.dry_run:
-        status = grid_status(specs, results)
-        print(f"{len(specs)} runs in {results}: {len(status.done)} done, {len(status.todo)} to run, {len(status.stale)} stale")
-        for spec in status.todo + status.stale:
-            print("  to run:", spec.run_id)
-        return 0
+        return print_status(specs, results)
     written, failed = run_grid(
         specs,
         results,
