@@ -1,3 +1,5 @@
+import csv
+import dataclasses
 import json
 import math
 import os
@@ -28,6 +30,7 @@ from harness.crafter import (
 )
 from harness.crafter.demonstrations import _demo_file_name
 from harness.crafter.protocol_aggregation import score_curve
+from harness.crafter.protocol_settings import progress_log_folder
 from harness.crafter.training_episodes import achievement_mask, mask_achievements
 from harness.runner import grid_status, run_path
 
@@ -327,3 +330,24 @@ def test_smoke_grid_runs_every_method_to_a_complete_run_file(tmp_path, capsys):
     report = load_benchmark_script("report")
     assert report.default_protocol_results(str(tmp_path / "paper")) == []  # the smoke folder gets no section
     assert report.protocol_section(str(results)) == section
+
+
+def test_a_run_writes_the_agents_log_when_asked(tmp_path):
+    pytest.importorskip("crafter")
+    from harness.crafter import protocol
+
+    settings = dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, log_interval=1)
+    assert "log_interval" not in PROTOCOL_SMOKE_SETTINGS.to_dict() and settings.to_dict()["log_interval"] == 1
+    spec = protocol_runs(seeds=[0], methods=["hier-survival"], smoke=True, settings=settings)[0]
+    record = protocol.execute_protocol_run(spec, data_dir=str(tmp_path / "demos"), results_dir=str(tmp_path))
+    log = os.path.join(progress_log_folder(str(tmp_path), spec.run_id), "progress.csv")
+    with open(log, newline="") as file:
+        rows = list(csv.DictReader(file))
+    # the imitating phase's rows, then one row per finished episode (log_interval=1) with the hierarchy's keys and
+    # every model's under its prefix
+    episode_rows = [row for row in rows if row["time/episodes"]]
+    assert [int(row["time/episodes"]) for row in episode_rows] == list(range(1, record["agent"]["agent_episodes"] + 1))
+    assert {"hier/subgoals_reached", "subgoal_0/rollout/episodes", "survival_health/rollout/episodes"} <= set(rows[0])
+    assert any(row["subgoal_0/pretrain/loss"] for row in rows)
+    with pytest.raises(ValueError, match="log_interval"):
+        dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, log_interval=-1)

@@ -44,7 +44,7 @@ import torch as th
 from harness.crafter.constants import PROTOCOL_DEMO_METHODS, PROTOCOL_EXPERIMENT, PROTOCOL_METHODS, PROTOCOL_SURVIVAL
 from harness.crafter.demonstrations import ensure_crafter_demonstrations, with_crafter_rewards
 from harness.crafter.evaluation import epsilon_greedy, hierarchy_actor, model_actor
-from harness.crafter.protocol_settings import ProtocolRunSpec, ProtocolSettings, partial_stats_path
+from harness.crafter.protocol_settings import ProtocolRunSpec, ProtocolSettings, partial_stats_path, progress_log_folder
 from harness.crafter.scores import summarize_episodes
 from harness.crafter.training import _shared_kwargs, clipped_reward, extract_kwargs, forger_kwargs
 from harness.crafter.training_episodes import TrainingEpisodeRecorder, training_summary, write_training_stats
@@ -174,21 +174,35 @@ def _train_env(settings: ProtocolSettings, recorder: TrainingEpisodeRecorder) ->
     return gym.wrappers.TransformReward(recorder, clipped_reward) if settings.clip_flat_reward else recorder
 
 
+def _learn(agent: Any, settings: ProtocolSettings, log_folder: Optional[str]) -> None:
+    """Train ``agent`` for the budget, writing its Stable-Baselines3 log as CSV into ``log_folder`` if one is given."""
+    if log_folder is not None and settings.log_interval > 0:
+        from stable_baselines3.common.logger import configure
+
+        agent.set_logger(configure(log_folder, ["csv"]))
+        agent.learn(settings.budget, log_interval=settings.log_interval)
+    else:
+        agent.learn(settings.budget, log_interval=None)
+
+
 def _train(
-    spec: ProtocolRunSpec, recorder: TrainingEpisodeRecorder, demos: Optional[str]
+    spec: ProtocolRunSpec, recorder: TrainingEpisodeRecorder, demos: Optional[str], log_folder: Optional[str] = None
 ) -> Tuple[Any, Actor, Dict[str, Any]]:
-    """Build and train the run's agent on the recorder's env; return it, its greedy actor and what to record about it."""
+    """
+    Build and train the run's agent on the recorder's env; return it, its greedy actor and what to record about it.
+    With ``log_folder`` and ``settings.log_interval``, the agent's log goes there.
+    """
     settings = spec.settings
     if spec.method in ("hier", "hier-survival"):
         assert demos is not None
         # the hierarchy learns from its pseudo-rewards: the env's reward is never clipped for it
         agent, info = build_protocol_hierarchy(recorder, demos, settings, spec.seed, survival=spec.method == "hier-survival")
-        agent.learn(settings.budget, log_interval=None)
+        _learn(agent, settings, log_folder)
         info["train_subgoals_reached_last_episodes"] = list(agent.subgoals_reached_buffer)
         info["agent_episodes"] = int(agent._episode_num)
         return agent, hierarchy_actor(agent), info
     agent = _flat_agent(spec, _train_env(settings, recorder), demos)
-    agent.learn(settings.budget, log_interval=None)
+    _learn(agent, settings, log_folder)
     return agent, model_actor(agent), {"agent_episodes": int(getattr(agent, "_episode_num", 0))}
 
 
@@ -233,7 +247,8 @@ def execute_protocol_run(
         on_first_step=lambda _recorder: first_step.append(time.time()),
     )
     train_start = time.time()
-    _agent, greedy, agent_info = _train(spec, recorder, demos)
+    log_folder = progress_log_folder(results_dir, spec.run_id) if results_dir is not None else None
+    _agent, greedy, agent_info = _train(spec, recorder, demos, log_folder)
     train_end = time.time()
     if side_file is not None:
         write_training_stats(side_file, header, recorder, complete=True)

@@ -20,6 +20,7 @@ __all__ = [
     "ProtocolRunSpec",
     "ProtocolSettings",
     "partial_stats_path",
+    "progress_log_folder",
     "protocol_runs",
 ]
 
@@ -38,6 +39,10 @@ class ProtocolSettings(CrafterSettings):
     :param mlp_depth: Hidden layers of that MLP.
     :param ppo_n_steps: Env steps per PPO rollout (Stable-Baselines3's default; a smaller one for smoke runs, whose
         budget is smaller than one default rollout).
+    :param log_interval: The agent's Stable-Baselines3 log: a CSV row every ``log_interval`` episodes (PPO:
+        rollouts), as ``learn(log_interval=...)`` takes it, into ``<run>.progress/progress.csv`` beside the run file
+        (a hierarchy logs every model's keys under its prefix, see :meth:`~sb3_forger.hierarchy.HierarchicalForgER.learn`);
+        0: no log.
     """
 
     budget: int = 1_000_000
@@ -54,6 +59,7 @@ class ProtocolSettings(CrafterSettings):
     mlp_width: int = 256
     mlp_depth: int = 2
     ppo_n_steps: int = 2048
+    log_interval: int = 0
 
     runs_ablation: ClassVar[bool] = False
 
@@ -64,6 +70,15 @@ class ProtocolSettings(CrafterSettings):
         for name in ("stats_interval", "mlp_width", "mlp_depth", "ppo_n_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ProtocolSettings.{name}={getattr(self, name)} must be >= 1")
+        if int(self.log_interval) < 0:
+            raise ValueError(f"ProtocolSettings.log_interval={self.log_interval} must be >= 0 (0: no log)")
+
+    def to_dict(self) -> Dict[str, Any]:
+        """The settings as JSON types; ``log_interval`` left out at 0, as in the run files written before it existed."""
+        fields = super().to_dict()
+        if fields["log_interval"] == 0:
+            del fields["log_interval"]
+        return fields
 
     @property
     def net_arch(self) -> List[int]:
@@ -142,6 +157,14 @@ def partial_stats_path(results_dir: str, run_id: str) -> str:
     run's file (``<run_id>.json``, see :func:`harness.runner.run_path`).
     """
     return os.path.join(results_dir, "runs", run_id + ".partial.json")
+
+
+def progress_log_folder(results_dir: str, run_id: str) -> str:
+    """
+    The folder of a run's Stable-Baselines3 log (``ProtocolSettings.log_interval``):
+    ``<results_dir>/runs/<run_id>.progress``, beside the run's file.
+    """
+    return os.path.join(results_dir, "runs", run_id + ".progress")
 
 
 def protocol_runs(
