@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_forger.common.checks import check_range
 from sb3_forger.common.files import folder_written_atomically
 from sb3_forger.demonstrations import TRUNCATION_KEY, Episode
 from sb3_forger.demonstrations.minari import (
@@ -338,8 +339,7 @@ def collect_minari_dataset(
     from sb3_forger.envs.discretized import make_env
 
     check_dataset_id(dataset_id, "--dataset-id")
-    if not isinstance(ref_episodes, (int, np.integer)) or isinstance(ref_episodes, bool) or ref_episodes < 0:
-        raise ValueError(f"ref_episodes must be an integer >= 0, got {ref_episodes!r}")
+    check_range("ref_episodes", ref_episodes, 0, None, "an integer >= 0 (episodes of the reference policy)", integer=True)
     folder = minari_dataset_path(dataset_id)  # imports Minari, and creates the root, before any recording
     if os.path.lexists(folder) and not overwrite:
         raise FileExistsError(

@@ -17,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_forger.common.checks import check_range
 from sb3_forger.common.json_utils import library_versions
 from sb3_forger.common.type_aliases import PathType
 from sb3_forger.datasets.presets import QUALITIES, Band, KeepInfoKeys, resolve_env
@@ -76,8 +77,7 @@ def collect_in_band(
         low, high = float(band[0]), float(band[1])
         if not low <= high:
             raise ValueError(f"return band {band}: the lower bound must not exceed the upper bound")
-    if not 0.0 <= float(initial_level) <= 1.0:
-        raise ValueError(f"initial_level must be in [0, 1], got {initial_level}")
+    check_range("initial_level", initial_level, 0.0, 1.0, "a number in [0, 1] (the noise level the search starts at)")
     max_tries = max(20, 20 * n_episodes) if max_tries is None else int(max_tries)
     if max_tries < n_episodes:
         raise ValueError(f"max_tries={max_tries} is smaller than n_episodes={n_episodes}")

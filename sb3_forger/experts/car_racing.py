@@ -6,6 +6,8 @@ from typing import Any, Dict, Optional
 import gymnasium as gym
 import numpy as np
 
+from sb3_forger.common.checks import check_range
+
 __all__ = ["CarRacingExpert", "car_racing_env_id"]
 
 WHEELBASE = 162 * 0.02
@@ -107,8 +109,7 @@ class CarRacingExpert:
         off_road_speed: float = 20.0,
         off_road_gas: float = 0.2,
     ) -> None:
-        if not 0.0 <= float(epsilon) <= 1.0:
-            raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
+        check_range("epsilon", epsilon, 0.0, 1.0, "a number in [0, 1] (the share of random actions)")
         if not (hasattr(env.unwrapped, "car") and hasattr(env.unwrapped, "lap_complete_percent")):
             raise TypeError(f"CarRacingExpert needs a CarRacing environment, got {env}")
         if not getattr(env.unwrapped, "continuous", True):

@@ -17,6 +17,8 @@ from typing import Optional
 
 import numpy as np
 
+from sb3_forger.common.checks import check_range
+
 __all__ = ["AcrobotExpert", "CartPoleExpert", "MountainCarExpert", "ScriptedExpert"]
 
 
@@ -35,8 +37,7 @@ class ScriptedExpert:
     STD_RETURN: float = float("nan")
 
     def __init__(self, epsilon: float = 0.0, seed: Optional[int] = None) -> None:
-        if not 0.0 <= float(epsilon) <= 1.0:
-            raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
+        check_range("epsilon", epsilon, 0.0, 1.0, "a number in [0, 1] (the share of random actions)")
         self.epsilon = float(epsilon)
         self.rng = np.random.default_rng(seed)
 

@@ -6,6 +6,8 @@ from typing import Any, Callable, Optional, Union
 import gymnasium as gym
 import numpy as np
 
+from sb3_forger.common.checks import check_range
+
 __all__ = ["LunarLanderExpert", "lunar_lander_env_id"]
 
 
@@ -81,8 +83,7 @@ class LunarLanderExpert:
         epsilon: float = 0.0,
         seed: Optional[int] = None,
     ) -> None:
-        if not 0.0 <= float(epsilon) <= 1.0:
-            raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
+        check_range("epsilon", epsilon, 0.0, 1.0, "a number in [0, 1] (the share of random actions)")
         if env is not None:
             env_continuous = bool(getattr(env.unwrapped, "continuous", False))
             if continuous is not None and bool(continuous) != env_continuous:

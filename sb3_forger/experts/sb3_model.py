@@ -8,6 +8,8 @@ from typing import Any, List, Optional, Union
 import numpy as np
 from gymnasium import spaces
 
+from sb3_forger.common.checks import check_range
+
 __all__ = ["SB3ModelExpert", "load_sb3_model"]
 
 _ALGORITHMS = ("PPO", "A2C", "DQN", "SAC", "TD3", "DDPG")
@@ -90,8 +92,7 @@ class SB3ModelExpert:
         epsilon: float = 0.0,
         seed: Optional[int] = None,
     ) -> None:
-        if not 0.0 <= float(epsilon) <= 1.0:
-            raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
+        check_range("epsilon", epsilon, 0.0, 1.0, "a number in [0, 1] (the share of random actions)")
         self.source = os.fspath(model) if isinstance(model, (str, os.PathLike)) else type(model).__name__
         self.model = load_sb3_model(model, algo) if isinstance(model, (str, os.PathLike)) else model
         self.action_space: spaces.Space = self.model.action_space
