@@ -40,7 +40,6 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import configure_logger, safe_mean, set_random_seed
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
@@ -57,7 +56,16 @@ from sb3_forger.demonstrations.minari import is_minari_source
 from sb3_forger.dqn.forger_dqn import ForgERDQN
 from sb3_forger.forger.learner import ForgERMixin
 from sb3_forger.forger.replay_buffer import ForgERReplayBuffer
-from sb3_forger.hierarchy.saved_folder import class_path, file_in_folder, save_source, saved_class, saved_source_path
+from sb3_forger.hierarchy.saved_folder import (
+    CHAIN_FILE,
+    DEMOS_FILE,
+    HIERARCHY_FORMAT,
+    META_FILE,
+    SHARED_DEMOS_FILE,
+    class_path,
+    read_saved_hierarchy,
+    save_source,
+)
 from sb3_forger.hierarchy.sb3_adapter import SB3OffPolicyAdapter, SubgoalVecEnv, episode_end_info, wrap_env
 from sb3_forger.hierarchy.subgoals import (
     SubgoalChain,
@@ -73,13 +81,6 @@ __all__ = ["HIERARCHY_FORMAT", "HierarchicalForgER", "SubgoalVecEnv"]
 SelfHierarchicalForgER = TypeVar("SelfHierarchicalForgER", bound="HierarchicalForgER")
 ObsDict = Dict[str, np.ndarray]
 
-HIERARCHY_FORMAT = "sb3_forger.hierarchical_forger/1"
-"""Value of the ``format`` entry of the ``hierarchy.json`` written by :meth:`HierarchicalForgER.save`."""
-
-_META_FILE = "hierarchy.json"
-_CHAIN_FILE = "chain.json"
-_DEMOS_FILE = "demonstrations.npz"
-_SHARED_DEMOS_FILE = "shared_demonstrations.npz"
 # constructor arguments the hierarchy sets itself for every subgoal model
 _RESERVED_KWARGS = ("env", "demonstrations", "_init_setup_model", "tensorboard_log")
 # subgoal_kwargs entries that are not constructor arguments
@@ -1155,9 +1156,9 @@ class HierarchicalForgER:
                     "replay_buffer": buffer_file,
                 }
             )
-        self.chain.save(folder / _CHAIN_FILE)
-        demonstrations = save_source(self.demonstrations, folder / _DEMOS_FILE)
-        shared_demonstrations = save_source(self.shared_demonstrations, folder / _SHARED_DEMOS_FILE)
+        self.chain.save(folder / CHAIN_FILE)
+        demonstrations = save_source(self.demonstrations, folder / DEMOS_FILE)
+        shared_demonstrations = save_source(self.shared_demonstrations, folder / SHARED_DEMOS_FILE)
         meta = {
             "format": HIERARCHY_FORMAT,
             "subgoals": subgoals,
@@ -1186,7 +1187,7 @@ class HierarchicalForgER:
                 ],
             },
         }
-        with open(folder / _META_FILE, "w", encoding="utf-8") as file:
+        with open(folder / META_FILE, "w", encoding="utf-8") as file:
             json.dump(meta, file, indent=2)
 
     def _load_source(
@@ -1245,59 +1246,8 @@ class HierarchicalForgER:
             by :meth:`save`, so outside the folder). Off by default: a folder from elsewhere could name any file.
         :return: The hierarchy.
         """
-        folder = pathlib.Path(path)
-        meta_path = folder / _META_FILE
-        if not meta_path.is_file():
-            raise ValueError(f"{folder} is not a saved HierarchicalForgER (no {_META_FILE})")
-        with open(meta_path, encoding="utf-8") as file:
-            meta = json.load(file)
-        if not isinstance(meta, dict) or meta.get("format") != HIERARCHY_FORMAT:
-            found = meta.get("format") if isinstance(meta, dict) else meta
-            raise ValueError(f"{meta_path}: format {found!r} is not {HIERARCHY_FORMAT!r}")
-        trusted: Dict[str, type] = {}
-        for trusted_class in trusted_classes:
-            if not isinstance(trusted_class, type):
-                raise ValueError(f"trusted_classes holds {trusted_class!r}, which is not a class")
-            trusted[class_path(trusted_class)] = trusted_class
-
-        # ---- every path and class name is checked before anything is imported or read
-        root = folder.resolve()
-        settings = meta["settings"]
-        policy = settings["policy"]
-        if not isinstance(policy, str):
-            raise ValueError(f"{meta_path}: settings.policy={policy!r} must be a policy alias or 'module:QualName'")
-        policy_class = saved_class(policy, BasePolicy, "settings.policy", meta_path, trusted) if ":" in policy else None
-        model_class = saved_class(settings["model_class"], OffPolicyAlgorithm, "settings.model_class", meta_path, trusted)
-        tensorboard_log = settings["tensorboard_log"]
-        if tensorboard_log is not None and not isinstance(tensorboard_log, str):
-            raise ValueError(f"{meta_path}: settings.tensorboard_log={tensorboard_log!r} must be a folder name or null")
-        chain_path = file_in_folder(root, _CHAIN_FILE, "the chain file", meta_path)
-        entries = meta["subgoals"]
-        if not isinstance(entries, list) or not all(isinstance(entry, dict) for entry in entries):
-            raise ValueError(f"{meta_path}: subgoals must be a list of one entry per model (subgoals, then survival options)")
-        model_classes = [
-            saved_class(entry["class"], OffPolicyAlgorithm, f"subgoals[{i}].class", meta_path, trusted)
-            for i, entry in enumerate(entries)
-        ]
-        model_files = [
-            file_in_folder(root, entry["file"], f"subgoals[{i}].file", meta_path) for i, entry in enumerate(entries)
-        ]
-        buffer_files = [
-            (
-                file_in_folder(root, entry["replay_buffer"], f"subgoals[{i}].replay_buffer", meta_path)
-                if entry.get("replay_buffer")
-                else None
-            )
-            for i, entry in enumerate(entries)
-        ]
-        demonstrations = saved_source_path(
-            root, meta["demonstrations"], "demonstrations", meta_path, allow_external_demonstrations
-        )
-        # absent from hierarchies saved before shared demonstrations existed
-        shared_demonstrations = saved_source_path(
-            root, meta.get("shared_demonstrations"), "shared_demonstrations", meta_path, allow_external_demonstrations
-        )
-
+        saved = read_saved_hierarchy(path, trusted_classes, allow_external_demonstrations)
+        settings = saved.settings
         self = cls.__new__(cls)
         self._init_settings(
             settings["inventory_keys"],
@@ -1305,28 +1255,28 @@ class HierarchicalForgER:
             settings["ignore"],
             settings["augmentation"],
             settings.get("decrease_penalty"),  # absent from hierarchies saved before it existed
-            policy_class if policy_class is not None else policy,
+            saved.policy,
             settings["stats_window_size"],
             settings["seed"],
             settings["verbose"],
-            tensorboard_log,
+            saved.tensorboard_log,
         )
-        self.model_class = model_class
-        self.chain = SubgoalChain.load(chain_path, known_items=self.inventory_keys)
-        counters = meta["counters"]
+        self.model_class = saved.model_class
+        self.chain = SubgoalChain.load(saved.chain_path, known_items=self.inventory_keys)
+        counters = saved.counters
         self.num_timesteps = int(counters["num_timesteps"])
         self._episode_num = int(counters["episode_num"])
         self.subgoals_reached_buffer.extend(counters["subgoals_reached"])
         self.ep_info_buffer.extend(counters["ep_info_buffer"])
 
-        if len(entries) != self.n_models:
+        if len(saved.entries) != self.n_models:
             raise ValueError(
-                f"{meta_path} lists {len(entries)} models for a chain of {len(self.chain)} subgoals and "
+                f"{saved.meta_path} lists {len(saved.entries)} models for a chain of {len(self.chain)} subgoals and "
                 f"{len(self.chain.survival)} survival options"
             )
         models: List[OffPolicyAlgorithm] = [
             cast(Type[OffPolicyAlgorithm], model_cls).load(model_file, device=device, custom_objects=custom_objects)
-            for model_cls, model_file in zip(model_classes, model_files)
+            for model_cls, model_file in zip(saved.model_classes, saved.model_files)
         ]
         if env is not None:
             self._set_real_env(self._wrapped_and_checked(env))
@@ -1334,15 +1284,15 @@ class HierarchicalForgER:
         action_space = self.env.action_space if self.env is not None else models[0].action_space
         self._check_obs_space(observation_space)
 
-        self.demonstrations, episodes = self._load_source(*demonstrations, _DEMOS_FILE, observation_space, action_space)
+        self.demonstrations, episodes = self._load_source(*saved.demonstrations, DEMOS_FILE, observation_space, action_space)
         self._slice_all(episodes)
         self.shared_demonstrations, shared = self._load_source(
-            *shared_demonstrations, _SHARED_DEMOS_FILE, observation_space, action_space
+            *saved.shared_demonstrations, SHARED_DEMOS_FILE, observation_space, action_space
         )
         self._shared_episodes = self._item_free(shared or [])
 
         self.models, self._given, self._demo_has_extra = [], [], [False] * self.n_models
-        for i, (entry, model, buffer_file) in enumerate(zip(entries, models, buffer_files)):
+        for i, (entry, model, buffer_file) in enumerate(zip(saved.entries, models, saved.buffer_files)):
             # set_env checks the model's spaces against the given environment's
             model.set_env(self._new_subgoal_env(i, observation_space, action_space))
             self.models.append(model)

@@ -1,19 +1,47 @@
 """
-What loading a saved :class:`~sb3_forger.hierarchy.HierarchicalForgER` folder may read and import, checked before
-anything is: files named by ``hierarchy.json`` must lie inside the folder, classes must belong to a trusted package
-(or be vouched for by the caller), demonstrations kept as an outside path are read only on request.
+The folder a :class:`~sb3_forger.hierarchy.HierarchicalForgER` is saved to, and what loading one may read and import,
+checked before anything is: files named by ``hierarchy.json`` must lie inside the folder, classes must belong to a
+trusted package (or be vouched for by the caller), demonstrations kept as an outside path are read only on request.
 """
 
+import dataclasses
 import importlib
+import json
 import os
 import pathlib
 import re
-from typing import Any, Mapping, Optional, Tuple
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Tuple, Union
 
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+
+from sb3_forger.common.type_aliases import PathType
 from sb3_forger.demonstrations import save_demonstrations_npz
 from sb3_forger.demonstrations.minari import is_minari_source
 
-__all__ = ["TRUSTED_PACKAGES", "class_path", "file_in_folder", "save_source", "saved_class", "saved_source_path"]
+__all__ = [
+    "CHAIN_FILE",
+    "DEMOS_FILE",
+    "HIERARCHY_FORMAT",
+    "META_FILE",
+    "SHARED_DEMOS_FILE",
+    "TRUSTED_PACKAGES",
+    "SavedHierarchy",
+    "class_path",
+    "file_in_folder",
+    "read_saved_hierarchy",
+    "save_source",
+    "saved_class",
+    "saved_source_path",
+]
+
+HIERARCHY_FORMAT = "sb3_forger.hierarchical_forger/1"
+"""Value of the ``format`` entry of the ``hierarchy.json`` written by :meth:`HierarchicalForgER.save`."""
+
+META_FILE = "hierarchy.json"
+CHAIN_FILE = "chain.json"
+DEMOS_FILE = "demonstrations.npz"
+SHARED_DEMOS_FILE = "shared_demonstrations.npz"
 
 
 def class_path(cls: type) -> str:
@@ -135,3 +163,113 @@ def save_source(source: Any, path: pathlib.Path) -> Optional[str]:
         return source
     save_demonstrations_npz(source, path)
     return path.name
+
+
+@dataclasses.dataclass
+class SavedHierarchy:
+    """
+    What a saved hierarchy folder holds, as :func:`read_saved_hierarchy` found it: every file inside the folder, every
+    class trusted; nothing of the models or demonstrations read yet.
+
+    :param meta_path: The folder's ``hierarchy.json``.
+    :param settings: Its ``settings`` entry (the hierarchy's constructor settings).
+    :param policy: The policy: an alias such as ``"MultiInputPolicy"``, or the checked class.
+    :param model_class: The default model class, checked.
+    :param tensorboard_log: The tensorboard folder, or None.
+    :param chain_path: The chain file.
+    :param entries: One entry per model (subgoals, then survival options): ``file``, ``class``, ``given``,
+        ``demo_has_extra``, ``replay_buffer``.
+    :param model_classes: Each model's class, checked.
+    :param model_files: Each model's zip, inside the folder.
+    :param buffer_files: Each model's replay buffer file inside the folder, or None.
+    :param demonstrations: Where the demonstrations are read from, and whether that is a file of the folder
+        (:func:`saved_source_path`).
+    :param shared_demonstrations: The same for the shared demonstrations.
+    :param counters: The ``counters`` entry (steps, episodes, statistics windows).
+    """
+
+    meta_path: pathlib.Path
+    settings: Dict[str, Any]
+    policy: Union[str, type]
+    model_class: type
+    tensorboard_log: Optional[str]
+    chain_path: pathlib.Path
+    entries: List[Dict[str, Any]]
+    model_classes: List[type]
+    model_files: List[pathlib.Path]
+    buffer_files: List[Optional[pathlib.Path]]
+    demonstrations: Tuple[Optional[str], bool]
+    shared_demonstrations: Tuple[Optional[str], bool]
+    counters: Dict[str, Any]
+
+
+def read_saved_hierarchy(
+    path: PathType, trusted_classes: Iterable[type] = (), allow_external_demonstrations: bool = False
+) -> SavedHierarchy:
+    """
+    Read a saved hierarchy's ``hierarchy.json`` and check every entry before anything is imported or read: the files
+    it names (models, replay buffers, chain, demonstrations) must resolve, symbolic links followed, to files inside
+    the folder; the classes it names must be trusted (:func:`saved_class`). A ``ValueError`` names the first entry
+    that is not.
+
+    :param path: The folder.
+    :param trusted_classes: Classes of other packages the folder may name, matched by ``"module:QualName"``.
+    :param allow_external_demonstrations: Read demonstrations kept as a path outside the folder.
+    :return: What the folder holds.
+    """
+    folder = pathlib.Path(path)
+    meta_path = folder / META_FILE
+    if not meta_path.is_file():
+        raise ValueError(f"{folder} is not a saved HierarchicalForgER (no {META_FILE})")
+    with open(meta_path, encoding="utf-8") as file:
+        meta = json.load(file)
+    if not isinstance(meta, dict) or meta.get("format") != HIERARCHY_FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else meta
+        raise ValueError(f"{meta_path}: format {found!r} is not {HIERARCHY_FORMAT!r}")
+    trusted: Dict[str, type] = {}
+    for trusted_class in trusted_classes:
+        if not isinstance(trusted_class, type):
+            raise ValueError(f"trusted_classes holds {trusted_class!r}, which is not a class")
+        trusted[class_path(trusted_class)] = trusted_class
+
+    root = folder.resolve()
+    settings = meta["settings"]
+    policy = settings["policy"]
+    if not isinstance(policy, str):
+        raise ValueError(f"{meta_path}: settings.policy={policy!r} must be a policy alias or 'module:QualName'")
+    tensorboard_log = settings["tensorboard_log"]
+    if tensorboard_log is not None and not isinstance(tensorboard_log, str):
+        raise ValueError(f"{meta_path}: settings.tensorboard_log={tensorboard_log!r} must be a folder name or null")
+    entries = meta["subgoals"]
+    if not isinstance(entries, list) or not all(isinstance(entry, dict) for entry in entries):
+        raise ValueError(f"{meta_path}: subgoals must be a list of one entry per model (subgoals, then survival options)")
+    return SavedHierarchy(
+        meta_path=meta_path,
+        settings=settings,
+        policy=saved_class(policy, BasePolicy, "settings.policy", meta_path, trusted) if ":" in policy else policy,
+        model_class=saved_class(settings["model_class"], OffPolicyAlgorithm, "settings.model_class", meta_path, trusted),
+        tensorboard_log=tensorboard_log,
+        chain_path=file_in_folder(root, CHAIN_FILE, "the chain file", meta_path),
+        entries=entries,
+        model_classes=[
+            saved_class(entry["class"], OffPolicyAlgorithm, f"subgoals[{i}].class", meta_path, trusted)
+            for i, entry in enumerate(entries)
+        ],
+        model_files=[file_in_folder(root, entry["file"], f"subgoals[{i}].file", meta_path) for i, entry in enumerate(entries)],
+        buffer_files=[
+            (
+                file_in_folder(root, entry["replay_buffer"], f"subgoals[{i}].replay_buffer", meta_path)
+                if entry.get("replay_buffer")
+                else None
+            )
+            for i, entry in enumerate(entries)
+        ],
+        demonstrations=saved_source_path(
+            root, meta["demonstrations"], "demonstrations", meta_path, allow_external_demonstrations
+        ),
+        # absent from hierarchies saved before shared demonstrations existed
+        shared_demonstrations=saved_source_path(
+            root, meta.get("shared_demonstrations"), "shared_demonstrations", meta_path, allow_external_demonstrations
+        ),
+        counters=meta["counters"],
+    )
