@@ -13,7 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import KVWriter, Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_forger import ForgERDQN
+from sb3_forger import ForgERDQN, ForgERQRDQN
 from sb3_forger.demonstrations import Episode
 from sb3_forger.experts.rollouts import collect_episodes
 from sb3_forger.hierarchy import Subgoal, SubgoalChain
@@ -452,6 +452,11 @@ BAD_INPUTS = {
     "bad item": (dict(subgoal_kwargs={"stone": {}}), "neither an item of the chain"),
     "demos in kwargs": (dict(model_kwargs=dict(demonstrations=[])), "may not set 'demonstrations'"),
     "pretrain without demos": (dict(model_kwargs=dict(pretrain_steps=5)), "no demonstration segment"),
+    # any ForgER learner has an imitating phase, not only ForgERDQN
+    "qr-dqn pretrain without demos": (
+        dict(subgoal_kwargs={1: dict(model_class=ForgERQRDQN, pretrain_steps=5)}),
+        "model 1 \\(plank x 1\\) has pretrain_steps=5 but no demonstration segment",
+    ),
     "not off-policy": (dict(model_class=dict), "not a Stable-Baselines3 off-policy"),
     "bad given model": (dict(subgoal_kwargs={0: {"model": "no_such_model.zip"}}), "no saved model"),
     "unknown penalised entry": (dict(decrease_penalty={"health": 0.1}), "'health', which is not an inventory entry"),

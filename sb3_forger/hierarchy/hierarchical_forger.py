@@ -56,6 +56,7 @@ from sb3_forger.demonstrations.minari import is_minari_source
 from sb3_forger.dqn.forger_dqn import ForgERDQN
 from sb3_forger.forger.learner import ForgERMixin
 from sb3_forger.forger.replay_buffer import ForgERReplayBuffer
+from sb3_forger.hierarchy.model_specs import check_off_policy_class, model_specs
 from sb3_forger.hierarchy.saved_folder import (
     CHAIN_FILE,
     DEMOS_FILE,
@@ -81,22 +82,9 @@ __all__ = ["HIERARCHY_FORMAT", "HierarchicalForgER", "SubgoalVecEnv"]
 SelfHierarchicalForgER = TypeVar("SelfHierarchicalForgER", bound="HierarchicalForgER")
 ObsDict = Dict[str, np.ndarray]
 
-# constructor arguments the hierarchy sets itself for every subgoal model
-_RESERVED_KWARGS = ("env", "demonstrations", "_init_setup_model", "tensorboard_log")
-# subgoal_kwargs entries that are not constructor arguments
-_SUBGOAL_ONLY_KWARGS = ("model", "model_class")
-
 
 def _unbatch(obs: ObsDict) -> ObsDict:
     return {key: value[0] for key, value in obs.items()}
-
-
-def _check_off_policy_class(model_class: Any, where: str) -> None:
-    if not (isinstance(model_class, type) and issubclass(model_class, OffPolicyAlgorithm)):
-        raise ValueError(
-            f"{where}={model_class!r} is not a Stable-Baselines3 off-policy algorithm class: use ForgERDQN (the default), "
-            "DQN or another OffPolicyAlgorithm subclass"
-        )
 
 
 def _declared_inventory(venv: VecEnv) -> Tuple[Optional[List[str]], Optional[List[str]]]:
@@ -242,7 +230,7 @@ class HierarchicalForgER:
         )
         self.model_class = model_class
         # ---- every check runs before any model is built
-        _check_off_policy_class(model_class, "model_class")
+        check_off_policy_class(model_class, "model_class")
         if not isinstance(augmentation, (bool, np.bool_)):
             raise ValueError(f"augmentation={augmentation!r} must be True or False")
         self._check_env(venv)
@@ -259,7 +247,8 @@ class HierarchicalForgER:
             )
         self.shared_demonstrations = self._demonstration_source(shared_demonstrations, shared)
         self._shared_episodes = self._item_free(shared or [])
-        specs = self._subgoal_specs(model_kwargs, subgoal_kwargs, device)
+        segments = [self._segments(i) for i in range(self.n_models)]
+        specs = model_specs(self.chain, model_class, model_kwargs, subgoal_kwargs, segments, device, verbose, seed)
         # ---- build
         self._set_real_env(venv)
         self.models: List[OffPolicyAlgorithm] = []
@@ -438,83 +427,6 @@ class HierarchicalForgER:
             return os.path.abspath(os.fsdecode(source))
         return episodes
 
-    def _subgoal_specs(
-        self,
-        model_kwargs: Optional[Dict[str, Any]],
-        subgoal_kwargs: Optional[Mapping[Union[int, str], Dict[str, Any]]],
-        device: Union[th.device, str],
-    ) -> List[Tuple[Type[OffPolicyAlgorithm], Dict[str, Any], Any]]:
-        """Per model (subgoals, then survival options): (model class, constructor kwargs, given model or None); every
-        entry checked."""
-        base = dict(model_kwargs or {})
-        for name in (*_RESERVED_KWARGS, *_SUBGOAL_ONLY_KWARGS):
-            if name in base:
-                raise ValueError(
-                    f"model_kwargs may not set {name!r}: the hierarchy sets env, demonstrations and logging for every "
-                    "subgoal model; give a model or model class for one subgoal with subgoal_kwargs={i: {...}}"
-                )
-        by_index: Dict[int, Dict[str, Any]] = {}
-        by_name: Dict[str, Dict[str, Any]] = {}
-        names = [*self.chain.items, *(option.label for option in self.chain.survival)]
-        for key, kwargs in dict(subgoal_kwargs or {}).items():
-            if not isinstance(kwargs, Mapping):
-                raise ValueError(f"subgoal_kwargs[{key!r}] must be a dict of keyword arguments, got {type(kwargs).__name__}")
-            if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
-                if not 0 <= int(key) < self.n_models:
-                    raise ValueError(
-                        f"subgoal_kwargs key {key} is not a model index: the chain has {len(self.chain)} subgoals and "
-                        f"{len(self.chain.survival)} survival options"
-                    )
-                by_index[int(key)] = dict(kwargs)
-            elif isinstance(key, str):
-                if key not in names:
-                    raise ValueError(
-                        f"subgoal_kwargs key {key!r} is neither an item of the chain {self.chain.items} nor a survival "
-                        f"option's name {names[len(self.chain):]}"
-                    )
-                by_name[key] = dict(kwargs)
-            else:
-                raise ValueError(f"subgoal_kwargs keys must be model indices, item names or option names, got {key!r}")
-        specs = []
-        for i, name in enumerate(names):
-            subgoal = self._model_label(i)
-            kwargs = {"verbose": self.verbose, "device": device, **base}
-            kwargs.update({**by_name.get(name, {}), **by_index.get(i, {})})
-            for name in _RESERVED_KWARGS:
-                if name in kwargs:
-                    raise ValueError(f"subgoal_kwargs for subgoal {i} ({subgoal}) may not set {name!r}")
-            cls = kwargs.pop("model_class", self.model_class)
-            _check_off_policy_class(cls, f"subgoal_kwargs[{i}]['model_class']")
-            given = kwargs.pop("model", None)
-            if given is not None:
-                if isinstance(given, (str, os.PathLike)):
-                    path = os.fspath(given)
-                    if not (os.path.isfile(path) or os.path.isfile(path + ".zip")):
-                        raise ValueError(f"subgoal_kwargs[{i}]['model']={path!r}: no saved model there")
-                elif not isinstance(given, OffPolicyAlgorithm):
-                    raise ValueError(
-                        f"subgoal_kwargs[{i}]['model'] must be an SB3 off-policy model or the path of one, got "
-                        f"{type(given).__name__}"
-                    )
-            else:
-                if self.seed is not None:
-                    kwargs.setdefault("seed", self.seed + i)
-                pretrain_steps = kwargs.get("pretrain_steps", 0)
-                if issubclass(cls, ForgERDQN) and pretrain_steps and not self._segments(i):
-                    reason = (
-                        "the demonstrations never meet its condition"
-                        if i >= len(self.chain)
-                        else f"none of the {sum(len(s) for s in self.subgoal_demonstrations)} segments reaches it in chain "
-                        "order"
-                    )
-                    raise ValueError(
-                        f"model {i} ({subgoal}) has pretrain_steps={pretrain_steps} but no demonstration segment "
-                        f"({reason}, or no demonstrations were given): set subgoal_kwargs={{{i}: {{'pretrain_steps': 0}}}}, "
-                        "change the chain, or give more demonstrations"
-                    )
-            specs.append((cls, kwargs, given))
-        return specs
-
     def _set_real_env(self, venv: VecEnv) -> None:
         self.env = venv
 
@@ -661,7 +573,7 @@ class HierarchicalForgER:
                 f"{len(self.chain.survival)} survival options"
             )
         cls = model_class or self.model_class
-        _check_off_policy_class(cls, "model_class")
+        check_off_policy_class(cls, "model_class")
         self.models[index] = self._adopt_model(index, model, cls)
         self._given[index] = True
         self._demo_has_extra[index] = False
@@ -696,11 +608,6 @@ class HierarchicalForgER:
         """The model that acts for a route index: after the whole chain, the last subgoal's (storing nothing)."""
         model = self._model_of(route)
         return len(self.chain) - 1 if model is None else model
-
-    def _model_label(self, index: int) -> str:
-        """How logs and messages name model ``index``."""
-        n = len(self.chain)
-        return str(self.chain[index]) if index < n else f"survival option {self.chain.survival[index - n]}"
 
     def _log_prefix(self, index: int) -> str:
         n = len(self.chain)
