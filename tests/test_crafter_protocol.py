@@ -351,3 +351,20 @@ def test_a_run_writes_the_agents_log_when_asked(tmp_path):
     assert any(row["subgoal_0/pretrain/loss"] for row in rows)
     with pytest.raises(ValueError, match="log_interval"):
         dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, log_interval=-1)
+
+
+def test_restrict_actions_reaches_the_protocols_hierarchy(tmp_path):
+    pytest.importorskip("crafter")
+    from harness.crafter.demonstrations import ensure_crafter_demonstrations
+    from harness.crafter.protocol import build_protocol_hierarchy
+
+    settings = dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, restrict_actions=True)
+    assert "restrict_actions" not in PROTOCOL_SMOKE_SETTINGS.to_dict() and settings.to_dict()["restrict_actions"] is True
+    demos = ensure_crafter_demonstrations(settings, str(tmp_path), log=lambda line: None)
+    env = gym.make(settings.env_id, max_episode_steps=settings.train_max_steps)
+    agent, _ = build_protocol_hierarchy(env, demos, settings, 0, survival=True)
+    assert agent.restrict_actions and agent.noop_action == 0
+    place_table = 8  # crafter's action ids: 0 noop ... 8 place_table
+    wood = agent.chain.items.index("wood")
+    assert place_table not in agent.chain[wood].actions
+    assert agent.chain.executed_actions(wood, env.action_space.n, 0)[place_table] == 0

@@ -16,7 +16,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_forger import ForgERDQN, ForgERQRDQN
 from sb3_forger.demonstrations import Episode
 from sb3_forger.experts.rollouts import collect_episodes
-from sb3_forger.hierarchy import Subgoal, SubgoalChain
+from sb3_forger.hierarchy import Subgoal, SubgoalChain, SurvivalOption
 from sb3_forger.hierarchy.hierarchical_forger import HierarchicalForgER
 
 ITEMS = ("wood", "plank")
@@ -715,3 +715,70 @@ def test_crafter_env_declares_its_items_and_vitals():
 
     assert CrafterEnv.inventory_keys == CRAFTER_ITEMS == INVENTORY_KEYS
     assert CrafterEnv.non_subgoal_items == CRAFTER_VITALS == {"health", "food", "drink", "energy"}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Action restriction
+# ---------------------------------------------------------------------------------------------------------------
+
+RESTRICTED_CHAIN = SubgoalChain([Subgoal("wood", 2), Subgoal("plank", 1, actions=(CRAFT,))], action_names={CRAFT: "craft"})
+
+
+def test_chain_gives_each_model_the_actions_the_env_executes():
+    chain = SubgoalChain(
+        [Subgoal("wood", 2), Subgoal("plank", 1, actions=(CRAFT,))],
+        action_names={CRAFT: "craft", LEFT: "place"},
+        survival=[SurvivalOption("wood", below=1, actions=(LEFT,), name="keep")],
+    )
+    # worked by hand: each model keeps its own listed actions; the chain's other named actions become NOOP (4)
+    np.testing.assert_array_equal(chain.executed_actions(0, 5, NOOP), [NOOP, RIGHT, CHOP, NOOP, NOOP])
+    np.testing.assert_array_equal(chain.executed_actions(1, 5, NOOP), [NOOP, RIGHT, CHOP, CRAFT, NOOP])
+    np.testing.assert_array_equal(chain.executed_actions(2, 5, NOOP), [LEFT, RIGHT, CHOP, NOOP, NOOP])
+    with pytest.raises(ValueError, match="model index 3"):
+        chain.executed_actions(3, 5, NOOP)
+
+
+@pytest.mark.parametrize("restrict", [False, True])
+def test_restricted_actions_are_executed_as_noop_and_stored_as_chosen(restrict, tmp_path):
+    hier = small_hier(chain=RESTRICTED_CHAIN, restrict_actions=restrict, noop_action=NOOP)
+    walk = [RIGHT] * (LENGTH - 2)
+    back = [LEFT] * (LENGTH - 2)
+    # one wood, back to the table and CRAFT while the wood subgoal (which lists no action) is in control
+    actions = walk + [CHOP] + back + [CRAFT]
+    script(hier, actions)
+    recorder = Recorder()
+    hier.learn(len(actions), callback=recorder)
+    inventory = recorder.steps[-1]["new_obs"]["inventory"][0]
+    # restricted: the CRAFT did nothing (no plank, the wood kept); unrestricted: it turned the wood into a plank
+    np.testing.assert_array_equal(inventory, [1, 0] if restrict else [0, 1])
+    assert all(step["active"] == 0 for step in recorder.steps)  # the plank subgoal never got control
+    # the wood model's buffer holds the action it chose either way
+    np.testing.assert_array_equal(agent_arrays(hier.models[0])["actions"], actions)
+    # predict() restricts the same way; the setting survives save/load
+    at_table = {"pos": np.eye(LENGTH, dtype=np.float32)[1], "inventory": np.array([1.0, 0.0], dtype=np.float32)}
+    hier.models[0].predict = lambda obs, deterministic=False: (np.full(len(obs["pos"]), CRAFT), None)
+    action, _ = hier.predict(at_table, deterministic=True)
+    assert int(action) == (NOOP if restrict else CRAFT)
+    hier.save(tmp_path / "hier")
+    loaded = HierarchicalForgER.load(tmp_path / "hier")
+    assert loaded.restrict_actions is restrict and loaded.noop_action == NOOP
+    loaded.models[0].predict = hier.models[0].predict
+    assert int(loaded.predict(at_table, deterministic=True)[0]) == (NOOP if restrict else CRAFT)
+
+
+@pytest.mark.parametrize(
+    "overrides, match",
+    [
+        (dict(chain=CHAIN), "names no craft or place actions"),
+        (dict(noop_action=CRAFT), "noop_action=3 is one of the chain's craft/place actions"),
+        (dict(noop_action=7), "noop_action=7 is invalid"),
+        (dict(restrict_actions="yes"), "restrict_actions='yes' must be True or False"),
+    ],
+)
+def test_bad_restriction_settings_raise_before_any_model_is_built(overrides, match):
+    kwargs: Dict[str, Any] = dict(chain=RESTRICTED_CHAIN, restrict_actions=True, model_class=CountingForgER)
+    kwargs.update(overrides)
+    built = CountingForgER.built
+    with pytest.raises(ValueError, match=match):
+        small_hier(**kwargs)
+    assert CountingForgER.built == built

@@ -44,6 +44,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import configure_logger, safe_mean, set_random_seed
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
+from sb3_forger.common.checks import check_range
 from sb3_forger.common.files import folder_written_atomically
 from sb3_forger.common.type_aliases import PathType
 from sb3_forger.demonstrations import (
@@ -169,6 +170,12 @@ class HierarchicalForgER:
     :param shared_demonstrations: Demonstrations given to every subgoal model as its own (margin loss on, item
         reward 0, ``decrease_penalty`` kept), in the same forms as ``demonstrations``: e.g. short fragments of the
         demonstrator's fights, cut out of the demonstrations with their infos. None: none.
+    :param restrict_actions: Restrict each model to the craft and place actions its chain entry lists: the
+        environment executes ``noop_action`` instead of any other action of the chain's ``action_names`` (Crafter's
+        craft and place actions when the chain was extracted with them) that the model chooses, in :meth:`learn` and
+        :meth:`predict` alike; the model's replay buffer stores the action it chose. Needs a ``Discrete`` action
+        space and a chain with ``action_names``.
+    :param noop_action: The action executed instead of a restricted one (Crafter's ``noop`` is 0).
     :param inventory_keys: The item of each entry of the inventory vector; None: the env's own ``inventory_keys``
         attribute (:class:`~sb3_forger.envs.crafter.CrafterEnv` declares its items), an error if it has none.
     :param inventory_obs_key: The key of the inventory vector in the observations.
@@ -195,6 +202,8 @@ class HierarchicalForgER:
         augmentation: bool = True,
         decrease_penalty: Optional[Mapping[str, float]] = None,
         shared_demonstrations: Union[PathType, Sequence[Any], None] = None,
+        restrict_actions: bool = False,
+        noop_action: int = 0,
         inventory_keys: Optional[Sequence[str]] = None,
         inventory_obs_key: str = "inventory",
         ignore: Optional[Iterable[str]] = None,
@@ -238,6 +247,7 @@ class HierarchicalForgER:
         if demonstrations is not None:
             episodes = self._prepare_demonstrations(demonstrations, venv.observation_space, venv.action_space)
         self.chain = self._resolve_chain(chain, episodes, extract_kwargs)
+        self._init_action_restriction(restrict_actions, noop_action, venv.action_space)
         self.demonstrations = self._demonstration_source(demonstrations, episodes)
         self._slice_all(episodes)
         shared = None
@@ -353,6 +363,40 @@ class HierarchicalForgER:
                 f"observation {key!r} is {inventory_space}, but inventory_keys names {len(self.inventory_keys)} items "
                 f"{self.inventory_keys}: pass inventory_keys=[item of entry 0, ...] matching the env's inventory vector"
             )
+
+    def _init_action_restriction(self, restrict_actions: Any, noop_action: Any, action_space: spaces.Space) -> None:
+        """Check the restriction settings against the chain and the action space; build each model's action table."""
+        if not isinstance(restrict_actions, (bool, np.bool_)):
+            raise ValueError(f"restrict_actions={restrict_actions!r} must be True or False")
+        self.restrict_actions = bool(restrict_actions)
+        self.noop_action = noop_action
+        # per model: the action the env executes for each action the model chooses (None: every action is its own)
+        self._executed_actions: Optional[List[np.ndarray]] = None
+        if not self.restrict_actions:
+            return
+        if not isinstance(action_space, spaces.Discrete):
+            raise ValueError(f"restrict_actions=True needs a Discrete action space, got {action_space}")
+        n_actions = int(action_space.n)
+        check_range("noop_action", noop_action, 0, n_actions - 1, f"an action id in [0, {n_actions - 1}]", integer=True)
+        self.noop_action = int(noop_action)
+        if not self.chain.action_names:
+            raise ValueError(
+                "restrict_actions=True, but the chain names no craft or place actions (action_names is empty): extract "
+                "it with craft_actions (e.g. extract_kwargs=dict(craft_actions=CRAFTER_CRAFT_ACTIONS)) or give "
+                "SubgoalChain(..., action_names={id: name})"
+            )
+        if self.noop_action in self.chain.action_names:
+            raise ValueError(
+                f"noop_action={self.noop_action} is one of the chain's craft/place actions "
+                f"({self.chain.action_names[self.noop_action]!r}): pass the id of the action that does nothing"
+            )
+        self._executed_actions = [self.chain.executed_actions(i, n_actions, self.noop_action) for i in range(self.n_models)]
+
+    def _executed(self, route: int, actions: np.ndarray) -> np.ndarray:
+        """What the environment executes for the actions the model of ``route`` chose (see ``restrict_actions``)."""
+        if self._executed_actions is None:
+            return actions
+        return self._executed_actions[self._acting_model(route)][np.asarray(actions, dtype=np.int64)].astype(actions.dtype)
 
     def _prepare_demonstrations(
         self, source: Any, observation_space: spaces.Space, action_space: spaces.Space, name: str = "demonstrations"
@@ -741,7 +785,7 @@ class HierarchicalForgER:
             rows = np.flatnonzero(indices == index)
             model = self.models[self._acting_model(index)]
             chosen, _ = model.predict({key: value[rows] for key, value in batch.items()}, deterministic=deterministic)
-            chosen = np.asarray(chosen).reshape(len(rows), *np.shape(chosen)[1:])
+            chosen = self._executed(index, np.asarray(chosen).reshape(len(rows), *np.shape(chosen)[1:]))
             if actions is None:
                 actions = np.zeros((len(indices), *chosen.shape[1:]), dtype=chosen.dtype)
             actions[rows] = chosen
@@ -845,7 +889,8 @@ class HierarchicalForgER:
         The first call runs each ForgER subgoal model's imitating phase (its ``pretrain_steps``) first. Then every step
         goes to the active subgoal's model (see the module docstring). ``callback`` is an SB3 callback (or list of
         them): ``on_step`` runs once per environment step, after the transition is stored, with ``self.locals``
-        holding ``new_obs``, ``rewards``, ``dones``, ``infos``, ``actions``, ``active_subgoal``, ``next_subgoal`` and
+        holding ``new_obs``, ``rewards``, ``dones``, ``infos``, ``actions`` (what the env executed), ``chosen`` (what
+        the model chose, which differs only under ``restrict_actions``), ``active_subgoal``, ``next_subgoal`` and
         ``pseudo_reward``; ``self.model`` is the hierarchy and ``num_timesteps`` counts its steps. Returning False
         stops training.
 
@@ -880,7 +925,8 @@ class HierarchicalForgER:
         assert self.env is not None and self._collected is not None and self._inventory is not None
         active_subgoal = self._active
         model_index = self._model_of(active_subgoal)
-        actions, buffer_actions = self._select_action(active_subgoal)
+        chosen, buffer_actions = self._select_action(active_subgoal)
+        actions = self._executed(active_subgoal, chosen)  # what the env executes; the buffer stores the choice
         step_obs, rewards, dones, infos = self.env.step(actions)
         new_obs = cast(ObsDict, step_obs)  # a Dict observation space (checked at construction)
         self.num_timesteps += 1
@@ -1073,6 +1119,8 @@ class HierarchicalForgER:
                 "model_class": class_path(self.model_class),
                 "augmentation": self.augmentation,
                 "decrease_penalty": self.decrease_penalty,
+                "restrict_actions": self.restrict_actions,
+                "noop_action": self.noop_action,
                 "inventory_keys": self.inventory_keys,
                 "inventory_obs_key": self.inventory_obs_key,
                 "ignore": self.ignore,
@@ -1170,6 +1218,8 @@ class HierarchicalForgER:
         )
         self.model_class = saved.model_class
         self.chain = SubgoalChain.load(saved.chain_path, known_items=self.inventory_keys)
+        restrict_actions = settings.get("restrict_actions", False)  # absent from hierarchies saved before it existed
+        noop_action = settings.get("noop_action", 0)
         counters = saved.counters
         self.num_timesteps = int(counters["num_timesteps"])
         self._episode_num = int(counters["episode_num"])
@@ -1190,6 +1240,7 @@ class HierarchicalForgER:
         observation_space = self.env.observation_space if self.env is not None else models[0].observation_space
         action_space = self.env.action_space if self.env is not None else models[0].action_space
         self._check_obs_space(observation_space)
+        self._init_action_restriction(restrict_actions, noop_action, action_space)
 
         self.demonstrations, episodes = self._load_source(*saved.demonstrations, DEMOS_FILE, observation_space, action_space)
         self._slice_all(episodes)

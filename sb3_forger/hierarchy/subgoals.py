@@ -538,6 +538,26 @@ class SubgoalChain(Sequence[Subgoal]):
         """The item of each subgoal, in chain order."""
         return [subgoal.item for subgoal in self.subgoals]
 
+    def executed_actions(self, index: int, n_actions: int, noop_action: int) -> np.ndarray:
+        """
+        The action the environment executes for each action that model ``index`` (subgoal ``index``, or survival
+        option ``index - len(chain)``) chooses when actions are restricted: a craft or place action of
+        :attr:`action_names` that the model's entry does not list becomes ``noop_action``; any other action is itself.
+
+        :param index: The model: a subgoal's index, or ``len(chain) + j`` for survival option ``j``.
+        :param n_actions: The size of the (discrete) action space.
+        :param noop_action: The action that does nothing.
+        :return: int64 array of shape ``(n_actions,)``: the executed action, by chosen action.
+        """
+        n = len(self.subgoals)
+        if not 0 <= index < n + len(self.survival):
+            raise ValueError(f"model index {index}: the chain has {n} subgoals and {len(self.survival)} survival options")
+        own = self.subgoals[index].actions if index < n else self.survival[index - n].actions
+        executed = np.arange(n_actions, dtype=np.int64)
+        forbidden = [action for action in self.action_names if action not in own and 0 <= action < n_actions]
+        executed[forbidden] = noop_action
+        return executed
+
     def with_survival(self, survival: Iterable[SurvivalOption]) -> "SubgoalChain":
         """
         The same subgoals with these survival options (replacing any it had).

@@ -127,6 +127,7 @@ def build_protocol_hierarchy(
         demonstrations=episodes,
         model_kwargs=dict(forger_kwargs(settings, settings.subgoal_pretrain_steps), **_mlp_kwargs(settings)),
         subgoal_kwargs=subgoal_kwargs,
+        restrict_actions=settings.restrict_actions,
         seed=seed,
     )
     return agent, info

@@ -43,6 +43,8 @@ class ProtocolSettings(CrafterSettings):
         rollouts), as ``learn(log_interval=...)`` takes it, into ``<run>.progress/progress.csv`` beside the run file
         (a hierarchy logs every model's keys under its prefix, see :meth:`~sb3_forger.hierarchy.HierarchicalForgER.learn`);
         0: no log.
+    :param restrict_actions: The hierarchies' ``restrict_actions`` (each model only the craft and place actions of its
+        chain entry; the others execute ``noop``).
     """
 
     budget: int = 1_000_000
@@ -60,6 +62,7 @@ class ProtocolSettings(CrafterSettings):
     mlp_depth: int = 2
     ppo_n_steps: int = 2048
     log_interval: int = 0
+    restrict_actions: bool = False
 
     runs_ablation: ClassVar[bool] = False
 
@@ -74,10 +77,15 @@ class ProtocolSettings(CrafterSettings):
             raise ValueError(f"ProtocolSettings.log_interval={self.log_interval} must be >= 0 (0: no log)")
 
     def to_dict(self) -> Dict[str, Any]:
-        """The settings as JSON types; ``log_interval`` left out at 0, as in the run files written before it existed."""
+        """
+        The settings as JSON types; ``log_interval`` left out at 0 and ``restrict_actions`` when off, as in the run
+        files written before they existed.
+        """
         fields = super().to_dict()
         if fields["log_interval"] == 0:
             del fields["log_interval"]
+        if not fields["restrict_actions"]:
+            del fields["restrict_actions"]
         return fields
 
     @property
