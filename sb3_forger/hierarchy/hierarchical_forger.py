@@ -57,6 +57,9 @@ from sb3_forger.demonstrations.minari import is_minari_source
 from sb3_forger.dqn.forger_dqn import ForgERDQN
 from sb3_forger.forger.learner import ForgERMixin
 from sb3_forger.forger.replay_buffer import ForgERReplayBuffer
+from sb3_forger.hierarchy.chain import SubgoalChain
+from sb3_forger.hierarchy.extraction import extract_chain
+from sb3_forger.hierarchy.inventories import decrease_penalties, decrease_weights
 from sb3_forger.hierarchy.model_specs import check_off_policy_class, model_specs
 from sb3_forger.hierarchy.saved_folder import (
     CHAIN_FILE,
@@ -69,14 +72,7 @@ from sb3_forger.hierarchy.saved_folder import (
     save_source,
 )
 from sb3_forger.hierarchy.sb3_adapter import SB3OffPolicyAdapter, SubgoalVecEnv, episode_end_info, wrap_env
-from sb3_forger.hierarchy.subgoals import (
-    SubgoalChain,
-    decrease_penalties,
-    decrease_weights,
-    extract_chain,
-    slice_demonstrations,
-    slice_survival_demonstrations,
-)
+from sb3_forger.hierarchy.slicing import slice_demonstrations, slice_survival_demonstrations
 
 __all__ = ["HIERARCHY_FORMAT", "HierarchicalForgER", "SubgoalVecEnv"]
 

@@ -8,7 +8,7 @@ import torch as th
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_forger.forger.learner import ForgERMixin
-from sb3_forger.hierarchy.subgoals import SubgoalChain
+from sb3_forger.hierarchy.chain import SubgoalChain
 
 __all__ = ["ModelSpec", "check_off_policy_class", "model_label", "model_specs"]
 

@@ -111,7 +111,7 @@ def build_protocol_hierarchy(
         "subgoal_segments": [len(parts) for parts in segments],
     }
     if survival:
-        from sb3_forger.hierarchy.subgoals import slice_survival_demonstrations
+        from sb3_forger.hierarchy import slice_survival_demonstrations
 
         option_segments = slice_survival_demonstrations(episodes, chain, keys=CRAFTER_ITEMS)
         empty = [option.label for option, parts in zip(chain.survival, option_segments) if not parts]
