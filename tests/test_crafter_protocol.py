@@ -368,3 +368,50 @@ def test_restrict_actions_reaches_the_protocols_hierarchy(tmp_path):
     wood = agent.chain.items.index("wood")
     assert place_table not in agent.chain[wood].actions
     assert agent.chain.executed_actions(wood, env.action_space.n, 0)[place_table] == 0
+
+
+def test_hierarchy_runs_share_a_cached_imitating_phase(tmp_path, monkeypatch):
+    pytest.importorskip("crafter")
+    from harness.crafter import protocol
+
+    cache = tmp_path / "cache"
+    first = dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, imitation_cache=str(cache))
+    # only what acts after the imitating phase differs: the second run must find the first run's entry
+    second = dataclasses.replace(first, budget=200, restrict_actions=True, stats_interval=50)
+    spec_a = protocol_runs(seeds=[0], methods=["hier"], smoke=True, settings=first)[0]
+    spec_b = protocol_runs(seeds=[0], methods=["hier"], smoke=True, settings=second)[0]
+    folder = protocol.imitation_cache_folder(first, 0, False, "demos.npz")
+    assert folder == protocol.imitation_cache_folder(second, 0, False, "demos.npz")
+    assert folder != protocol.imitation_cache_folder(first, 1, False, "demos.npz")
+    assert folder != protocol.imitation_cache_folder(first, 0, True, "demos.npz")
+    assert folder != protocol.imitation_cache_folder(
+        dataclasses.replace(first, subgoal_pretrain_steps=3), 0, False, "demos.npz"
+    )
+
+    record_a = protocol.execute_protocol_run(spec_a, data_dir=str(tmp_path / "demos"), results_dir=str(tmp_path / "a"))
+    assert record_a["agent"]["imitation_cached"] is False
+    entry = cache / record_a["agent"]["imitation_cache"]
+    assert (entry / "hierarchy.json").is_file() and entry.with_name(entry.name + ".json").is_file()
+
+    def no_second_build(*args, **kwargs):
+        raise AssertionError("the imitating phase ran again")
+
+    monkeypatch.setattr(protocol, "build_protocol_hierarchy", no_second_build)
+    loaded = []
+    load = protocol.imitated_hierarchy
+
+    def spy(*args, **kwargs):
+        agent, info = load(*args, **kwargs)
+        loaded.append(agent)
+        return agent, info
+
+    monkeypatch.setattr(protocol, "imitated_hierarchy", spy)
+    record_b = protocol.execute_protocol_run(spec_b, data_dir=str(tmp_path / "demos"), results_dir=str(tmp_path / "b"))
+    assert record_b["agent"]["imitation_cached"] is True
+    assert record_b["agent"]["imitation_cache"] == record_a["agent"]["imitation_cache"]
+    assert record_b["agent"]["chain"] == record_a["agent"]["chain"] and record_b["env_steps"] == 200
+    (agent,) = loaded
+    assert agent.restrict_actions  # the second run's own setting, not the cached entry's
+    # every model's imitating phase is done (models without segments have none), so learn() ran none of it again
+    assert all(model.pretrain_steps_done == model.pretrain_steps for model in agent.models)
+    assert any(model.pretrain_steps_done == PROTOCOL_SMOKE_SETTINGS.subgoal_pretrain_steps for model in agent.models)

@@ -764,6 +764,8 @@ def test_restricted_actions_are_executed_as_noop_and_stored_as_chosen(restrict, 
     assert loaded.restrict_actions is restrict and loaded.noop_action == NOOP
     loaded.models[0].predict = hier.models[0].predict
     assert int(loaded.predict(at_table, deterministic=True)[0]) == (NOOP if restrict else CRAFT)
+    loaded.set_action_restriction(not restrict, noop_action=NOOP)  # switched on a loaded hierarchy
+    assert int(loaded.predict(at_table, deterministic=True)[0]) == (CRAFT if restrict else NOOP)
 
 
 @pytest.mark.parametrize(

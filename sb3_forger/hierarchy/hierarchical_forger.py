@@ -696,6 +696,17 @@ class HierarchicalForgER:
             model.set_env(sub_env)
         self._last_obs = None
 
+    def set_action_restriction(self, restrict_actions: bool, noop_action: int = 0) -> None:
+        """
+        Switch the action restriction on or off (see the constructor's ``restrict_actions``), e.g. on a loaded
+        hierarchy: the next steps of :meth:`learn` and :meth:`predict` follow it.
+
+        :param restrict_actions: Whether each model may only use the craft and place actions its chain entry lists.
+        :param noop_action: The action executed instead of a restricted one.
+        """
+        action_space = self.env.action_space if self.env is not None else self.models[0].action_space
+        self._init_action_restriction(restrict_actions, noop_action, action_space)
+
     # ------------------------------------------------------------------------------------------------------------
     # Routing
     # ------------------------------------------------------------------------------------------------------------

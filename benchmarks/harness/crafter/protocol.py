@@ -32,6 +32,8 @@ the data folder; ``dqn`` and ``ppo`` never need them.
 """
 
 import functools
+import hashlib
+import json
 import os
 import time
 import warnings
@@ -40,15 +42,23 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.utils import set_random_seed
 
 from harness.crafter.constants import PROTOCOL_DEMO_METHODS, PROTOCOL_EXPERIMENT, PROTOCOL_METHODS, PROTOCOL_SURVIVAL
 from harness.crafter.demonstrations import ensure_crafter_demonstrations, with_crafter_rewards
 from harness.crafter.evaluation import epsilon_greedy, hierarchy_actor, model_actor
-from harness.crafter.protocol_settings import ProtocolRunSpec, ProtocolSettings, partial_stats_path, progress_log_folder
+from harness.crafter.protocol_settings import (
+    IMITATION_FREE_SETTINGS,
+    ProtocolRunSpec,
+    ProtocolSettings,
+    partial_stats_path,
+    progress_log_folder,
+)
 from harness.crafter.scores import summarize_episodes
 from harness.crafter.training import _shared_kwargs, clipped_reward, extract_kwargs, forger_kwargs
 from harness.crafter.training_episodes import TrainingEpisodeRecorder, training_summary, write_training_stats
 from harness.runner import RUN_FORMAT
+from sb3_forger.common.files import write_file_atomically
 from sb3_forger.common.json_utils import library_versions, to_jsonable
 from sb3_forger.envs.crafter import ACTION_NAMES
 from sb3_forger.envs.crafter_episodes import evaluate_policy_on_pool
@@ -133,6 +143,52 @@ def build_protocol_hierarchy(
     return agent, info
 
 
+def imitation_cache_folder(settings: ProtocolSettings, seed: int, survival: bool, demos: str) -> str:
+    """
+    The ``imitation_cache`` entry of a hierarchy run: ``<cache>/<method>-seed<k>-<key>``, the key a hash of everything
+    its imitating phase depends on (the settings but :data:`~harness.crafter.protocol_settings.IMITATION_FREE_SETTINGS`,
+    the seed, the survival options, the demonstration file's name).
+    """
+    relevant = {name: value for name, value in settings.to_dict().items() if name not in IMITATION_FREE_SETTINGS}
+    identity = {"settings": relevant, "seed": int(seed), "survival": bool(survival), "demonstrations": os.path.basename(demos)}
+    key = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
+    method = "hier-survival" if survival else "hier"
+    return os.path.join(settings.imitation_cache, f"{method}-seed{seed}-{key}")
+
+
+def imitated_hierarchy(
+    env: gym.Env, demos: str, settings: ProtocolSettings, seed: int, survival: bool
+) -> Tuple[Any, Dict[str, Any]]:
+    """
+    The ``hier`` / ``hier-survival`` agent after its imitating phase, through ``settings.imitation_cache``: the first
+    run builds it, runs the imitating phase (``learn(0)``) and saves it there; every run, the first included, then
+    loads that folder onto ``env``, seeds it as the run's seed says and sets the run's ``restrict_actions``. A loaded
+    hierarchy starts forging with its demonstrations at their initial priorities (replay buffers are not saved).
+
+    :return: The agent and what to record about it (as :func:`build_protocol_hierarchy`, with ``imitation_cache``:
+        the entry's name, and ``imitation_cached``: whether an earlier run had left it).
+    """
+    from sb3_forger.hierarchy import HierarchicalForgER
+
+    folder = imitation_cache_folder(settings, seed, survival, demos)
+    info_file = folder + ".json"  # written after the folder: a folder without it is an interrupted entry
+    cached = os.path.isdir(folder) and os.path.isfile(info_file)
+    if cached:
+        with open(info_file, encoding="utf-8") as file:
+            info = json.load(file)
+    else:
+        agent, info = build_protocol_hierarchy(env, demos, settings, seed, survival)
+        agent.learn(0, log_interval=None)  # every model's imitating phase, no env step
+        agent.save(folder)
+        text = json.dumps(to_jsonable(info, other=repr), indent=1)
+        write_file_atomically(info_file, lambda file: file.write(text.encode()))
+    agent = HierarchicalForgER.load(folder, env=env)
+    agent.set_action_restriction(settings.restrict_actions)
+    agent.env.seed(seed)  # the same worlds whether the entry was just written or found
+    set_random_seed(seed)
+    return agent, {**info, "imitation_cache": os.path.basename(folder), "imitation_cached": cached}
+
+
 def _flat_agent(spec: ProtocolRunSpec, env: gym.Env, demos: Optional[str]) -> Any:
     """The ``forger``, ``dqn`` or ``ppo`` agent (not trained yet) on ``env``."""
     from stable_baselines3 import DQN, PPO
@@ -197,7 +253,11 @@ def _train(
     if spec.method in ("hier", "hier-survival"):
         assert demos is not None
         # the hierarchy learns from its pseudo-rewards: the env's reward is never clipped for it
-        agent, info = build_protocol_hierarchy(recorder, demos, settings, spec.seed, survival=spec.method == "hier-survival")
+        survival = spec.method == "hier-survival"
+        if settings.imitation_cache:
+            agent, info = imitated_hierarchy(recorder, demos, settings, spec.seed, survival)
+        else:
+            agent, info = build_protocol_hierarchy(recorder, demos, settings, spec.seed, survival)
         _learn(agent, settings, log_folder)
         info["train_subgoals_reached_last_episodes"] = list(agent.subgoals_reached_buffer)
         info["agent_episodes"] = int(agent._episode_num)

@@ -19,6 +19,7 @@ __all__ = [
     "PROTOCOL_STANDARD_SETTINGS",
     "ProtocolRunSpec",
     "ProtocolSettings",
+    "IMITATION_FREE_SETTINGS",
     "partial_stats_path",
     "progress_log_folder",
     "protocol_runs",
@@ -45,6 +46,9 @@ class ProtocolSettings(CrafterSettings):
         0: no log.
     :param restrict_actions: The hierarchies' ``restrict_actions`` (each model only the craft and place actions of its
         chain entry; the others execute ``noop``).
+    :param imitation_cache: A folder where a hierarchy run saves itself after its imitating phase, and where a later
+        run whose imitating phase would be the same (:data:`IMITATION_FREE_SETTINGS` aside) loads it instead of
+        imitating again; empty: no cache, the imitating phase runs inside ``learn``.
     """
 
     budget: int = 1_000_000
@@ -63,6 +67,7 @@ class ProtocolSettings(CrafterSettings):
     ppo_n_steps: int = 2048
     log_interval: int = 0
     restrict_actions: bool = False
+    imitation_cache: str = ""
 
     runs_ablation: ClassVar[bool] = False
 
@@ -78,14 +83,16 @@ class ProtocolSettings(CrafterSettings):
 
     def to_dict(self) -> Dict[str, Any]:
         """
-        The settings as JSON types; ``log_interval`` left out at 0 and ``restrict_actions`` when off, as in the run
-        files written before they existed.
+        The settings as JSON types; ``log_interval`` left out at 0, ``restrict_actions`` when off and
+        ``imitation_cache`` when empty, as in the run files written before they existed.
         """
         fields = super().to_dict()
         if fields["log_interval"] == 0:
             del fields["log_interval"]
         if not fields["restrict_actions"]:
             del fields["restrict_actions"]
+        if not fields["imitation_cache"]:
+            del fields["imitation_cache"]
         return fields
 
     @property
@@ -93,6 +100,27 @@ class ProtocolSettings(CrafterSettings):
         """The hidden layers of every agent's MLP."""
         return [int(self.mlp_width)] * int(self.mlp_depth)
 
+
+#: the settings a hierarchy's imitating phase does not depend on (the run applies them outside its models, after the
+#: imitating phase): runs that differ only in these share one entry of the ``imitation_cache``
+IMITATION_FREE_SETTINGS = (
+    "budget",
+    "train_max_steps",
+    "eval_first_seed",
+    "eval_episodes",
+    "eval_max_steps",
+    "eval_epsilon",
+    "ablation_budget",
+    "ablation_eval_episodes",
+    "ablation_eval_max_steps",
+    "stats_interval",
+    "log_interval",
+    "restrict_actions",
+    "imitation_cache",
+    "ppo_n_steps",
+    "pretrain_steps",
+    "clip_flat_reward",
+)
 
 PROTOCOL_STANDARD_SETTINGS = ProtocolSettings()
 """The settings of the protocol's results (``python benchmarks/crafter_protocol.py``)."""
