@@ -390,6 +390,9 @@ def test_hierarchy_runs_share_a_cached_imitating_phase(tmp_path, monkeypatch):
 
     record_a = protocol.execute_protocol_run(spec_a, data_dir=str(tmp_path / "demos"), results_dir=str(tmp_path / "a"))
     assert record_a["agent"]["imitation_cached"] is False
+    scales = record_a["agent"]["reward_scales"]
+    assert len(scales) == len(record_a["agent"]["chain_subgoals"]) and all(0.0 < scale <= 1.0 for scale in scales)
+    assert min(scales) < 1.0  # a subgoal with segments gets its own factor
     entry = cache / record_a["agent"]["imitation_cache"]
     assert (entry / "hierarchy.json").is_file() and entry.with_name(entry.name + ".json").is_file()
 

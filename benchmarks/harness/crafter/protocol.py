@@ -140,6 +140,8 @@ def build_protocol_hierarchy(
         restrict_actions=settings.restrict_actions,
         seed=seed,
     )
+    # each ForgER model's factor on its rewards, resolved from its own segments (1.0 for a model without segments)
+    info["reward_scales"] = [float(getattr(model, "effective_reward_scale", 1.0)) for model in agent.models]
     return agent, info
 
 
