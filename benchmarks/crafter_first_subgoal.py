@@ -45,7 +45,7 @@ from harness.crafter import (
     greedy_agreement,
     model_actor,
 )
-from harness.runner import MeasurementFile
+from harness.runner import MeasurementFile, default_data_dir
 from stable_baselines3.common.logger import Logger
 
 from sb3_forger.common.json_utils import library_versions
@@ -107,7 +107,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--checkpoints", type=int, nargs="+", default=[1500, 3000, 6000, 12000, 24000, 48000])
     parser.add_argument("--episodes", type=int, default=20, help="evaluation worlds per checkpoint (from the pool's start)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--data-dir", default=os.environ.get("SB3_FORGER_DATA") or os.path.join(BENCHMARKS_DIR, "demos"))
+    parser.add_argument("--data-dir", default=default_data_dir())
     parser.add_argument("--out", default=os.path.join(BENCHMARKS_DIR, "results", "crafter", "first_subgoal.json"))
     args = parser.parse_args(argv)
     settings = SMOKE_SETTINGS if args.smoke else STANDARD_SETTINGS

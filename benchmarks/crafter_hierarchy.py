@@ -50,7 +50,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         settings=settings,
     )
     results = results_folder(args, BENCHMARKS_DIR, "crafter")
-    return run_or_list(specs, args, results, BENCHMARKS_DIR, execute_crafter_run)
+    return run_or_list(specs, args, results, execute_crafter_run)
 
 
 if __name__ == "__main__":

@@ -47,7 +47,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except ValueError as error:
         parser.error(str(error))
     results = results_folder(args, BENCHMARKS_DIR, "crafter-protocol")
-    return run_or_list(specs, args, results, BENCHMARKS_DIR, protocol_executor(results))
+    return run_or_list(specs, args, results, protocol_executor(results))
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ from harness.crafter import (
     forger_kwargs,
     greedy_agreement,
 )
-from harness.runner import MeasurementFile
+from harness.runner import MeasurementFile, default_data_dir
 from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_forger import ForgERDQN
@@ -88,7 +88,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--steps", type=int, default=3000, help="imitating-phase gradient steps per reward")
     parser.add_argument("--every", type=int, default=1000, help="gradient steps between measurements")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--data-dir", default=os.environ.get("SB3_FORGER_DATA") or os.path.join(BENCHMARKS_DIR, "demos"))
+    parser.add_argument("--data-dir", default=default_data_dir())
     parser.add_argument("--out", default=os.path.join(BENCHMARKS_DIR, "results", "crafter", "reward_scale.json"))
     args = parser.parse_args(argv)
     if args.steps < 1 or args.every < 1 or args.steps % args.every:

@@ -19,7 +19,7 @@ import sys
 from typing import Optional, Sequence
 
 from harness.grids import GRIDS, grid_runs
-from harness.runner import print_outcome, print_status, run_grid
+from harness.runner import default_data_dir, print_outcome, print_status, run_grid
 
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
 
@@ -54,7 +54,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         seeds = list(range(n_seeds))
     specs = grid_runs(grid, seeds, experiments=args.experiments, methods=args.methods, envs=args.envs, demos=args.demos)
     results = args.results or os.path.join(BENCHMARKS_DIR, "results", grid)
-    data_dir = args.data_dir or os.environ.get("SB3_FORGER_DATA") or os.path.join(BENCHMARKS_DIR, "demos")
+    data_dir = default_data_dir(args.data_dir)
     if args.dry_run:
         return print_status(specs, results)
     written, failed = run_grid(

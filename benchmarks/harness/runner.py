@@ -44,6 +44,7 @@ __all__ = [
     "MeasurementFile",
     "execute_run",
     "grid_status",
+    "default_data_dir",
     "print_outcome",
     "print_status",
     "run_grid",
@@ -53,6 +54,14 @@ __all__ = [
 RUN_FORMAT = "sb3_forger.benchmark.run/1"
 #: the folder that holds the ``harness`` package (``benchmarks/``)
 HARNESS_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def default_data_dir(data_dir: Optional[str] = None) -> str:
+    """
+    The demonstrations folder of a benchmark script: ``data_dir`` (its ``--data-dir``), else ``$SB3_FORGER_DATA``,
+    else ``benchmarks/demos``.
+    """
+    return data_dir or os.environ.get("SB3_FORGER_DATA") or os.path.join(HARNESS_ROOT, "demos")
 
 
 class MeasurementFile:

@@ -4,7 +4,7 @@ import argparse
 import os
 from typing import Any, Callable, Dict, Sequence
 
-from harness.runner import print_outcome, print_status, run_grid
+from harness.runner import default_data_dir, print_outcome, print_status, run_grid
 
 __all__ = ["add_grid_arguments", "results_folder", "run_or_list", "settings_from_arguments"]
 
@@ -74,7 +74,6 @@ def run_or_list(
     specs: Sequence[Any],
     args: argparse.Namespace,
     results: str,
-    benchmarks_dir: str,
     execute: Callable[..., Dict[str, Any]],
 ) -> int:
     """
@@ -83,11 +82,10 @@ def run_or_list(
     :param specs: The grid's runs.
     :param args: The parsed arguments (:func:`add_grid_arguments`'s options).
     :param results: The results folder (:func:`results_folder`).
-    :param benchmarks_dir: The ``benchmarks`` folder (the default demonstrations folder is under it).
     :param execute: What runs one spec in a worker process.
     :return: The script's exit status.
     """
-    data_dir = args.data_dir or os.environ.get("SB3_FORGER_DATA") or os.path.join(benchmarks_dir, "demos")
+    data_dir = default_data_dir(args.data_dir)
     if args.dry_run:
         return print_status(specs, results)
     written, failed = run_grid(
