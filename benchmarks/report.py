@@ -5,6 +5,7 @@ Usage::
 
     python benchmarks/report.py [--results benchmarks/results/paper] [--out benchmarks] [--reps 2000] [--seed 0]
         [--earlier-results benchmarks/results/paper-loss1] [--ablation-results benchmarks/results/ablation]
+        [--learners-results benchmarks/results/learners]
         [--crafter-results benchmarks/results/crafter [benchmarks/results/crafter-200k ...]]
         [--protocol-results benchmarks/results/crafter-protocol [...]]
 
@@ -13,8 +14,9 @@ Reads every run file under ``<results>/runs`` (see :func:`harness.aggregate.load
 beside ``--results``). Each cell (experiment, env, demos, method) is reported from one loss only: its runs of the
 current loss as soon as one exists, else its runs of the earlier loss (see
 :func:`harness.aggregate.select_cells`); every row says which. ``--ablation-results`` (default: the
-``ablation`` folder beside ``--results``) holds the ablation of the loss's two changes on the LunarLander tiers. It
-writes
+``ablation`` folder beside ``--results``) holds the ablation of the loss's two changes on the LunarLander tiers, and
+``--learners-results`` (default: the ``learners`` folder beside it) the second learner's grid, ForgERQRDQN against
+QR-DQN from scratch (set beside the paper grid's ForgERDQN and DQN runs of the same cells). It writes
 
 - ``<results>/tables.md``: one table per (experiment, env, demos) group, methods as rows;
 - ``<results>/summary.json``: every aggregated number (per-cell IQMs and intervals of both scores, mean curves
@@ -22,7 +24,7 @@ writes
 - ``<results>/plots/*.png``: the learning curves, one per group;
 - ``<out>/REPORT.md``: intro, the loss versions (whether the current-loss ForgER separates from its baselines, the
   ablation of the loss's changes), per experiment its tables, imitating-phase tables, plots and claim sentences,
-  and the seeds of every cell;
+  the second learner's tables and plots (``<learners-results>/plots/*.png``), and the seeds of every cell;
   then, for each folder of ``--crafter-results`` that holds Crafter runs (see ``benchmarks/crafter_hierarchy.py``;
   default: the ``crafter`` folder beside ``--results``, then the other ``crafter-*`` folders there, plans run with
   other settings, but ``crafter-smoke``), a Crafter section: per-item success table, Crafter score, augmentation
@@ -68,6 +70,8 @@ from harness.aggregate import (
     group_runs,
     group_title,
     imitation_rows,
+    learner_runs,
+    learner_sentences,
     load_runs,
     markdown_group_table,
     markdown_imitation_table,
@@ -366,6 +370,38 @@ def _loss_section(
     ]
     lines += [f"- {statement['sentence']}" for statement in separation] + [""]
     lines += _ablation_lines(ablation_rows, earlier_results, ablation_results)
+    return lines
+
+
+def _learners_lines(
+    learners_results: Optional[str],
+    paper_runs: Sequence[Mapping[str, Any]],
+    report_dir: str,
+    reps: int,
+    seed: int,
+    backend: str,
+) -> List[str]:
+    """The second learner's section: ForgERQRDQN against QR-DQN from scratch, beside ForgERDQN and DQN."""
+    lines = [
+        "## A second learner: ForgER on QR-DQN (`learners`)",
+        "",
+        "`ForgERQRDQN` (ForgER's buffers, phases and loss terms on sb3-contrib's QR-DQN, settings from "
+        "`zoo_hyperparams/forger_qrdqn.yml`) against sb3-contrib's `QRDQN` from scratch (rl-zoo3's tuned settings), "
+        "beside the paper grid's `forger` (ForgERDQN, current loss) and `dqn` runs of the same cells "
+        "(`python benchmarks/run.py --grid learners`).",
+        "",
+    ]
+    runs = learner_runs(paper_runs, load_runs(learners_results)) if learners_results is not None else []
+    if not any(run["method"] in ("forger-qrdqn", "qrdqn") for run in runs):
+        return lines + ["No runs yet.", ""]
+    assert learners_results is not None
+    tables = {metric: cell_table(runs, metric, reps=reps, seed=seed, backend=backend) for metric in METRICS}
+    plots = plot_all(runs, os.path.join(learners_results, "plots"), reps=reps, seed=seed)
+    for group in [g for g in group_keys(runs) if g[2] is not None]:
+        image = os.path.relpath(plots[group], os.path.abspath(report_dir)).replace(os.sep, "/")
+        lines += [f"### {group_title(group)}", "", markdown_group_table(group, tables), ""]
+        lines += [f"- {sentence}" for sentence in learner_sentences(tables["final_return"], group)]
+        lines += ["", f"![{group_title(group)}, second learner]({image})", ""]
     return lines
 
 
@@ -855,12 +891,24 @@ def default_earlier_results(results: str) -> str:
     return os.path.normpath(results) + "-loss1"
 
 
+def _beside(results: str, name: str) -> str:
+    return os.path.join(os.path.dirname(os.path.normpath(results)), name)
+
+
 def default_ablation_results(results: str) -> str:
     """
     :param results: The grid's results folder (``benchmarks/results/paper``).
     :return: The ablation grid's folder beside it (``benchmarks/results/ablation``).
     """
-    return os.path.join(os.path.dirname(os.path.normpath(results)), "ablation")
+    return _beside(results, "ablation")
+
+
+def default_learners_results(results: str) -> str:
+    """
+    :param results: The grid's results folder (``benchmarks/results/paper``).
+    :return: The second learner's grid folder beside it (``benchmarks/results/learners``).
+    """
+    return _beside(results, "learners")
 
 
 def _compact_statement(statement: Mapping[str, Any]) -> Dict[str, Any]:
@@ -884,6 +932,7 @@ def build_report(
     earlier_results: Optional[str] = None,
     ablation_results: Optional[str] = None,
     protocol_results: Sequence[str] = (),
+    learners_results: Optional[str] = None,
 ) -> Dict[str, Any]:
     """
     Load the runs of ``results`` (and of the earlier loss, ``earlier_results``) and write the tables, summary and
@@ -899,6 +948,8 @@ def build_report(
         a cell without current-loss runs is reported from it (none: every cell from ``results``).
     :param ablation_results: Folder of the ablation grid (``benchmarks/results/ablation``; none: its arms are not run).
     :param protocol_results: The folders of crafter's own protocol, one section of REPORT.md each (none: no section).
+    :param learners_results: Folder of the second learner's grid (``benchmarks/results/learners``; none: its section
+        says it has no runs).
     :return: The summary written to ``summary.json``.
     """
     if earlier_results is not None and os.path.abspath(earlier_results) == os.path.abspath(results):
@@ -995,6 +1046,7 @@ def build_report(
             "",
             *_loss_section(earlier_results, ablation_results, loss_counts, separation, ablation_rows),
             *sections,
+            *_learners_lines(learners_results, runs, out, reps, seed, backend_used),
             _seed_table(tables["final_return"]),
             *[section for section in (crafter_section(folder, out) for folder in crafter_results) if section],
             *[section for section in (protocol_section(folder) for folder in protocol_results) if section],
@@ -1005,6 +1057,7 @@ def build_report(
         "results": results,
         "earlier_results": earlier_results,
         "ablation_results": ablation_results,
+        "learners_results": learners_results,
         "generated_from": sorted(os.path.relpath(r["_path"], results) for r in runs),
         "bootstrap": {
             "reps": reps,
@@ -1065,6 +1118,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         "i.e. benchmarks/results/ablation, when it exists)",
     )
     parser.add_argument(
+        "--learners-results",
+        help="folder of the second learner's grid (default: the 'learners' folder beside --results, i.e. "
+        "benchmarks/results/learners, when it exists)",
+    )
+    parser.add_argument(
         "--crafter-results",
         nargs="+",
         help="Crafter results folders, one section each (default: the 'crafter' folder beside --results, then the other "
@@ -1082,6 +1140,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for name, given, default in (
         ("--earlier-results", args.earlier_results, default_earlier_results(args.results)),
         ("--ablation-results", args.ablation_results, default_ablation_results(args.results)),
+        ("--learners-results", args.learners_results, default_learners_results(args.results)),
     ):
         if given is not None and not os.path.isdir(given):
             parser.error(f"{name} {given}: no such folder; give an existing results folder, or leave the option out")
@@ -1102,6 +1161,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         protocol_results=args.protocol_results or default_protocol_results(args.results),
         earlier_results=folders["--earlier-results"],
         ablation_results=folders["--ablation-results"],
+        learners_results=folders["--learners-results"],
     )
     n_cells = len(summary["cells"]["final_return"])
     print(

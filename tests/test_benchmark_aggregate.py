@@ -61,7 +61,7 @@ def make_run(
         }
         for i, m in enumerate(means)
     ]
-    demos = None if method in ("dqn", "forger-no-demos") else demos
+    demos = None if method in ("dqn", "qrdqn", "forger-no-demos") else demos
     run: Dict[str, Any] = {
         "format": RUN_FORMAT,
         "run_id": f"{experiment}/{env}/{demos}/{method}/seed{seed}",
@@ -680,3 +680,69 @@ def test_plot_legend_gives_the_loss() -> None:
     assert legend_label("dqfd", earlier) == "DQfD (3 seeds, loss v1)"
     assert legend_label("forger", [make_run("forger", 0, 1.0)]) == "ForgER (linear) (1 seed, loss v2)"
     assert legend_label("bc", [make_run("bc", s, 1.0) for s in range(2)]) == "bc (2 seeds)"  # not a ForgER loss
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The second learner
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def _learner_fixture() -> Dict[str, List[Dict[str, Any]]]:
+    paper = []
+    for s in range(3):
+        paper += [make_run("forger", s, 200.0 + 10 * s), make_run("dqn", s, 100.0 + 10 * s), make_run("dqfd", s, 1.0)]
+        paper += [make_run("forger", s, 5.0, demos="lunarlander-low", loss=V1)]  # not a cell of the learners grid
+    paper += [make_run("forger", 3, 900.0, demos="lunarlander-high", loss=V1)]  # the earlier loss: left out
+    learners = [make_run("forger-qrdqn", s, 300.0 + 10 * s) for s in range(3)]
+    learners += [make_run("qrdqn", s, 50.0 + 10 * s) for s in range(3)]
+    return {"paper": paper, "learners": learners}
+
+
+def test_learner_runs_and_sentences() -> None:
+    fixture = _learner_fixture()
+    runs = aggregate.learner_runs(fixture["paper"], fixture["learners"])
+    # 3 seeds of each of the four methods; no DQfD, no run of the earlier loss, no tier outside the learners grid
+    assert sorted((r["method"], r["seed"]) for r in runs) == sorted(
+        (m, s) for m in ("forger-qrdqn", "qrdqn", "forger", "dqn") for s in range(3)
+    )
+    final = tables_of(runs)["final_return"]
+    sentences = aggregate.learner_sentences(final, ("tiers", "LunarLander-v2", "lunarlander-high"))
+    # IQMs of three seeds are their means: 310, 60, 210, 110; each pair's seeds lie wholly apart
+    assert sentences == [
+        "ForgER on QR-DQN against QR-DQN: final-return IQM 310.0 against 60.0 (+250.0; 3 and 3 seeds), the intervals "
+        "separate (higher).",
+        "ForgER on QR-DQN against ForgER: final-return IQM 310.0 against 210.0 (+100.0; 3 and 3 seeds), the intervals "
+        "separate (higher).",
+        "ForgER against DQN: final-return IQM 210.0 against 110.0 (+100.0; 3 and 3 seeds), the intervals separate "
+        "(higher).",
+    ]
+    without_qrdqn = tables_of([r for r in runs if r["method"] != "qrdqn"])["final_return"]
+    first = aggregate.learner_sentences(without_qrdqn, ("tiers", "LunarLander-v2", "lunarlander-high"))[0]
+    assert first == "ForgER on QR-DQN against QR-DQN: not measured yet (`qrdqn` not run yet)."
+
+
+def test_report_learners_section(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    results, out = tmp_path / "results" / "paper", tmp_path / "out"
+    fixture = _learner_fixture()
+    write_runs(results, fixture["paper"])
+    out.mkdir()
+    args = ["--results", str(results), "--out", str(out), "--reps", "200", "--backend", "numpy"]
+    assert _report_module().main(args) == 0
+    section = (out / "REPORT.md").read_text().split("## A second learner: ForgER on QR-DQN (`learners`)")[1]
+    assert section.split("##")[0].strip().endswith("No runs yet.")  # no learners folder beside the results yet
+
+    write_runs(tmp_path / "results" / "learners", fixture["learners"])  # found beside --results by default
+    assert _report_module().main(args) == 0
+    section = (out / "REPORT.md").read_text().split("## A second learner: ForgER on QR-DQN (`learners`)")[1]
+    section = section.split("\n## ")[0]
+    assert "### LunarLander-v2, high demos" in section and "low demos" not in section
+    assert re.search(r"\| forger-qrdqn \(`forger-qrdqn`\) \| 3 \| 310\.0 \[", section)
+    assert re.search(r"\| qrdqn \(`qrdqn`\) \(no demos\) \| 3 \| 60\.0 \[", section)
+    assert re.search(r"\| ForgER \(linear\) \(`forger`\) \| 3 \| 210\.0 \[", section)
+    assert "DQfD" not in section and "- ForgER on QR-DQN against QR-DQN: final-return IQM 310.0 against 60.0" in section
+    image = re.search(r"!\[LunarLander-v2, high demos, second learner\]\(([^)]+)\)", section)
+    assert image is not None and (out / image.group(1)).resolve().is_file()
+    assert (out / image.group(1)).resolve().parent == (tmp_path / "results" / "learners" / "plots").resolve()
+    summary = json.loads((results / "summary.json").read_text())
+    assert summary["learners_results"] == str(tmp_path / "results" / "learners")

@@ -46,6 +46,8 @@ __all__ = [
     "CURRENT_LOSS_VERSION",
     "DEMONSTRATOR",
     "FORGER_FAMILY",
+    "LEARNER_COMPARISONS",
+    "LEARNER_METHODS",
     "LOSS_SETTING_NAMES",
     "METRICS",
     "PAPER_GROUPS",
@@ -70,6 +72,8 @@ __all__ = [
     "group_runs",
     "imitation_rows",
     "interval_estimate",
+    "learner_runs",
+    "learner_sentences",
     "iqm",
     "load_runs",
     "loss_label",
@@ -1321,6 +1325,64 @@ def ablation_sentences(rows: Sequence[Mapping[str, Any]]) -> List[str]:
             f"{name}: final-return IQM {_signed(b['iqm'] - a['iqm'])} ({_fmt(a['iqm'])} → {_fmt(b['iqm'])}; means "
             f"{_fmt(a['mean'])} → {_fmt(b['mean'])}), {_interval_comparison(a, b)}; agreement after imitation "
             f"{format_agreement(a)} → {format_agreement(b)}."
+        )
+    return sentences
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The second learner (the ``learners`` grid)
+# ----------------------------------------------------------------------------------------------------------------
+
+#: The methods of the second learner's comparison: ForgER on QR-DQN, QR-DQN from scratch, and the same two on DQN
+#: (``forger`` and ``dqn`` of the paper grid).
+LEARNER_METHODS = ("forger-qrdqn", "qrdqn", "forger", "dqn")
+#: What the second learner's sentences compare: (method, against).
+LEARNER_COMPARISONS: Tuple[Tuple[str, str], ...] = (("forger-qrdqn", "qrdqn"), ("forger-qrdqn", "forger"), ("forger", "dqn"))
+
+
+def learner_runs(paper_runs: Iterable[Mapping[str, Any]], learners: Iterable[Mapping[str, Any]]) -> List[Mapping[str, Any]]:
+    """
+    The runs of the second learner's comparison: the ``learners`` grid's runs, with the paper grid's ``forger`` runs
+    of the current loss and its ``dqn`` runs on the same environments and demonstrations.
+
+    :param paper_runs: Runs of the paper grid (as :func:`select_cells` returns them).
+    :param learners: Runs of the ``learners`` grid.
+    :return: The runs, each of one of :data:`LEARNER_METHODS`.
+    """
+    learners = [r for r in learners if r["method"] in LEARNER_METHODS]
+    cells = {(r["experiment"], r["env"], r["demos"]) for r in learners}
+    envs = {(experiment, env) for experiment, env, _ in cells}
+
+    def beside(run: Mapping[str, Any]) -> bool:
+        where = (run["experiment"], run["env"], run["demos"])
+        if run["method"] == "forger":
+            return where in cells and loss_version(run) == CURRENT_LOSS_VERSION
+        return run["method"] == "dqn" and where[:2] in envs
+
+    return learners + [run for run in paper_runs if beside(run)]
+
+
+def learner_sentences(final_rows: Iterable[Mapping[str, Any]], group: GroupKey) -> List[str]:
+    """
+    Per :data:`LEARNER_COMPARISONS`, in one group: the difference of final-return IQMs and whether the intervals
+    separate (by the claims' rule).
+
+    :param final_rows: :func:`cell_table` rows of ``final_return`` of :func:`learner_runs`.
+    :param group: ``(experiment, env, demos)``.
+    :return: One sentence per comparison.
+    """
+    rows = _rows_by_key(final_rows)
+    sentences = []
+    for method, against in LEARNER_COMPARISONS:
+        a, b = _lookup(rows, group, against), _lookup(rows, group, method)
+        name = f"{short_name(method)} against {short_name(against)}"
+        if a is None or b is None:
+            missing = [f"`{m}`" for m, row in ((method, b), (against, a)) if row is None]
+            sentences.append(f"{name}: not measured yet ({' and '.join(missing)} not run yet).")
+            continue
+        sentences.append(
+            f"{name}: final-return IQM {_fmt(b['iqm'])} against {_fmt(a['iqm'])} ({_signed(b['iqm'] - a['iqm'])}; "
+            f"{b['n_seeds']} and {a['n_seeds']} seeds), {_interval_comparison(a, b)}."
         )
     return sentences
 
