@@ -370,6 +370,30 @@ def test_restrict_actions_reaches_the_protocols_hierarchy(tmp_path):
     assert agent.chain.executed_actions(wood, env.action_space.n, 0)[place_table] == 0
 
 
+def test_interruption_is_in_the_survival_runs_spec_only():
+    resume, cut = PROTOCOL_SMOKE_SETTINGS, dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, interruption="cut")
+    assert resume.to_dict()["interruption"] == "resume" and "interruption" not in cut.to_dict()
+    for settings, expected in ((resume, "resume"), (cut, None)):
+        specs = {spec.method: spec.to_dict() for spec in protocol_runs(seeds=[0], smoke=True, settings=settings)}
+        assert specs["hier-survival"]["settings"].get("interruption") == expected
+        # a hierarchy without options, and the flat agents, never meet an interruption: their specs stay as they were
+        assert all("interruption" not in spec["settings"] for method, spec in specs.items() if method != "hier-survival")
+    with pytest.raises(ValueError, match="interruption='skip' must be 'resume' or 'cut'"):
+        dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, interruption="skip")
+
+
+def test_interruption_reaches_the_protocols_hierarchy(tmp_path):
+    pytest.importorskip("crafter")
+    from harness.crafter.demonstrations import ensure_crafter_demonstrations
+    from harness.crafter.protocol import build_protocol_hierarchy
+
+    settings = dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, interruption="cut")
+    demos = ensure_crafter_demonstrations(settings, str(tmp_path), log=lambda line: None)
+    env = gym.make(settings.env_id, max_episode_steps=settings.train_max_steps)
+    assert build_protocol_hierarchy(env, demos, settings, 0, survival=True)[0].interruption == "cut"
+    assert build_protocol_hierarchy(env, demos, PROTOCOL_SMOKE_SETTINGS, 0, survival=True)[0].interruption == "resume"
+
+
 def test_hierarchy_runs_share_a_cached_imitating_phase(tmp_path, monkeypatch):
     pytest.importorskip("crafter")
     from harness.crafter import protocol
@@ -377,7 +401,7 @@ def test_hierarchy_runs_share_a_cached_imitating_phase(tmp_path, monkeypatch):
     cache = tmp_path / "cache"
     first = dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, imitation_cache=str(cache))
     # only what acts after the imitating phase differs: the second run must find the first run's entry
-    second = dataclasses.replace(first, budget=200, restrict_actions=True, stats_interval=50)
+    second = dataclasses.replace(first, budget=200, restrict_actions=True, interruption="cut", stats_interval=50)
     spec_a = protocol_runs(seeds=[0], methods=["hier"], smoke=True, settings=first)[0]
     spec_b = protocol_runs(seeds=[0], methods=["hier"], smoke=True, settings=second)[0]
     folder = protocol.imitation_cache_folder(first, 0, False, "demos.npz")
@@ -414,7 +438,7 @@ def test_hierarchy_runs_share_a_cached_imitating_phase(tmp_path, monkeypatch):
     assert record_b["agent"]["imitation_cache"] == record_a["agent"]["imitation_cache"]
     assert record_b["agent"]["chain"] == record_a["agent"]["chain"] and record_b["env_steps"] == 200
     (agent,) = loaded
-    assert agent.restrict_actions  # the second run's own setting, not the cached entry's
+    assert agent.restrict_actions and agent.interruption == "cut"  # the second run's own settings, not the entry's
     # every model's imitating phase is done (models without segments have none), so learn() ran none of it again
     assert all(model.pretrain_steps_done == model.pretrain_steps for model in agent.models)
     assert any(model.pretrain_steps_done == PROTOCOL_SMOKE_SETTINGS.subgoal_pretrain_steps for model in agent.models)

@@ -275,14 +275,58 @@ def test_survival_option_takes_over_and_each_model_stores_its_own_steps():
     subgoal, option = (stored(model) for model in hier.models)
     assert subgoal["actions"] == [RIGHT, RIGHT, CHOP, NOOP, NOOP, CHOP]
     assert subgoal["rewards"] == [0, 0, 1, 0, 0, 1]
-    # interrupted by the option: a cut (its targets bootstrap); the second wood: terminated
-    assert subgoal["episode_end"] == [False, False, False, False, True, True]
+    # interrupted by the option at its fifth step (drink 2 -> 1): that step waits and ends where the subgoal gets
+    # control back (wood 1, drink 5 after the two drinks), so its sub-episode goes on; the second wood: terminated
+    assert subgoal["episode_end"] == [False, False, False, False, False, True]
     assert subgoal["terminated"] == [False] * 5 + [True]
+    inventories = hier.models[0].replay_buffer.agent.observations["inventory"][:6, 0].tolist()
+    assert inventories[4] == [1, 2] and inventories[5] == [1, 5]  # the waiting step's state, and its next state
     assert option["actions"] == [DRINK] * 4
     assert option["rewards"] == [2, 2, 2, 2]  # the vital's change
     assert option["terminated"] == option["episode_end"] == [False, True, False, True]
-    assert [model.num_episodes for model in hier.models] == [2, 2]
+    assert [model.num_episodes for model in hier.models] == [1, 2]
     assert list(hier.models[1].ep_success_buffer) == [True, True]
+    assert [info["l"] for info in hier.models[0].ep_info_buffer] == [6]  # one sub-episode of its own six steps
+
+
+def test_cut_interruption_ends_the_interrupted_sub_episode_as_a_truncation():
+    hier = small_hier(interruption="cut")
+    script(hier, ACTIONS)
+    hier.learn(len(ACTIONS))
+    subgoal = stored(hier.models[0])
+    assert subgoal["actions"] == [RIGHT, RIGHT, CHOP, NOOP, NOOP, CHOP]
+    # the option takes over after the fifth step: a cut there (truncated: its target bootstraps from drink 1)
+    assert subgoal["episode_end"] == [False, False, False, False, True, True]
+    assert subgoal["terminated"] == [False] * 5 + [True]
+    assert [model.num_episodes for model in hier.models] == [2, 2]
+    assert [info["l"] for info in hier.models[0].ep_info_buffer] == [5, 1]
+
+
+def test_interrupted_step_ends_as_the_episode_ends():
+    # the option takes over at drink 1, never drinks, and the agent dies of thirst (terminated): the subgoal's waiting
+    # step ends there as terminated too, with the final state as its next state
+    hier = small_hier()
+    actions = [RIGHT, RIGHT, CHOP, NOOP, NOOP, NOOP]
+    routes = script(hier, actions)
+    hier.learn(len(actions))
+    assert routes == [0, 0, 0, 0, 0, 2]
+    subgoal, option = (stored(model) for model in hier.models)
+    assert subgoal["actions"] == [RIGHT, RIGHT, CHOP, NOOP, NOOP]
+    assert subgoal["episode_end"] == subgoal["terminated"] == [False] * 4 + [True]
+    assert option["episode_end"] == option["terminated"] == [True]
+    assert [model.num_episodes for model in hier.models] == [1, 1]
+    assert not hier._interrupted
+
+
+def test_interruption_setting_is_checked_and_saved(tmp_path):
+    with pytest.raises(ValueError, match="interruption='skip' must be one of 'resume', 'cut'"):
+        small_hier(interruption="skip")
+    hier = small_hier(interruption="cut")
+    hier.save(tmp_path / "hier")
+    loaded = HierarchicalForgER.load(tmp_path / "hier", env=TimeLimit(ThirstyCorridor(), 40))
+    assert loaded.interruption == "cut"
+    loaded.interruption = "resume"
+    assert loaded.interruption == "resume"
 
 
 def test_predict_routing_keeps_the_option_until_the_vital_recovers():

@@ -26,6 +26,7 @@ is in :mod:`sb3_forger.hierarchy.sb3_adapter`, which says which private member e
   budget, since a subgoal model does not know how many of the steps it will get.
 """
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -104,6 +105,17 @@ def _declared_inventory(venv: VecEnv) -> Tuple[Optional[List[str]], Optional[Lis
     return declared[0], declared[1]
 
 
+@dataclasses.dataclass
+class _ModelStep:
+    """One step of a model, as its buffer will store it (a step interrupted by a survival option waits in this form)."""
+
+    obs: ObsDict  # the observation the model acted on
+    buffer_action: np.ndarray
+    reward: float
+    sub_return: float  # the sub-episode's statistics, this step included
+    sub_length: int
+
+
 class HierarchicalForgER:
     """
     Hierarchical ForgER: one Stable-Baselines3 model per subgoal of a :class:`~sb3_forger.hierarchy.SubgoalChain`,
@@ -116,8 +128,14 @@ class HierarchicalForgER:
       a vital entry of the inventory is low (below an option's ``below``, until it is back at its ``until``), the
       option's own model is in control, before the chain's next subgoal; the first option of the list wins. Its
       pseudo-reward is the vital's change (minus the ``decrease_penalty``), its sub-episode ends as terminated when
-      the vital is back at ``until``. A subgoal interrupted by a survival option (or an option by an earlier one) ends
-      its sub-episode as a cut (truncated, so its targets bootstrap) and starts a new one when it gets control back.
+      the vital is back at ``until``. A model interrupted by a survival option (a subgoal's, or an option's by an
+      earlier one) keeps its sub-episode (``interruption="resume"``): its last step waits and ends at the state where
+      it next gets control, as in the options framework, where the option's steps are part of the environment (the
+      span counts as one step of discount), or as terminated where its goal is met or the episode ends first (as the
+      environment says). So a model never bootstraps from a state it does not act in: the states where an option
+      takes over are states its model never acts in, and with ``interruption="cut"`` (the interrupted sub-episode
+      ends there as a truncation, and a new one starts when control comes back) their values are only ever
+      extrapolated, never learned.
       The option's model imitates the demonstrator's own survival segments
       (:func:`~sb3_forger.hierarchy.slice_survival_demonstrations`) and forges like the subgoal models. Models are
       numbered subgoals first, then options (``len(chain) + j`` for option ``j``).
@@ -172,6 +190,9 @@ class HierarchicalForgER:
         :meth:`predict` alike; the model's replay buffer stores the action it chose. Needs a ``Discrete`` action
         space and a chain with ``action_names``.
     :param noop_action: The action executed instead of a restricted one (Crafter's ``noop`` is 0).
+    :param interruption: What a model's sub-episode does when a survival option takes control: ``"resume"`` (its last
+        step ends where the model next gets control, its goal is met or the episode ends) or ``"cut"`` (it ends there,
+        truncated, so its target bootstraps from the state the option took over in). See :attr:`INTERRUPTIONS`.
     :param inventory_keys: The item of each entry of the inventory vector; None: the env's own ``inventory_keys``
         attribute (:class:`~sb3_forger.envs.crafter.CrafterEnv` declares its items), an error if it has none.
     :param inventory_obs_key: The key of the inventory vector in the observations.
@@ -187,6 +208,9 @@ class HierarchicalForgER:
     :param device: Device of the subgoal models (unless their kwargs say otherwise).
     """
 
+    INTERRUPTIONS = ("resume", "cut")
+    """The values of ``interruption``: what an interrupted model's sub-episode does."""
+
     def __init__(
         self,
         env: Union[GymEnv, str],
@@ -200,6 +224,7 @@ class HierarchicalForgER:
         shared_demonstrations: Union[PathType, Sequence[Any], None] = None,
         restrict_actions: bool = False,
         noop_action: int = 0,
+        interruption: str = "resume",
         inventory_keys: Optional[Sequence[str]] = None,
         inventory_obs_key: str = "inventory",
         ignore: Optional[Iterable[str]] = None,
@@ -244,6 +269,7 @@ class HierarchicalForgER:
             episodes = self._prepare_demonstrations(demonstrations, venv.observation_space, venv.action_space)
         self.chain = self._resolve_chain(chain, episodes, extract_kwargs)
         self._init_action_restriction(restrict_actions, noop_action, venv.action_space)
+        self.interruption = interruption
         self.demonstrations = self._demonstration_source(demonstrations, episodes)
         self._slice_all(episodes)
         shared = None
@@ -327,6 +353,7 @@ class HierarchicalForgER:
         self._active = 0
         self._sub_return = 0.0
         self._sub_length = 0
+        self._interrupted: Dict[int, _ModelStep] = {}  # by model index (interruption="resume")
 
     def _wrapped_and_checked(self, env: Union[GymEnv, str]) -> VecEnv:
         venv = wrap_env(env, self.verbose)
@@ -695,6 +722,20 @@ class HierarchicalForgER:
         for model, sub_env in zip(self.models, self._subgoal_envs):
             model.set_env(sub_env)
         self._last_obs = None
+        self._interrupted = {}  # the episode they belong to is over; each model's buffer ends its episode at learn()
+
+    @property
+    def interruption(self) -> str:
+        """What a model's sub-episode does when a survival option takes control (see the constructor); settable."""
+        return self._interruption
+
+    @interruption.setter
+    def interruption(self, value: str) -> None:
+        if value not in self.INTERRUPTIONS:
+            raise ValueError(f"interruption={value!r} must be one of {', '.join(map(repr, self.INTERRUPTIONS))}")
+        if getattr(self, "_interrupted", None):
+            raise ValueError("interruption cannot change while interrupted steps wait: set it between episodes")
+        self._interruption = value
 
     def set_action_restriction(self, restrict_actions: bool, noop_action: int = 0) -> None:
         """
@@ -810,11 +851,17 @@ class HierarchicalForgER:
         self._collected = self._inventory.copy()
         self._activate(self._route(self._collected, self._inventory, 0), obs)
 
-    def _activate(self, route: int, obs: ObsDict) -> None:
-        """Hand control to route ``route`` (see :meth:`route`) at ``obs``: its model's sub-episode starts here."""
+    def _activate(self, route: int, obs: ObsDict, resumed: Optional[_ModelStep] = None) -> None:
+        """
+        Hand control to route ``route`` (see :meth:`route`) at ``obs``: its model's sub-episode starts here, or goes on
+        when it ``resumed`` from an interruption (its waiting step just ended at ``obs``).
+        """
         self._active = route
-        self._sub_return, self._sub_length = 0.0, 0
-        self._hand_over(route, obs)
+        if resumed is None:
+            self._sub_return, self._sub_length = 0.0, 0
+            self._hand_over(route, obs)
+        else:
+            self._sub_return, self._sub_length = resumed.sub_return, resumed.sub_length
 
     def _hand_over(self, route: int, obs: ObsDict) -> None:
         """Give the model of route ``route`` the current observation: its sub-episode starts there."""
@@ -930,6 +977,7 @@ class HierarchicalForgER:
     def _step(self, callback: BaseCallback, log_interval: Optional[int]) -> bool:
         """One environment step; the names of its locals are what callbacks see in ``self.locals``."""
         assert self.env is not None and self._collected is not None and self._inventory is not None
+        assert self._last_obs is not None
         active_subgoal = self._active
         model_index = self._model_of(active_subgoal)
         chosen, buffer_actions = self._select_action(active_subgoal)
@@ -953,7 +1001,16 @@ class HierarchicalForgER:
         if model_index is not None:
             pseudo_reward, reached = self._outcome(model_index, previous_inventory, inventory, penalty)
             handed_over = next_subgoal != active_subgoal
-            self._store(model_index, buffer_actions, final_obs, new_obs, pseudo_reward, reached, handed_over, done, truncated)
+            step = self._count_step(buffer_actions, pseudo_reward)
+            # the sub-episode ends at the step that meets its goal (terminated), that ends the episode (as the env
+            # says) or that hands control to another model: a survival option's interruption waits (see interruption)
+            if handed_over and not (reached or done) and self.interruption == "resume":
+                self._interrupted[model_index] = step  # it ends where the model gets control back
+            else:
+                self._hand_to_model(
+                    model_index, step, final_obs, new_obs, reached or handed_over or done, reached, truncated if done else True
+                )
+        resumed = self._end_interrupted_steps(self._model_of(next_subgoal), final_obs, new_obs, done, truncated)
 
         self.logger.record("hier/active_subgoal", active_subgoal)
         self._update_info_buffer(infos, dones)
@@ -964,7 +1021,7 @@ class HierarchicalForgER:
             if log_interval is not None and self._episode_num % log_interval == 0:
                 self._dump_logs()
         elif next_subgoal != active_subgoal:
-            self._activate(next_subgoal, new_obs)
+            self._activate(next_subgoal, new_obs, resumed)
         self._last_obs = new_obs
 
         callback.update_locals(locals())
@@ -976,55 +1033,80 @@ class HierarchicalForgER:
 
     def _outcome(self, index: int, before: np.ndarray, after: np.ndarray, penalty: float) -> Tuple[float, bool]:
         """
-        Model ``index``'s pseudo-reward for a step from inventory ``before`` to ``after``, and whether the step met
-        its goal: a subgoal's target on the collected counts, a survival option's vital back at ``until``.
+        Model ``index``'s pseudo-reward for a step from inventory ``before`` to ``after``, and whether its goal is met
+        after it (:meth:`_goal_met`).
         """
         n = len(self.chain)
-        if index < n:
-            column = self.inventory_keys.index(self.chain[index].item)
-            assert self._collected is not None
-            return float(max(after[column] - before[column], 0)) - penalty, bool(
-                self._collected[column] >= self.chain[index].count
-            )
-        option = self.chain.survival[index - n]
-        column = self.inventory_keys.index(option.vital)
-        return float(after[column] - before[column]) - penalty, bool(after[column] >= option.until)
+        column = self.inventory_keys.index(self.chain[index].item if index < n else self.chain.survival[index - n].vital)
+        change = float(after[column] - before[column])
+        return (max(change, 0.0) if index < n else change) - penalty, self._goal_met(index, after)
 
-    def _store(
+    def _goal_met(self, index: int, inventory: np.ndarray) -> bool:
+        """Whether model ``index``'s goal is met: a subgoal's target on the collected counts, an option's vital back at
+        ``until``."""
+        n = len(self.chain)
+        if index < n:
+            assert self._collected is not None
+            return bool(self._collected[self.inventory_keys.index(self.chain[index].item)] >= self.chain[index].count)
+        option = self.chain.survival[index - n]
+        return bool(inventory[self.inventory_keys.index(option.vital)] >= option.until)
+
+    def _end_interrupted_steps(
+        self, next_model: Optional[int], final_obs: ObsDict, new_obs: ObsDict, done: bool, truncated: bool
+    ) -> Optional[_ModelStep]:
+        """
+        End the waiting steps of interrupted models that can end after this step: every one when the episode ended
+        (as the environment says, or terminated where the goal is met), one whose goal is now met (terminated), and
+        the one of the model that gets control back (not an end of its sub-episode: returned, so that it goes on).
+        """
+        assert self._inventory is not None
+        resumed = None
+        for index, step in list(self._interrupted.items()):
+            reached = self._goal_met(index, self._inventory)
+            if not (done or reached or index == next_model):
+                continue
+            del self._interrupted[index]
+            sub_done = done or reached
+            self._hand_to_model(index, step, final_obs, new_obs, sub_done, reached, truncated if done else False)
+            if not sub_done:
+                resumed = step
+        return resumed
+
+    def _count_step(self, buffer_actions: np.ndarray, pseudo_reward: float) -> _ModelStep:
+        """The step the model in control just took, counted in its sub-episode's statistics."""
+        assert self._last_obs is not None
+        self._sub_return += pseudo_reward
+        self._sub_length += 1
+        return _ModelStep(self._last_obs, buffer_actions, pseudo_reward, self._sub_return, self._sub_length)
+
+    def _hand_to_model(
         self,
         index: int,
-        buffer_actions: np.ndarray,
+        step: _ModelStep,
         final_obs: ObsDict,
         new_obs: ObsDict,
-        pseudo_reward: float,
+        sub_done: bool,
         reached: bool,
-        handed_over: bool,
-        done: bool,
         truncated: bool,
     ) -> None:
         """
-        Hand one transition to model ``index``, as SB3's ``collect_rollouts`` does after ``env.step``. Its
-        sub-episode ends at the step that meets its goal (terminated), hands control to another model (a cut: a
-        survival option took over, or gave control back before its vital recovered) or ends the episode (as the
-        environment says).
+        Store ``step`` in model ``index``'s buffer, ending at ``new_obs`` (at ``final_obs`` when ``sub_done``, as
+        terminated when ``reached`` or not ``truncated``).
         """
-        sub_done = reached or handed_over or done
-        self._sub_return += pseudo_reward
-        self._sub_length += 1
         info: Dict[str, Any] = {}
         if sub_done:
             # reaching the goal is a true terminal of the model, whatever the environment does at that step
             info = episode_end_info(
                 final_obs,
-                truncated=not reached and (truncated if done else True),
+                truncated=not reached and truncated,
                 success=reached,
-                episode_return=self._sub_return,
-                episode_length=self._sub_length,
+                episode_return=step.sub_return,
+                episode_length=step.sub_length,
                 elapsed=(time.time_ns() - self.start_time) / 1e9,
             )
         # each sub-episode is one episode of the model: for ForgER's forgetting schedule and exploration decay
         self._adapter(index).store_transition(
-            buffer_actions, new_obs, pseudo_reward, sub_done, info, self._current_progress_remaining
+            step.buffer_action, new_obs, step.reward, sub_done, info, self._current_progress_remaining, obs=step.obs
         )
 
     def _update_info_buffer(self, infos: List[Dict[str, Any]], dones: np.ndarray) -> None:
@@ -1128,6 +1210,7 @@ class HierarchicalForgER:
                 "decrease_penalty": self.decrease_penalty,
                 "restrict_actions": self.restrict_actions,
                 "noop_action": self.noop_action,
+                "interruption": self.interruption,
                 "inventory_keys": self.inventory_keys,
                 "inventory_obs_key": self.inventory_obs_key,
                 "ignore": self.ignore,
@@ -1227,6 +1310,8 @@ class HierarchicalForgER:
         self.chain = SubgoalChain.load(saved.chain_path, known_items=self.inventory_keys)
         restrict_actions = settings.get("restrict_actions", False)  # absent from hierarchies saved before it existed
         noop_action = settings.get("noop_action", 0)
+        # hierarchies saved before the setting existed were trained with cuts; what they do next is today's default
+        self.interruption = settings.get("interruption", "resume")
         counters = saved.counters
         self.num_timesteps = int(counters["num_timesteps"])
         self._episode_num = int(counters["episode_num"])

@@ -218,6 +218,7 @@ class SB3OffPolicyAdapter:
         done: bool,
         info: Dict[str, Any],
         progress_remaining: float,
+        obs: Optional[Obs] = None,
     ) -> None:
         """
         Hand one step to the model, as ``collect_rollouts`` does after ``env.step``: count it, record its episode
@@ -245,8 +246,13 @@ class SB3OffPolicyAdapter:
         :param done: Whether the step ends the model's episode (terminated or truncated, as ``info`` says).
         :param info: The step's info dict: ``{}`` within an episode, :func:`episode_end_info` at its end.
         :param progress_remaining: The caller's progress after the step, from 1 to 0.
+        :param obs: The observation the step started from, batched for one env: set as ``_last_obs`` (and
+            ``_last_original_obs``) first, for a step stored later than the model took it. None: the model's
+            ``_last_obs``, the observation of the last :meth:`choose_action`.
         """
         model = self.model
+        if obs is not None:
+            model._last_obs, model._last_original_obs = obs, obs
         dones = np.array([done])
         model.num_timesteps += 1
         self.record_episode_info(info, done)

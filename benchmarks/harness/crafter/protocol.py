@@ -138,6 +138,7 @@ def build_protocol_hierarchy(
         model_kwargs=dict(forger_kwargs(settings, settings.subgoal_pretrain_steps), **_mlp_kwargs(settings)),
         subgoal_kwargs=subgoal_kwargs,
         restrict_actions=settings.restrict_actions,
+        interruption=settings.interruption,
         seed=seed,
     )
     # each ForgER model's factor on its rewards, resolved from its own segments (1.0 for a model without segments)
@@ -164,7 +165,8 @@ def imitated_hierarchy(
     """
     The ``hier`` / ``hier-survival`` agent after its imitating phase, through ``settings.imitation_cache``: the first
     run builds it, runs the imitating phase (``learn(0)``) and saves it there; every run, the first included, then
-    loads that folder onto ``env``, seeds it as the run's seed says and sets the run's ``restrict_actions``. A loaded
+    loads that folder onto ``env``, seeds it as the run's seed says and sets the run's ``restrict_actions`` and
+    ``interruption``. A loaded
     hierarchy starts forging with its demonstrations at their initial priorities (replay buffers are not saved).
 
     :return: The agent and what to record about it (as :func:`build_protocol_hierarchy`, with ``imitation_cache``:
@@ -186,6 +188,7 @@ def imitated_hierarchy(
         write_file_atomically(info_file, lambda file: file.write(text.encode()))
     agent = HierarchicalForgER.load(folder, env=env)
     agent.set_action_restriction(settings.restrict_actions)
+    agent.interruption = settings.interruption
     agent.env.seed(seed)  # the same worlds whether the entry was just written or found
     set_random_seed(seed)
     return agent, {**info, "imitation_cache": os.path.basename(folder), "imitation_cached": cached}

@@ -46,6 +46,9 @@ class ProtocolSettings(CrafterSettings):
         0: no log.
     :param restrict_actions: The hierarchies' ``restrict_actions`` (each model only the craft and place actions of its
         chain entry; the others execute ``noop``).
+    :param interruption: The hierarchies' ``interruption`` (what a model's sub-episode does when a survival option
+        takes control: ``"resume"``, its waiting step ends where it gets control back; ``"cut"``, it ends there as a
+        truncation, as in the runs made before the setting existed). Only ``hier-survival`` runs record it.
     :param imitation_cache: A folder where a hierarchy run saves itself after its imitating phase, and where a later
         run whose imitating phase would be the same (:data:`IMITATION_FREE_SETTINGS` aside) loads it instead of
         imitating again; empty: no cache, the imitating phase runs inside ``learn``.
@@ -67,6 +70,7 @@ class ProtocolSettings(CrafterSettings):
     ppo_n_steps: int = 2048
     log_interval: int = 0
     restrict_actions: bool = False
+    interruption: str = "resume"
     imitation_cache: str = ""
 
     runs_ablation: ClassVar[bool] = False
@@ -80,17 +84,22 @@ class ProtocolSettings(CrafterSettings):
                 raise ValueError(f"ProtocolSettings.{name}={getattr(self, name)} must be >= 1")
         if int(self.log_interval) < 0:
             raise ValueError(f"ProtocolSettings.log_interval={self.log_interval} must be >= 0 (0: no log)")
+        if self.interruption not in ("resume", "cut"):
+            raise ValueError(f"ProtocolSettings.interruption={self.interruption!r} must be 'resume' or 'cut'")
 
     def to_dict(self) -> Dict[str, Any]:
         """
-        The settings as JSON types; ``log_interval`` left out at 0, ``restrict_actions`` when off and
-        ``imitation_cache`` when empty, as in the run files written before they existed.
+        The settings as JSON types; ``log_interval`` left out at 0, ``restrict_actions`` when off,
+        ``interruption`` at ``"cut"`` and ``imitation_cache`` when empty, as in the run files written before they
+        existed.
         """
         fields = super().to_dict()
         if fields["log_interval"] == 0:
             del fields["log_interval"]
         if not fields["restrict_actions"]:
             del fields["restrict_actions"]
+        if fields["interruption"] == "cut":
+            del fields["interruption"]
         if not fields["imitation_cache"]:
             del fields["imitation_cache"]
         return fields
@@ -116,6 +125,7 @@ IMITATION_FREE_SETTINGS = (
     "stats_interval",
     "log_interval",
     "restrict_actions",
+    "interruption",
     "imitation_cache",
     "ppo_n_steps",
     "pretrain_steps",
@@ -177,13 +187,19 @@ class ProtocolRunSpec:
         return f"{PROTOCOL_EXPERIMENT}/{self.method}/seed{self.seed}"
 
     def to_dict(self) -> Dict[str, Any]:
-        """The spec as stored in the run's file."""
+        """
+        The spec as stored in the run's file; ``interruption`` only for ``hier-survival``, the one method with survival
+        options, so the other methods' run files stay current.
+        """
+        settings = self.settings.to_dict()
+        if self.method != "hier-survival":
+            settings.pop("interruption", None)
         return {
             "grid": self.grid,
             "experiment": PROTOCOL_EXPERIMENT,
             "method": self.method,
             "seed": self.seed,
-            "settings": self.settings.to_dict(),
+            "settings": settings,
         }
 
 
