@@ -318,6 +318,22 @@ def test_interrupted_step_ends_as_the_episode_ends():
     assert not hier._interrupted
 
 
+def test_interrupted_step_ends_where_its_goal_is_met_while_it_waits():
+    # the option, in control at drink 1, drinks (3), chops the second wood (drink 2: the subgoal's target is met while
+    # the subgoal waits) and drinks again (4: back at until); the subgoal's waiting step ends at the chop, terminated
+    hier = small_hier()
+    actions = [RIGHT, RIGHT, CHOP, NOOP, NOOP, DRINK, CHOP, DRINK]
+    routes = script(hier, actions)
+    hier.learn(len(actions))
+    assert routes == [0, 0, 0, 0, 0, 2, 2, 2]
+    subgoal, option = (stored(model) for model in hier.models)
+    assert subgoal["actions"] == [RIGHT, RIGHT, CHOP, NOOP, NOOP] and subgoal["rewards"] == [0, 0, 1, 0, 0]
+    assert subgoal["episode_end"] == subgoal["terminated"] == [False] * 4 + [True]
+    assert list(hier.models[0].ep_success_buffer) == [True]
+    assert option["actions"] == [DRINK, CHOP, DRINK] and option["terminated"] == [False, False, True]
+    assert not hier._interrupted
+
+
 def test_interruption_setting_is_checked_and_saved(tmp_path):
     with pytest.raises(ValueError, match="interruption='skip' must be one of 'resume', 'cut'"):
         small_hier(interruption="skip")
