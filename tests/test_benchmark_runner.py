@@ -6,7 +6,9 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
+from concurrent.futures import Future
 from typing import Any
 
 import gymnasium as gym
@@ -580,6 +582,28 @@ def test_a_sigterm_during_a_step_lets_the_step_finish_then_stops(tmp_path):
     with open(run_path(results, spec("forger", 0))) as file:
         assert json.load(file)["final_return"] == 6.0
     assert grid_status([spec("forger", s) for s in range(3)], results).done == [spec("forger", 0)]
+
+
+def test_a_dead_runs_exit_code_is_read_once_another_thread_has_reaped_it():
+    # shutdown() and the run's collector join the same process; the one whose waitpid loses the race returns from
+    # join() before the other has recorded the exit code: the collector must still report it
+    class ReapedElsewhere:
+        exitcode = None
+
+        def join(self, timeout=None):
+            threading.Timer(0.2, lambda: setattr(self, "exitcode", -int(signal.SIGKILL))).start()
+
+    class ClosedPipe:
+        def recv(self):
+            raise EOFError
+
+        def close(self):
+            pass
+
+    future: Future = Future()
+    _LocalPool._collect(ReapedElsewhere(), ClosedPipe(), future)
+    with pytest.raises(RuntimeError, match=f"exit code -{int(signal.SIGKILL)}"):
+        future.result(timeout=5)
 
 
 def test_shutdown_kills_a_run_that_ignores_sigterm(tmp_path):

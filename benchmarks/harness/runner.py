@@ -301,6 +301,19 @@ def _run_in_child(
         sender.close()
 
 
+def _exit_code(process: BaseProcess, wait_seconds: float = 5.0) -> Optional[int]:
+    """
+    ``process.exitcode`` once it has ended. When :meth:`_LocalPool.shutdown` reaps the process in another thread at the
+    same time, ``join()`` here returns before that thread has recorded the code (multiprocessing's ``waitpid`` gets
+    ``ECHILD`` in the second thread), so wait for it, at most ``wait_seconds``.
+    """
+    process.join()
+    deadline = time.monotonic() + wait_seconds
+    while process.exitcode is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return process.exitcode
+
+
 class _LocalPool:
     """
     One fresh spawned process per run (no state leaks between runs); ``run_grid`` keeps at most ``workers`` in flight.
@@ -333,9 +346,8 @@ class _LocalPool:
         try:
             succeeded, payload = receiver.recv()
         except EOFError:
-            process.join()
             future.set_exception(
-                RuntimeError(f"the run's process ended (exit code {process.exitcode}) without sending a result")
+                RuntimeError(f"the run's process ended (exit code {_exit_code(process)}) without sending a result")
             )
             return
         finally:
