@@ -733,7 +733,7 @@ class HierarchicalForgER:
     def interruption(self, value: str) -> None:
         if value not in self.INTERRUPTIONS:
             raise ValueError(f"interruption={value!r} must be one of {', '.join(map(repr, self.INTERRUPTIONS))}")
-        if getattr(self, "_interrupted", None):
+        if self._interrupted:
             raise ValueError("interruption cannot change while interrupted steps wait: set it between episodes")
         self._interruption = value
 
@@ -977,7 +977,6 @@ class HierarchicalForgER:
     def _step(self, callback: BaseCallback, log_interval: Optional[int]) -> bool:
         """One environment step; the names of its locals are what callbacks see in ``self.locals``."""
         assert self.env is not None and self._collected is not None and self._inventory is not None
-        assert self._last_obs is not None
         active_subgoal = self._active
         model_index = self._model_of(active_subgoal)
         chosen, buffer_actions = self._select_action(active_subgoal)
