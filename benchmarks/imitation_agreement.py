@@ -6,6 +6,7 @@ gradient steps on the same demonstrations.
     python benchmarks/imitation_agreement.py                        # the quickstart's demonstrations, seeds 0 and 1
     python benchmarks/imitation_agreement.py --settings default paper --seeds 0 1 2
     python benchmarks/imitation_agreement.py --grid-datasets --seeds 0 # every dataset of the benchmark grid
+    python benchmarks/imitation_agreement.py --grid-datasets --seeds 1 2 --datasets acrobot-low cartpole-low
 
 With ``--grid-datasets`` each demonstration dataset of the benchmark grid (CarRacing's excepted: its CNN imitating
 phase alone takes hours here) is measured with its environment's settings from ``zoo_hyperparams/forger_dqn.yml``
@@ -23,7 +24,7 @@ import json
 import os
 import sys
 import time
-from typing import Any, Callable, Dict, List, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import gymnasium as gym
 import numpy as np
@@ -125,17 +126,28 @@ def grid_datasets() -> List[Tuple[str, str]]:
     return sorted(pairs)  # type: ignore[arg-type]
 
 
-def measure_grid(seeds: Sequence[int], record: Callable[[Dict[str, Any]], None], done: Sequence[Dict[str, Any]] = ()) -> None:
+def measure_grid(
+    seeds: Sequence[int],
+    record: Callable[[Dict[str, Any]], None],
+    done: Sequence[Dict[str, Any]] = (),
+    datasets: Optional[Sequence[str]] = None,
+) -> None:
     """
-    The imitating phase against BC on every dataset of :func:`grid_datasets`, with the env's yaml settings, dataset by
-    dataset and seed by seed; (dataset, seed) pairs already in ``done`` are skipped.
+    The imitating phase against BC on every dataset of :func:`grid_datasets` (or on ``datasets`` of them), with the
+    env's yaml settings, dataset by dataset and seed by seed; (dataset, seed) pairs already in ``done`` are skipped.
     """
     from harness.methods import forger_hyperparams, make_env_fn
 
     from sb3_forger.datasets import ensure_dataset
     from sb3_forger.demonstrations import load_demonstrations
 
-    for env, dataset in grid_datasets():
+    pairs = grid_datasets()
+    unknown = sorted(set(datasets or ()) - {dataset for _, dataset in pairs})
+    if unknown:
+        raise ValueError(f"Not datasets of the grid: {', '.join(unknown)}; choose from {', '.join(d for _, d in pairs)}")
+    for env, dataset in pairs:
+        if datasets is not None and dataset not in datasets:
+            continue
         todo = [seed for seed in seeds if sum(run["dataset"] == dataset and run["seed"] == seed for run in done) < 2]
         if not todo:
             continue
@@ -170,6 +182,7 @@ def main(argv: Sequence[str] = ()) -> int:
     parser.add_argument("--steps", type=int, default=5_000, help="gradient steps of pretrain and of BC")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--grid-datasets", action="store_true", help="every dataset of the benchmark grid instead")
+    parser.add_argument("--datasets", nargs="+", help="with --grid-datasets: only these datasets of the grid")
     parser.add_argument("--out", help="results file (default benchmarks/results/imitation_agreement[_grid].json)")
     args = parser.parse_args(list(argv) or None)
     results_dir = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
@@ -190,7 +203,7 @@ def main(argv: Sequence[str] = ()) -> int:
             text = json.dumps(grid_result, indent=1)
             write_file_atomically(out, lambda file: file.write(text.encode()))
 
-        measure_grid(args.seeds, record_grid, done=list(grid_result["runs"]))
+        measure_grid(args.seeds, record_grid, done=list(grid_result["runs"]), datasets=args.datasets)
         return 0
 
     env_id = lunar_lander_env_id()

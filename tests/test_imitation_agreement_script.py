@@ -1,6 +1,7 @@
 """benchmarks/imitation_agreement.py: the agreement measure, BC, and the grid measurement's resumption."""
 
 import numpy as np
+import pytest
 from benchmark_scripts import load_benchmark_script
 
 from sb3_forger.demonstrations import Episode
@@ -36,3 +37,21 @@ def test_the_grid_measurement_skips_what_its_file_already_holds(monkeypatch):
     # nothing left to measure: no dataset is recorded or loaded, nothing trained
     script.measure_grid([0], recorded.append, done=done)
     assert recorded == []
+
+
+def test_the_grid_measurement_measures_only_the_datasets_asked_for(monkeypatch):
+    monkeypatch.setattr(script, "grid_datasets", lambda: [("CartPole-v1", "cartpole-high"), ("CartPole-v1", "cartpole-low")])
+    done = [
+        {"dataset": "cartpole-low", "seed": 0, "method": "bc"},
+        {"dataset": "cartpole-low", "seed": 0, "method": "forger:default"},
+    ]
+    recorded = []
+    # cartpole-high has nothing in the file, but it is not asked for: nothing is trained
+    script.measure_grid([0], recorded.append, done=done, datasets=["cartpole-low"])
+    assert recorded == []
+
+
+def test_the_grid_measurement_refuses_a_dataset_outside_the_grid_before_any_work(monkeypatch):
+    monkeypatch.setattr(script, "grid_datasets", lambda: [("CartPole-v1", "cartpole-low")])
+    with pytest.raises(ValueError, match="Not datasets of the grid: lunarlander-lo.*choose from cartpole-low"):
+        script.measure_grid([0], [].append, datasets=["lunarlander-lo"])
