@@ -7,6 +7,7 @@ gradient steps on the same demonstrations.
     python benchmarks/imitation_agreement.py --settings default paper --seeds 0 1 2
     python benchmarks/imitation_agreement.py --grid-datasets --seeds 0 # every dataset of the benchmark grid
     python benchmarks/imitation_agreement.py --grid-datasets --seeds 1 2 --datasets acrobot-low cartpole-low
+    python benchmarks/imitation_agreement.py --grid-datasets --datasets acrobot-low --forger-set lambda_margin=5
 
 With ``--grid-datasets`` each demonstration dataset of the benchmark grid (CarRacing's excepted: its CNN imitating
 phase alone takes hours here) is measured with its environment's settings from ``zoo_hyperparams/forger_dqn.yml``
@@ -29,6 +30,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 import gymnasium as gym
 import numpy as np
 import torch as th
+import yaml
 
 from sb3_forger import ForgERDQN
 from sb3_forger.common.files import write_file_atomically
@@ -131,10 +133,14 @@ def measure_grid(
     record: Callable[[Dict[str, Any]], None],
     done: Sequence[Dict[str, Any]] = (),
     datasets: Optional[Sequence[str]] = None,
+    overrides: Optional[Dict[str, Any]] = None,
 ) -> None:
     """
     The imitating phase against BC on every dataset of :func:`grid_datasets` (or on ``datasets`` of them), with the
-    env's yaml settings, dataset by dataset and seed by seed; (dataset, seed) pairs already in ``done`` are skipped.
+    env's yaml settings, dataset by dataset and seed by seed; runs already in ``done`` are not measured again.
+
+    :param overrides: ForgERDQN settings that replace the yaml's (e.g. ``{"lambda_margin": 5.0}``); the run's method
+        is then ``forger:key=value,...`` instead of ``forger:default``.
     """
     from harness.methods import forger_hyperparams, make_env_fn
 
@@ -145,24 +151,30 @@ def measure_grid(
     unknown = sorted(set(datasets or ()) - {dataset for _, dataset in pairs})
     if unknown:
         raise ValueError(f"Not datasets of the grid: {', '.join(unknown)}; choose from {', '.join(d for _, d in pairs)}")
+    overrides = dict(overrides or {})
+    method = "forger:" + (",".join(f"{key}={value}" for key, value in sorted(overrides.items())) or "default")
+    measured = {(run["dataset"], run["seed"], run["method"]) for run in done}
     for env, dataset in pairs:
         if datasets is not None and dataset not in datasets:
             continue
-        todo = [seed for seed in seeds if sum(run["dataset"] == dataset and run["seed"] == seed for run in done) < 2]
+        todo = [seed for seed in seeds if {(dataset, seed, "bc"), (dataset, seed, method)} - measured]
         if not todo:
             continue
         settings = forger_hyperparams(env)
         steps = int(settings["pretrain_steps"])
-        model_settings = {key: settings[key] for key in IMITATION_KEYS if key in settings}
+        model_settings = {key: settings[key] for key in IMITATION_KEYS if key in settings} | overrides
         episodes = load_demonstrations(ensure_dataset(dataset))
         venv_factory = make_env_fn(env)
         n_actions = int(venv_factory().action_space.n)  # type: ignore[attr-defined]
         net_arch = dict(settings.get("policy_kwargs") or {}).get("net_arch", [64, 64])
         for seed in todo:
-            started = time.time()
-            bc = train_bc(episodes, n_actions, steps, seed, net_arch, settings["learning_rate"], settings["batch_size"])
-            record(dict(env=env, dataset=dataset, method="bc", seed=seed, steps=steps,
-                        agreement=agreement(bc, episodes), seconds=time.time() - started))  # fmt: skip
+            if (dataset, seed, "bc") not in measured:
+                started = time.time()
+                bc = train_bc(episodes, n_actions, steps, seed, net_arch, settings["learning_rate"], settings["batch_size"])
+                record(dict(env=env, dataset=dataset, method="bc", seed=seed, steps=steps,
+                            agreement=agreement(bc, episodes), seconds=time.time() - started))  # fmt: skip
+            if (dataset, seed, method) in measured:
+                continue
             started = time.time()
             model = ForgERDQN(env=venv_factory(), demonstrations=episodes, seed=seed, buffer_size=1000, **model_settings)
             model.pretrain(steps)
@@ -170,9 +182,20 @@ def measure_grid(
             def predict(batch: np.ndarray, model: ForgERDQN = model) -> np.ndarray:
                 return model.predict(batch, deterministic=True)[0]
 
-            record(dict(env=env, dataset=dataset, method="forger:default", seed=seed, steps=steps,
+            record(dict(env=env, dataset=dataset, method=method, seed=seed, steps=steps,
                         reward_scale=model.effective_reward_scale, agreement=agreement(predict, episodes),
                         seconds=time.time() - started))  # fmt: skip
+
+
+def parse_overrides(pairs: Sequence[str]) -> Dict[str, Any]:
+    """``["lambda_margin=5", "margin=0.8"]`` -> ``{"lambda_margin": 5, "margin": 0.8}`` (values read as YAML)."""
+    overrides = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--forger-set takes KEY=VALUE pairs (e.g. lambda_margin=5), got {pair!r}")
+        overrides[key] = yaml.safe_load(value)
+    return overrides
 
 
 def main(argv: Sequence[str] = ()) -> int:
@@ -183,8 +206,11 @@ def main(argv: Sequence[str] = ()) -> int:
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--grid-datasets", action="store_true", help="every dataset of the benchmark grid instead")
     parser.add_argument("--datasets", nargs="+", help="with --grid-datasets: only these datasets of the grid")
+    parser.add_argument("--forger-set", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="with --grid-datasets: ForgERDQN settings that replace the yaml's")  # fmt: skip
     parser.add_argument("--out", help="results file (default benchmarks/results/imitation_agreement[_grid].json)")
     args = parser.parse_args(list(argv) or None)
+    overrides = parse_overrides(args.forger_set)
     results_dir = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
     out = args.out or os.path.join(
         results_dir, "imitation_agreement_grid.json" if args.grid_datasets else "imitation_agreement.json"
@@ -203,7 +229,7 @@ def main(argv: Sequence[str] = ()) -> int:
             text = json.dumps(grid_result, indent=1)
             write_file_atomically(out, lambda file: file.write(text.encode()))
 
-        measure_grid(args.seeds, record_grid, done=list(grid_result["runs"]), datasets=args.datasets)
+        measure_grid(args.seeds, record_grid, done=list(grid_result["runs"]), datasets=args.datasets, overrides=overrides)
         return 0
 
     env_id = lunar_lander_env_id()

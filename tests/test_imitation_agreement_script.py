@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from benchmark_scripts import load_benchmark_script
+from gymnasium.spaces import Discrete
 
 from sb3_forger.demonstrations import Episode
 
@@ -55,3 +56,52 @@ def test_the_grid_measurement_refuses_a_dataset_outside_the_grid_before_any_work
     monkeypatch.setattr(script, "grid_datasets", lambda: [("CartPole-v1", "cartpole-low")])
     with pytest.raises(ValueError, match="Not datasets of the grid: lunarlander-lo.*choose from cartpole-low"):
         script.measure_grid([0], [].append, datasets=["lunarlander-lo"])
+
+
+def test_overrides_are_read_as_yaml_and_a_bad_pair_is_named():
+    assert script.parse_overrides(["lambda_margin=5", "margin=0.8", "margin_normalization=demo"]) == {
+        "lambda_margin": 5,
+        "margin": 0.8,
+        "margin_normalization": "demo",
+    }
+    with pytest.raises(ValueError, match="KEY=VALUE.*'lambda_margin'"):
+        script.parse_overrides(["lambda_margin"])
+
+
+def test_a_variant_reaches_the_model_is_labelled_by_its_settings_and_reuses_the_bc_run(monkeypatch):
+    import harness.methods
+
+    import sb3_forger.datasets
+    import sb3_forger.demonstrations
+
+    episode = Episode(obs=np.zeros((3, 2), dtype=np.float32), acts=np.array([1, 1]), rews=np.zeros(2), terminated=True)
+    monkeypatch.setattr(script, "grid_datasets", lambda: [("CartPole-v1", "cartpole-low")])
+    monkeypatch.setattr(harness.methods, "forger_hyperparams", lambda env: {"pretrain_steps": 7, "learning_rate": 1e-3,
+                                                                           "batch_size": 4, "gamma": 0.9})  # fmt: skip
+    monkeypatch.setattr(harness.methods, "make_env_fn", lambda env: lambda: type("Env", (), {"action_space": Discrete(2)})())
+    monkeypatch.setattr(sb3_forger.datasets, "ensure_dataset", lambda name: name)
+    monkeypatch.setattr(sb3_forger.demonstrations, "load_demonstrations", lambda path: [episode])
+    monkeypatch.setattr(script, "train_bc", lambda *args: pytest.fail("BC of seed 0 is in the file already"))
+    built = []
+
+    class FakeForgER:
+        effective_reward_scale = 0.5
+
+        def __init__(self, **kwargs):
+            built.append(kwargs)
+
+        def pretrain(self, steps):
+            assert steps == 7
+
+        def predict(self, batch, deterministic):
+            return np.ones(len(batch), dtype=int), None
+
+    monkeypatch.setattr(script, "ForgERDQN", FakeForgER)
+    done = [
+        {"dataset": "cartpole-low", "seed": 0, "method": "bc"},
+        {"dataset": "cartpole-low", "seed": 0, "method": "forger:default"},
+    ]
+    recorded = []
+    script.measure_grid([0], recorded.append, done=done, overrides={"lambda_margin": 5.0, "margin": 0.8})
+    assert [(run["method"], run["agreement"]) for run in recorded] == [("forger:lambda_margin=5.0,margin=0.8", 1.0)]
+    assert built[0]["lambda_margin"] == 5.0 and built[0]["margin"] == 0.8 and built[0]["gamma"] == 0.9
