@@ -18,6 +18,7 @@ from sb3_forger.demonstrations import Episode
 from sb3_forger.dqn.policies import no_noise
 from sb3_forger.experts.rollouts import collect_episodes
 from sb3_forger.forger import ForgERReplaySamples
+from sb3_forger.forger.losses import large_margin_loss
 
 
 def cartpole_controller(obs):
@@ -128,6 +129,57 @@ def test_margin_loss_is_zero_when_expert_action_leads_by_the_margin():
     )
     _, terms, _ = model.compute_loss(batch)
     assert terms["margin_loss"].item() == pytest.approx(0.0)  # 1.0 >= 0.5 + 0.4
+
+
+def test_a_margin_temperature_makes_the_margin_loss_a_cross_entropy_with_the_margin():
+    env = gym.make("CartPole-v1")
+    model = ForgERDQN("MlpPolicy", env, margin=0.4, margin_temperature=0.2, margin_normalization="demo")
+    model.q_net = model.q_net_target = TableQ([[1.0, 0.5], [0.0, 0.0]])
+    batch = ForgERReplaySamples(
+        *(
+            [th.zeros(1, 1), th.tensor([0]), th.zeros(1, 1), th.zeros(1), th.zeros(1), th.zeros(1, 1)]
+            + [th.zeros(1), th.zeros(1), th.ones(1), th.ones(1), np.array([0]), np.array([True])]
+        )
+    )
+    _, terms, _ = model.compute_loss(batch)
+    # logits (Q + margin off the expert's action) / t = [1.0, 0.9] / 0.2: the loss is -t * log softmax(.)[0]
+    # = 0.2 * log(1 + exp(-0.5)) = 0.2 * 0.4740770, where the hard max gives 0 (the test above)
+    assert terms["margin_loss"].item() == pytest.approx(0.2 * 0.4740770, rel=1e-5)
+    with pytest.raises(ValueError, match="margin_temperature"):
+        ForgERDQN("MlpPolicy", env, margin_temperature=-0.1)
+
+
+def _demonstrated_actions_batch(actions):
+    n = len(actions)
+    zeros = th.zeros(n)
+    return ForgERReplaySamples(
+        *([th.zeros(n, 1), th.tensor(actions), th.zeros(n, 1), zeros, zeros, th.zeros(n, 1), zeros, zeros, th.ones(n)]
+          + [th.ones(n), np.zeros(n, dtype=int), np.ones(n, dtype=bool)])
+    )  # fmt: skip
+
+
+def test_only_the_smooth_margin_ranks_an_action_demonstrated_less_than_half_the_time_first():
+    # one state, its demonstrated actions 0, 1, 2 in shares 0.45, 0.30, 0.25 (a heavily noised demonstrator)
+    batch = _demonstrated_actions_batch([0] * 9 + [1] * 6 + [2] * 5)
+    n = 20
+    # hard max: ties cost the margin, 0.4; action 0 ahead by the margin costs 0.55 * 2 * 0.4 = 0.44 (each of the
+    # other actions' samples pays Q(0) + 0.4 - Q(a)), so the loss prefers to rank no action first
+    assert large_margin_loss(th.zeros(n, 3), batch, 0.4, "batch").item() == pytest.approx(0.4)
+    assert large_margin_loss(th.tensor([[0.4, 0.0, 0.0]]).expand(n, 3), batch, 0.4, "batch").item() == pytest.approx(0.44)
+
+    def fitted(temperature):
+        q = th.zeros(3, requires_grad=True)
+        optimizer = th.optim.SGD([q], lr=0.1)
+        for _ in range(2000):
+            loss = large_margin_loss(q.expand(n, 3), batch, 0.4, "batch", temperature)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        return q.detach()
+
+    hard, smooth = fitted(0.0), fitted(0.4)
+    assert float(hard.max() - hard.min()) < 0.1  # left near the ties
+    assert smooth[0] > smooth[1] + 0.15 and smooth[1] > smooth[2]  # the shares' order
 
 
 # ---------------------------------------------------------------------------- phases and schedules

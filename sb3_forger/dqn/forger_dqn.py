@@ -84,6 +84,10 @@ class ForgERDQN(ForgERMixin, DQN):
         by the batch size, as DQfD's loss over a mixed minibatch: its weight falls with the demo share and is 0 at
         share 0. ``"demo"`` averages over the demonstration samples only, so imitation keeps full strength until the
         share reaches exactly 0
+    :param margin_temperature: 0 (default) for DQfD's margin loss, ``max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E)``. A
+        positive ``t`` takes the smooth max ``t * logsumexp(. / t)`` instead (a cross-entropy with a margin), which
+        ranks the most demonstrated action first also where it is taken less than half the time, as in heavily
+        noised demonstrations; the hard max then prefers none (see ``docs/loss.md``)
     :param reward_scale: Factor on every reward (demonstrations and agent data alike) in the loss, so that Q-values,
         and with them the margin, are on a known scale. ``"auto"``: one over the largest absolute discounted
         return-to-go in the demonstrations (1 without demonstrations), which puts the demonstrator's Q-values in
@@ -153,6 +157,7 @@ class ForgERDQN(ForgERMixin, DQN):
         lambda_margin: float = 1.0,
         margin: float = 0.4,
         margin_normalization: str = "batch",
+        margin_temperature: float = 0.0,
         reward_scale: Union[float, str] = "auto",
         importance_weights: str = "buffer",
         l2_coef: float = 1e-5,
@@ -246,7 +251,7 @@ class ForgERDQN(ForgERMixin, DQN):
         q_taken = q.gather(1, batch.actions.unsqueeze(1)).squeeze(1)
         td_errors = targets - q_taken  # (2, batch): 1-step and n-step TD errors
         loss_dq, loss_n = weighted_mean(td_errors.pow(2), batch.weights)
-        loss_e = large_margin_loss(q, batch, self.margin, self.margin_normalization)
+        loss_e = large_margin_loss(q, batch, self.margin, self.margin_normalization, self.margin_temperature)
 
         loss = loss_dq + self.lambda_nstep * loss_n + self.lambda_margin * loss_e
         terms = {"td_loss": loss_dq, "nstep_loss": loss_n, "margin_loss": loss_e}

@@ -55,6 +55,7 @@ FORGER_DEFAULTS: Dict[str, Any] = dict(
     lambda_margin=1.0,
     margin=0.4,
     margin_normalization="batch",
+    margin_temperature=0.0,
     reward_scale="auto",
     importance_weights="buffer",
     l2_coef=1e-5,
@@ -88,6 +89,7 @@ class ForgERMixin(_AlgorithmBase):
     lambda_margin: float
     margin: float
     margin_normalization: str
+    margin_temperature: float = 0.0  # the default also serves models saved before the setting existed
     reward_scale: Union[float, str]
     importance_weights: str
     l2_coef: float
@@ -221,6 +223,7 @@ class ForgERMixin(_AlgorithmBase):
             )
         check_range("pretrain_steps", self.pretrain_steps, 0, None, "an integer >= 0", integer=True)
         check_range("margin", self.margin, 0.0, None, "a non-negative number (the paper uses 0.4)")
+        check_range("margin_temperature", self.margin_temperature, 0.0, None, "0 (the paper's hard max) or a positive number")
         check_range("prioritized_alpha", self.prioritized_alpha, 0.0, None, "a number >= 0 (the paper uses 0.4)")
         check_range("prioritized_beta0", self.prioritized_beta0, 0.0, 1.0, "a number in [0, 1] (the paper uses 0.6)")
         check_range("eps_agent", self.eps_agent, 0.0, None, "a positive number (the paper uses 1e-4)", strict=True)

@@ -37,10 +37,17 @@ def bootstrapped_targets(batch: ForgERReplaySamples, bootstrap_values: th.Tensor
     return returns + discounts * bootstrap_values
 
 
-def large_margin_loss(q_values: th.Tensor, batch: ForgERReplaySamples, margin: float, normalization: str) -> th.Tensor:
+def large_margin_loss(
+    q_values: th.Tensor, batch: ForgERReplaySamples, margin: float, normalization: str, temperature: float = 0.0
+) -> th.Tensor:
     """
     DQfD's supervised loss ``L_E = max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E)`` on the batch's demonstration samples,
     with ``l = margin`` for every ``a != a_E`` and 0 for ``a_E``, importance-weighted like the TD terms.
+
+    With ``temperature = t > 0`` the max is the smooth one, ``t * logsumexp([Q(s, .) + l(a_E, .)] / t)``, so that
+    ``L_E = -t * log softmax([Q(s, .) + l(a_E, .)] / t)[a_E]``: a cross-entropy with a margin. The hard max prefers
+    no action in a state where the demonstrated actions disagree and none is taken more than half the time (ties
+    between all actions minimise its expectation); the smooth one always ranks the most demonstrated action first.
 
     :param q_values: ``Q(s, .)`` for the batch, ``(batch, n_actions)`` (a distributional learner passes the mean of
         its quantiles).
@@ -49,12 +56,17 @@ def large_margin_loss(q_values: th.Tensor, batch: ForgERReplaySamples, margin: f
     :param normalization: ``"batch"``: summed over demonstration samples and divided by the batch size (DQfD's mean
         over a mixed minibatch, so the term fades with the demo share); ``"demo"``: averaged over demonstration
         samples only.
+    :param temperature: 0 for the hard max (DQfD's), or the smooth max's temperature, in the units of Q.
     :return: The loss (a scalar).
     """
     actions = batch.actions.unsqueeze(1)
     q_expert = q_values.gather(1, actions)
     q_with_margin = (q_values + margin).scatter(1, actions, q_expert)
-    margin_gap = q_with_margin.max(dim=1).values - q_expert.squeeze(1)
+    if temperature > 0:
+        largest = temperature * th.logsumexp(q_with_margin / temperature, dim=1)
+    else:
+        largest = q_with_margin.max(dim=1).values
+    margin_gap = largest - q_expert.squeeze(1)
     samples = batch.margin_weights.sum().clamp(min=1.0) if normalization == "demo" else batch.actions.shape[0]
     return (batch.weights * batch.margin_weights * margin_gap).sum() / samples
 

@@ -68,6 +68,7 @@ class ForgERQRDQN(ForgERMixin, QRDQN):
     :param lambda_margin: Weight of the large-margin loss
     :param margin: Expert margin ``l(a_E, a)`` for ``a != a_E``
     :param margin_normalization: ``"batch"`` or ``"demo"``
+    :param margin_temperature: 0 for DQfD's hard max in the margin loss, or the smooth max's temperature
     :param reward_scale: Factor on every reward in the loss, or ``"auto"``
     :param importance_weights: ``"buffer"`` or ``"mixture"``
     :param l2_coef: Weight of the L2 penalty
@@ -125,6 +126,7 @@ class ForgERQRDQN(ForgERMixin, QRDQN):
         lambda_margin: float = 1.0,
         margin: float = 0.4,
         margin_normalization: str = "batch",
+        margin_temperature: float = 0.0,
         reward_scale: Union[float, str] = "auto",
         importance_weights: str = "buffer",
         l2_coef: float = 1e-5,
@@ -223,7 +225,9 @@ class ForgERQRDQN(ForgERMixin, QRDQN):
         actions = batch.actions.view(-1, 1, 1).expand(-1, self.n_quantiles, 1)
         current = quantiles.gather(2, actions).squeeze(2)  # (batch, n_quantiles)
         loss_dq, loss_n = weighted_mean(quantile_huber_loss_per_sample(current, targets), batch.weights)
-        loss_e = large_margin_loss(quantiles.mean(dim=1), batch, self.margin, self.margin_normalization)
+        loss_e = large_margin_loss(
+            quantiles.mean(dim=1), batch, self.margin, self.margin_normalization, self.margin_temperature
+        )
 
         loss = loss_dq + self.lambda_nstep * loss_n + self.lambda_margin * loss_e
         terms = {"td_loss": loss_dq, "nstep_loss": loss_n, "margin_loss": loss_e}
