@@ -381,6 +381,8 @@ def test_loss_version_and_label() -> None:
     assert aggregate.loss_version(current) == 2 and aggregate.loss_label(current) == "v2 (buffer, batch, auto)"
     weights = make_run("forger-weights-fix", 0, 1.0, loss={**CURRENT_LOSS, "reward_scale": 1.0})
     assert aggregate.loss_label(weights) == "v2 (buffer, batch, 1)"
+    smooth = make_run("forger", 0, 1.0, loss={**CURRENT_LOSS, "margin_temperature": 0.1})
+    assert aggregate.loss_label(smooth) == "v2 (buffer, batch, auto, margin temperature 0.1)"
     earlier = make_run("dqfd", 0, 1.0, loss=V1)
     assert aggregate.loss_version(earlier) == 1 and aggregate.loss_label(earlier) == "v1 (earlier loss)"
     for method in ("bc", "sqil", "gail", "dqn"):

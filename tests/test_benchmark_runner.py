@@ -616,3 +616,14 @@ def test_shutdown_kills_a_run_that_ignores_sigterm(tmp_path):
     with pytest.raises(RuntimeError, match=f"exit code -{int(signal.SIGKILL)}"):
         future.result(timeout=20)
     assert not is_running(worker) and multiprocessing.active_children() == []
+
+
+def test_a_margin_temperature_is_part_of_a_runs_spec_only_when_set():
+    from harness.methods import METHODS, loss_settings
+
+    plain = loss_settings(METHODS["forger"], "LunarLander-v2")
+    smooth = loss_settings(METHODS["forger"], "LunarLander-v2", {"margin_temperature": 0.1})
+    # the runs made before the setting existed keep their spec, so they stay current
+    assert plain == {"version": 2, "importance_weights": "buffer", "margin_normalization": "batch", "reward_scale": "auto"}
+    assert smooth == {**plain, "margin_temperature": 0.1}
+    assert loss_settings(METHODS["forger"], "LunarLander-v2", {"margin_temperature": 0.0}) == plain

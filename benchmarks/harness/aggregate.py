@@ -388,8 +388,8 @@ def loss_label(run: Mapping[str, Any]) -> str:
     """
     :param run: A run.
     :return: ``"v2 (buffer, batch, auto)"`` (the version and its :data:`LOSS_SETTING_NAMES`: importance weights,
-        margin normalization, reward scale), ``"v1 (earlier loss)"``, or :data:`NO_FORGER_LOSS` for methods that do
-        not train with ForgER's loss.
+        margin normalization, reward scale; then the margin temperature where one is set), ``"v1 (earlier loss)"``,
+        or :data:`NO_FORGER_LOSS` for methods that do not train with ForgER's loss.
     """
     version = loss_version(run)
     if version is None:
@@ -397,8 +397,10 @@ def loss_label(run: Mapping[str, Any]) -> str:
     if version == 1:
         return "v1 (earlier loss)"
     loss = run["spec"]["loss"]
-    settings = ", ".join(_setting_text(loss[name]) if name in loss else "not recorded" for name in LOSS_SETTING_NAMES)
-    return f"v{version} ({settings})"
+    texts = [_setting_text(loss[name]) if name in loss else "not recorded" for name in LOSS_SETTING_NAMES]
+    if "margin_temperature" in loss:  # recorded only when set (harness.methods.LOSS_SETTINGS_WHEN_SET)
+        texts.append(f"margin temperature {_setting_text(loss['margin_temperature'])}")
+    return f"v{version} ({', '.join(texts)})"
 
 
 def _version_rank(run: Mapping[str, Any]) -> int:

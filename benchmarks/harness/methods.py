@@ -30,6 +30,7 @@ from sb3_forger.envs.discretized import make_env
 __all__ = [
     "IMITATING_FAMILIES",
     "LOSS_SETTINGS",
+    "LOSS_SETTINGS_WHEN_SET",
     "LOSS_VERSION",
     "METHODS",
     "EvaluationCurve",
@@ -80,6 +81,9 @@ LOSS_VERSION = 2
 """Version of the ForgER family's loss: 2 has ``reward_scale``, per-buffer weights and beta over the whole forging."""
 LOSS_SETTINGS = ("importance_weights", "margin_normalization", "reward_scale")
 """The ForgERDQN settings that select the loss's variant, recorded in every ForgER-family run's spec."""
+LOSS_SETTINGS_WHEN_SET = ("margin_temperature",)
+"""Loss settings recorded in a run's spec only when they differ from ForgERDQN's default, so that the runs made
+before they existed stay current."""
 
 METHODS: Dict[str, Method] = {
     method.name: method
@@ -277,7 +281,8 @@ class EvaluationCurve:
 def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
     """
     The loss variant a ForgER-family run trains with: :data:`LOSS_SETTINGS` as ForgERDQN resolves them (its defaults,
-    the env's yaml entry, the method's and the cell's overrides) and :data:`LOSS_VERSION`.
+    the env's yaml entry, the method's and the cell's overrides), those of :data:`LOSS_SETTINGS_WHEN_SET` that are
+    not at their default, and :data:`LOSS_VERSION`.
 
     :param method: A method of the ``"forger"`` family.
     :param env: The yaml key.
@@ -290,7 +295,11 @@ def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any
 
     defaults = inspect.signature(ForgERDQN.__init__).parameters
     settings = forger_hyperparams(env, {**method.overrides, **(overrides or {})}, learner=method.learner)
-    return {"version": LOSS_VERSION, **{name: settings.get(name, defaults[name].default) for name in LOSS_SETTINGS}}
+    loss = {"version": LOSS_VERSION, **{name: settings.get(name, defaults[name].default) for name in LOSS_SETTINGS}}
+    for name in LOSS_SETTINGS_WHEN_SET:
+        if settings.get(name, defaults[name].default) != defaults[name].default:
+            loss[name] = settings[name]
+    return loss
 
 
 def imitation_agreement(policy: Any, demos_path: str) -> float:
