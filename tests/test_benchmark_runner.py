@@ -627,3 +627,18 @@ def test_a_margin_temperature_is_part_of_a_runs_spec_only_when_set():
     assert plain == {"version": 2, "importance_weights": "buffer", "margin_normalization": "batch", "reward_scale": "auto"}
     assert smooth == {**plain, "margin_temperature": 0.1}
     assert loss_settings(METHODS["forger"], "LunarLander-v2", {"margin_temperature": 0.0}) == plain
+
+
+def test_a_new_margin_temperature_default_would_turn_the_earlier_runs_stale(monkeypatch):
+    from harness.methods import METHODS, loss_settings
+
+    from sb3_forger import ForgERDQN
+
+    def init_with_another_default(
+        self, importance_weights="buffer", margin_normalization="batch", reward_scale="auto", margin_temperature=0.1
+    ):
+        pass
+
+    monkeypatch.setattr(ForgERDQN, "__init__", init_with_another_default)
+    # the runs made with the hard max recorded no temperature: with a new default they must no longer match
+    assert loss_settings(METHODS["forger"], "LunarLander-v2")["margin_temperature"] == 0.1

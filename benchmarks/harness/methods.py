@@ -81,9 +81,10 @@ LOSS_VERSION = 2
 """Version of the ForgER family's loss: 2 has ``reward_scale``, per-buffer weights and beta over the whole forging."""
 LOSS_SETTINGS = ("importance_weights", "margin_normalization", "reward_scale")
 """The ForgERDQN settings that select the loss's variant, recorded in every ForgER-family run's spec."""
-LOSS_SETTINGS_WHEN_SET = ("margin_temperature",)
-"""Loss settings recorded in a run's spec only when they differ from ForgERDQN's default, so that the runs made
-before they existed stay current."""
+LOSS_SETTINGS_WHEN_SET: Dict[str, Any] = {"margin_temperature": 0.0}
+"""Loss settings recorded in a run's spec only when they differ from the value every run made before they existed
+trained with (here, not ForgERDQN's default: were that to change, those runs must turn stale), so those runs stay
+current."""
 
 METHODS: Dict[str, Method] = {
     method.name: method
@@ -282,7 +283,7 @@ def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any
     """
     The loss variant a ForgER-family run trains with: :data:`LOSS_SETTINGS` as ForgERDQN resolves them (its defaults,
     the env's yaml entry, the method's and the cell's overrides), those of :data:`LOSS_SETTINGS_WHEN_SET` that are
-    not at their default, and :data:`LOSS_VERSION`.
+    not at the earlier runs' value, and :data:`LOSS_VERSION`.
 
     :param method: A method of the ``"forger"`` family.
     :param env: The yaml key.
@@ -296,9 +297,10 @@ def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any
     defaults = inspect.signature(ForgERDQN.__init__).parameters
     settings = forger_hyperparams(env, {**method.overrides, **(overrides or {})}, learner=method.learner)
     loss = {"version": LOSS_VERSION, **{name: settings.get(name, defaults[name].default) for name in LOSS_SETTINGS}}
-    for name in LOSS_SETTINGS_WHEN_SET:
-        if settings.get(name, defaults[name].default) != defaults[name].default:
-            loss[name] = settings[name]
+    for name, earlier in LOSS_SETTINGS_WHEN_SET.items():
+        value = settings.get(name, defaults[name].default)
+        if value != earlier:
+            loss[name] = value
     return loss
 
 
