@@ -30,7 +30,6 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 import gymnasium as gym
 import numpy as np
 import torch as th
-import yaml
 
 from sb3_forger import ForgERDQN
 from sb3_forger.common.files import write_file_atomically
@@ -188,13 +187,17 @@ def measure_grid(
 
 
 def parse_overrides(pairs: Sequence[str]) -> Dict[str, Any]:
-    """``["lambda_margin=5", "margin=0.8"]`` -> ``{"lambda_margin": 5, "margin": 0.8}`` (values read as YAML)."""
-    overrides = {}
+    """``["lambda_margin=5", "margin_normalization=demo"]`` -> ``{"lambda_margin": 5, "margin_normalization": "demo"}``
+    (values read as JSON, and as text where they are not JSON)."""
+    overrides: Dict[str, Any] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep or not key:
             raise ValueError(f"--forger-set takes KEY=VALUE pairs (e.g. lambda_margin=5), got {pair!r}")
-        overrides[key] = yaml.safe_load(value)
+        try:
+            overrides[key] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides[key] = value
     return overrides
 
 

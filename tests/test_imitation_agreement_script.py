@@ -58,11 +58,12 @@ def test_the_grid_measurement_refuses_a_dataset_outside_the_grid_before_any_work
         script.measure_grid([0], [].append, datasets=["lunarlander-lo"])
 
 
-def test_overrides_are_read_as_yaml_and_a_bad_pair_is_named():
-    assert script.parse_overrides(["lambda_margin=5", "margin=0.8", "margin_normalization=demo"]) == {
+def test_overrides_are_read_as_json_or_text_and_a_bad_pair_is_named():
+    assert script.parse_overrides(["lambda_margin=5", "margin=0.8", "margin_normalization=demo", "x=null"]) == {
         "lambda_margin": 5,
         "margin": 0.8,
         "margin_normalization": "demo",
+        "x": None,
     }
     with pytest.raises(ValueError, match="KEY=VALUE.*'lambda_margin'"):
         script.parse_overrides(["lambda_margin"])
