@@ -131,24 +131,6 @@ def test_margin_loss_is_zero_when_expert_action_leads_by_the_margin():
     assert terms["margin_loss"].item() == pytest.approx(0.0)  # 1.0 >= 0.5 + 0.4
 
 
-def test_a_margin_temperature_makes_the_margin_loss_a_cross_entropy_with_the_margin():
-    env = gym.make("CartPole-v1")
-    model = ForgERDQN("MlpPolicy", env, margin=0.4, margin_temperature=0.2, margin_normalization="demo")
-    model.q_net = model.q_net_target = TableQ([[1.0, 0.5], [0.0, 0.0]])
-    batch = ForgERReplaySamples(
-        *(
-            [th.zeros(1, 1), th.tensor([0]), th.zeros(1, 1), th.zeros(1), th.zeros(1), th.zeros(1, 1)]
-            + [th.zeros(1), th.zeros(1), th.ones(1), th.ones(1), np.array([0]), np.array([True])]
-        )
-    )
-    _, terms, _ = model.compute_loss(batch)
-    # logits (Q + margin off the expert's action) / t = [1.0, 0.9] / 0.2: the loss is -t * log softmax(.)[0]
-    # = 0.2 * log(1 + exp(-0.5)) = 0.2 * 0.4740770, where the hard max gives 0 (the test above)
-    assert terms["margin_loss"].item() == pytest.approx(0.2 * 0.4740770, rel=1e-5)
-    with pytest.raises(ValueError, match="margin_temperature"):
-        ForgERDQN("MlpPolicy", env, margin_temperature=-0.1)
-
-
 def _demonstrated_actions_batch(actions):
     n = len(actions)
     zeros = th.zeros(n)
@@ -156,6 +138,18 @@ def _demonstrated_actions_batch(actions):
         *([th.zeros(n, 1), th.tensor(actions), th.zeros(n, 1), zeros, zeros, th.zeros(n, 1), zeros, zeros, th.ones(n)]
           + [th.ones(n), np.zeros(n, dtype=int), np.ones(n, dtype=bool)])
     )  # fmt: skip
+
+
+def test_a_margin_temperature_makes_the_margin_loss_a_cross_entropy_with_the_margin():
+    env = gym.make("CartPole-v1")
+    model = ForgERDQN("MlpPolicy", env, margin=0.4, margin_temperature=0.2, margin_normalization="demo")
+    model.q_net = model.q_net_target = TableQ([[1.0, 0.5], [0.0, 0.0]])
+    _, terms, _ = model.compute_loss(_demonstrated_actions_batch([0]))
+    # logits (Q + margin off the expert's action) / t = [1.0, 0.9] / 0.2: the loss is -t * log softmax(.)[0]
+    # = 0.2 * log(1 + exp(-0.5)) = 0.2 * 0.4740770, where the hard max gives 0 (the test above)
+    assert terms["margin_loss"].item() == pytest.approx(0.2 * 0.4740770, rel=1e-5)
+    with pytest.raises(ValueError, match="margin_temperature"):
+        ForgERDQN("MlpPolicy", env, margin_temperature=-0.1)
 
 
 def test_only_the_smooth_margin_ranks_an_action_demonstrated_less_than_half_the_time_first():
