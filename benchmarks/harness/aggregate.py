@@ -398,8 +398,9 @@ def loss_label(run: Mapping[str, Any]) -> str:
         return "v1 (earlier loss)"
     loss = run["spec"]["loss"]
     texts = [_setting_text(loss[name]) if name in loss else "not recorded" for name in LOSS_SETTING_NAMES]
-    if "margin_temperature" in loss:  # recorded only when set (harness.methods.LOSS_SETTINGS_WHEN_SET)
-        texts.append(f"margin temperature {_setting_text(loss['margin_temperature'])}")
+    # settings recorded only when set (harness.methods.LOSS_SETTINGS_WHEN_SET), by name
+    for name in sorted(set(loss) - set(LOSS_SETTING_NAMES) - {"version"}):
+        texts.append(f"{name.replace('_', ' ')} {_setting_text(loss[name])}")
     return f"v{version} ({', '.join(texts)})"
 
 
