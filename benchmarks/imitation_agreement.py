@@ -36,6 +36,7 @@ from sb3_forger.common.files import write_file_atomically
 from sb3_forger.demonstrations import Episode, demonstrations_summary
 from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
 from sb3_forger.experts.rollouts import collect_episodes
+from sb3_forger.forger.learner import FORGER_DEFAULTS
 
 SETTINGS: Dict[str, Dict[str, Any]] = {
     "default": {},
@@ -138,8 +139,9 @@ def measure_grid(
     The imitating phase against BC on every dataset of :func:`grid_datasets` (or on ``datasets`` of them), with the
     env's yaml settings, dataset by dataset and seed by seed; runs already in ``done`` are not measured again.
 
-    :param overrides: ForgERDQN settings that replace the yaml's (e.g. ``{"lambda_margin": 5.0}``); the run's method
-        is then ``forger:key=value,...`` instead of ``forger:default``.
+    :param overrides: ForgERDQN settings that replace the yaml's (e.g. ``{"lambda_margin": 5.0}``). The run's method
+        is ``forger:key=value,...``: the overrides and always the margin's temperature, whose default changed (0,
+        the hard max, before loss version 3), so that a run of the earlier default is never taken for one of today's.
     """
     from harness.methods import forger_hyperparams, make_env_fn
 
@@ -151,7 +153,8 @@ def measure_grid(
     if unknown:
         raise ValueError(f"Not datasets of the grid: {', '.join(unknown)}; choose from {', '.join(d for _, d in pairs)}")
     overrides = dict(overrides or {})
-    method = "forger:" + (",".join(f"{key}={value}" for key, value in sorted(overrides.items())) or "default")
+    named = {"margin_temperature": FORGER_DEFAULTS["margin_temperature"], **overrides}
+    method = "forger:" + ",".join(f"{key}={value}" for key, value in sorted(named.items()))
     measured = {(run["dataset"], run["seed"], run["method"]) for run in done}
     for env, dataset in pairs:
         if datasets is not None and dataset not in datasets:

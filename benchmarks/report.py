@@ -271,11 +271,13 @@ def _seed_table(rows: Sequence[Mapping[str, Any]]) -> str:
 
 
 def _loss_counts(rows: Sequence[Mapping[str, Any]]) -> Dict[str, int]:
-    """How many ForgER-family cells were run with the current loss and how many with the earlier one."""
+    """How many ForgER-family cells were run with each loss version (``v<k>``) and with the current one."""
     family = [row for row in rows if row["method"] in FORGER_FAMILY]
-    current = sum(row["loss_version"] == CURRENT_LOSS_VERSION for row in family)
-    earlier = sum(row["loss_version"] == 1 for row in family)
-    return {"forger_family_cells": len(family), "current": current, "earlier": earlier}
+    counts = {"forger_family_cells": len(family), "current": 0}
+    for row in family:
+        counts[f"v{row['loss_version']}"] = counts.get(f"v{row['loss_version']}", 0) + 1
+    counts["current"] = counts.get(f"v{CURRENT_LOSS_VERSION}", 0)
+    return counts
 
 
 IMITATION_INTRO = (
@@ -295,13 +297,14 @@ def _ablation_lines(
     lines = [
         "### Ablation of the two changes (LunarLander tiers)",
         "",
-        "Four arms on each tier: *neither* change (the earlier loss: `forger-neither-fix` of the ablation grid"
+        "Four arms on each tier: *neither* change (the loss of version 1: `forger-neither-fix` of the ablation grid"
         + (f" in `{ablation_results}`" if ablation_results else "")
         + "; in a tier where it has no runs yet, the paper grid's `forger` runs of the earlier loss"
         + (f" from `{earlier_results}`" if earlier_results else "")
         + "), the *imitation fix only* (`forger-imitation-fix`: rewards scaled so that the demonstrator's discounted "
-        "returns lie in [-1, 1], mixture weights, margin over demonstration items), the *weights fix only* "
-        "(`forger-weights-fix`: per-buffer importance weights and the batch-normalized margin, unscaled rewards) and "
+        "returns lie in [-1, 1] and the smooth margin, mixture weights, margin over demonstration items), the "
+        "*weights fix only* (`forger-weights-fix`: per-buffer importance weights and the batch-normalized margin, "
+        "unscaled rewards, the hard-max margin) and "
         "*both* (the paper grid's `forger` with the current loss). The final return is given as the IQM with its "
         f"{DEFAULT_CONFIDENCE:.0%} bootstrap interval, as everywhere in this report, and as the plain mean over seeds; "
         "the *runs* column says which method and folder each arm's runs come from.",
@@ -338,26 +341,30 @@ def _loss_section(
     ablation_rows: Sequence[Mapping[str, Any]],
 ) -> List[str]:
     """The section on the two loss versions: what the loss column means, the separation statements, the ablation."""
-    earlier = f" Their run files are in `{earlier_results}`." if earlier_results else ""
+    earlier = f" The v1 run files are in `{earlier_results}`." if earlier_results else ""
     lines = [
         "## Loss versions",
         "",
-        f"ForgERDQN's loss changed (loss version {CURRENT_LOSS_VERSION}): rewards are scaled so that the demonstrator's "
-        'discounted returns lie in [-1, 1] (`reward_scale="auto"`, which lets the large-margin loss imitate), the '
+        "ForgERDQN's loss changed twice. In loss version 2, rewards are scaled so that the demonstrator's discounted "
+        'returns lie in [-1, 1] (`reward_scale="auto"`, which lets the large-margin loss imitate), the '
         "prioritized-replay correction is made per buffer, so that the forgetting schedule's share is the "
         'demonstrations\' share of the loss (`importance_weights="buffer"`), and the margin loss is averaged over the '
-        'batch (`margin_normalization="batch"`). The *loss* column of every table says which loss a cell was run '
-        f"with: **v{CURRENT_LOSS_VERSION} (importance weights, margin normalization, reward scale)** is the current "
-        "loss with those settings; **cells marked v1 were run with the earlier loss** (loss version 1: importance "
-        "weights of the mixture, margin loss averaged over the demonstration items, unscaled rewards)."
+        'batch (`margin_normalization="batch"`). In version 3 the margin loss takes a smooth max '
+        "(`margin_temperature=0.1`), which ranks the most demonstrated action first also where it is demonstrated "
+        "less than half the time (see `docs/loss.md`). The *loss* column of every table says which loss a cell was "
+        "run with: **v3 (importance weights, margin normalization, reward scale, margin temperature)** is the current "
+        "loss with those settings; **v2 (importance weights, margin normalization, reward scale)** the same with "
+        "DQfD's hard max; **v1** the first loss (importance weights of the mixture, margin loss averaged over the "
+        "demonstration items, unscaled rewards)."
         + earlier
-        + " A cell never mixes seeds of the two losses: it shows its current-loss runs as soon as one exists, its "
-        f"earlier-loss runs until then. {NO_FORGER_LOSS} marks methods that do not train with ForgER's loss (BC, SQIL, "
-        "GAIL, DQN): they were not rerun for it and are reported as they are. The claims' sentences mark the cells of "
-        "the earlier loss.",
+        + " A cell never mixes seeds of two losses: it shows its runs of the newest loss as soon as one exists, its "
+        f"runs of an earlier loss until then. {NO_FORGER_LOSS} marks methods that do not train with ForgER's loss (BC, "
+        "SQIL, GAIL, DQN): they were not rerun for it and are reported as they are. The claims' sentences mark the "
+        "cells of an earlier loss.",
         "",
-        f"Of the {counts['forger_family_cells']} ForgER-family cells, {counts['current']} were run with the current loss "
-        f"(v{CURRENT_LOSS_VERSION}) and {counts['earlier']} with the earlier loss (v1).",
+        f"Of the {counts['forger_family_cells']} ForgER-family cells, "
+        + ", ".join(f"{counts.get(f'v{v}', 0)} were run with loss v{v}" for v in range(CURRENT_LOSS_VERSION, 0, -1))
+        + f" (v{CURRENT_LOSS_VERSION} is the current loss).",
         "",
         IMITATION_INTRO,
         "",
@@ -984,7 +991,7 @@ def build_report(
         "# Benchmark tables",
         "",
         f"From `{results}`"
-        + (f", and `{earlier_results}` for the cells without runs of the current loss (loss v1)" if earlier else "")
+        + (f", and `{earlier_results}` for the cells without runs of a later loss than v1" if earlier else "")
         + "; IQM over seeds [95% percentile bootstrap CI].",
         "",
     ]

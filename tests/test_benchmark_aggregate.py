@@ -29,7 +29,8 @@ from harness.aggregate import (
 
 REPORT_SCRIPT = benchmark_script_path("report")
 REPS = 500  # enough for the checks below, and fast
-CURRENT_LOSS = {"version": 2, "importance_weights": "buffer", "margin_normalization": "batch", "reward_scale": "auto"}
+V2_LOSS = {"version": 2, "importance_weights": "buffer", "margin_normalization": "batch", "reward_scale": "auto"}
+CURRENT_LOSS = {**V2_LOSS, "version": 3, "margin_temperature": 0.1}  # the smooth margin
 
 
 def make_run(
@@ -378,11 +379,10 @@ def test_loss_lists_match_the_methods() -> None:
 
 def test_loss_version_and_label() -> None:
     current = make_run("forger", 0, 1.0)
-    assert aggregate.loss_version(current) == 2 and aggregate.loss_label(current) == "v2 (buffer, batch, auto)"
-    weights = make_run("forger-weights-fix", 0, 1.0, loss={**CURRENT_LOSS, "reward_scale": 1.0})
-    assert aggregate.loss_label(weights) == "v2 (buffer, batch, 1)"
-    smooth = make_run("forger", 0, 1.0, loss={**CURRENT_LOSS, "margin_temperature": 0.1})
-    assert aggregate.loss_label(smooth) == "v2 (buffer, batch, auto, margin temperature 0.1)"
+    assert aggregate.loss_version(current) == 3
+    assert aggregate.loss_label(current) == "v3 (buffer, batch, auto, margin temperature 0.1)"
+    weights = make_run("forger-weights-fix", 0, 1.0, loss={**V2_LOSS, "reward_scale": 1.0})
+    assert aggregate.loss_version(weights) == 2 and aggregate.loss_label(weights) == "v2 (buffer, batch, 1)"
     earlier = make_run("dqfd", 0, 1.0, loss=V1)
     assert aggregate.loss_version(earlier) == 1 and aggregate.loss_label(earlier) == "v1 (earlier loss)"
     for method in ("bc", "sqil", "gail", "dqn"):
@@ -421,17 +421,17 @@ def test_select_cells_prefers_the_current_loss_and_never_mixes() -> None:
     assert rows["forger"]["iqm"] == pytest.approx(305.0) and rows["forger"]["n_seeds"] == 2
     assert rows["dqfd"]["iqm"] == pytest.approx(110.0)
     assert (rows["forger"]["loss"], rows["dqfd"]["loss"], rows["bc"]["loss"]) == (
-        "v2 (buffer, batch, auto)",
+        "v3 (buffer, batch, auto, margin temperature 0.1)",
         "v1 (earlier loss)",
         "—",
     )
-    assert (rows["forger"]["loss_version"], rows["dqfd"]["loss_version"], rows["bc"]["loss_version"]) == (2, 1, None)
+    assert (rows["forger"]["loss_version"], rows["dqfd"]["loss_version"], rows["bc"]["loss_version"]) == (3, 1, None)
     assert (rows["forger"]["source"], rows["dqfd"]["source"]) == ("paper", "paper-loss1")
     lines = aggregate.markdown_group_table(("tiers", "LunarLander-v2", "lunarlander-high"), tables).splitlines()
     assert lines[0] == "| method | seeds | final return IQM [95% CI] | mean-over-curve IQM [95% CI] | loss |"
     forger_line = next(line for line in lines if "(`forger`)" in line)
     assert forger_line.startswith("| ForgER (linear) (`forger`) | 2 | 305.0 [") and forger_line.endswith(
-        "| v2 (buffer, batch, auto) |"
+        "| v3 (buffer, batch, auto, margin temperature 0.1) |"
     )
     assert next(line for line in lines if "(`dqfd`)" in line).endswith("| v1 (earlier loss) |")
     assert next(line for line in lines if "(`bc`)" in line).endswith("| — |")
@@ -442,10 +442,11 @@ def test_select_cells_prefers_the_current_loss_and_never_mixes() -> None:
 
 
 def test_select_cells_drops_older_runs_in_the_same_folder() -> None:
-    mixed = [make_run("forger", 0, 300.0), make_run("forger", 1, 100.0, loss=V1)]
-    with pytest.warns(BenchmarkResultWarning, match="1 run.* of an older loss in 'paper' left out"):
+    # a grid half rerun with the smooth margin: seed 0 of the current loss, seed 1 of the hard max, seed 2 of v1
+    mixed = [make_run("forger", 0, 300.0), make_run("forger", 1, 100.0, loss=V2_LOSS), make_run("forger", 2, 1.0, loss=V1)]
+    with pytest.warns(BenchmarkResultWarning, match="2 run.* of an older loss in 'paper' left out"):
         runs = aggregate.select_cells(mixed, [], current_source="paper", earlier_source="paper-loss1")
-    assert [(r["seed"], aggregate.loss_version(r)) for r in runs] == [(0, 2)]
+    assert [(r["seed"], aggregate.loss_version(r)) for r in runs] == [(0, 3)]
     # only earlier-loss runs in the current folder, more of them in the earlier one: one folder, never both
     runs = aggregate.select_cells(
         [make_run("forger", 0, 1.0, loss=V1)], [make_run("forger", s, 2.0, loss=V1) for s in range(3)], "a", "b"
@@ -474,7 +475,7 @@ def test_imitation_table() -> None:
     assert aggregate.markdown_imitation_table(entries).splitlines() == [
         "| method | loss | seeds | agreement after imitation | greedy return at the first point |",
         "|---|---|---:|---:|---:|",
-        "| ForgER (linear) (`forger`) | v2 (buffer, batch, auto) | 3 | 70.0% | 110.0 |",
+        "| ForgER (linear) (`forger`) | v3 (buffer, batch, auto, margin temperature 0.1) | 3 | 70.0% | 110.0 |",
         "| DQfD (`dqfd`) | v1 (earlier loss) | 3 | not measured | 10.0 |",
         "| bc (`bc`) | — | 3 | 70.0% (2 of 3 seeds) | 91.0 |",
     ]
@@ -485,9 +486,9 @@ def test_imitation_table() -> None:
 
 
 def _ablation_fixture() -> Dict[str, List[Dict[str, Any]]]:
-    weights_loss = {**CURRENT_LOSS, "reward_scale": 1.0}
+    weights_loss = {**V2_LOSS, "reward_scale": 1.0}  # the hard-max margin, as the ablation grid's arm
     imitation_loss = {**CURRENT_LOSS, "importance_weights": "mixture", "margin_normalization": "demo"}
-    neither_loss = {**imitation_loss, "reward_scale": 1.0}
+    neither_loss = {**V2_LOSS, "importance_weights": "mixture", "margin_normalization": "demo", "reward_scale": 1.0}
     three = (0, 1, 2)
     current = [make_run("forger", s, 300.0 + 10 * s, agreement=0.95) for s in three]  # high: both
     current += [make_run("forger", s, 100.0 + 10 * s, demos="lunarlander-low", agreement=0.9) for s in three]  # low: both
@@ -500,6 +501,9 @@ def _ablation_fixture() -> Dict[str, List[Dict[str, Any]]]:
     ablation += [
         make_run("forger-imitation-fix", s, 0.0, demos="lunarlander-low", loss=imitation_loss, agreement=0.8) for s in (0, 1)
     ]
+    # a seed of the arm run before the smooth margin: the arm's cell keeps its runs of the newest loss only
+    hard_imitation_loss = {**V2_LOSS, "importance_weights": "mixture", "margin_normalization": "demo"}
+    ablation += [make_run("forger-imitation-fix", 3, 900.0, loss=hard_imitation_loss)]
     return {"current": current, "earlier": earlier, "ablation": ablation}
 
 
@@ -541,23 +545,23 @@ def test_ablation_arms_and_sentences() -> None:
     high = aggregate.ablation_sentences([r for r in rows if r["demos"] == "lunarlander-high"])
     # scores 100..120 against 200..220: every bootstrap interval lies within its scores, so the intervals separate
     assert high == [
-        "The reward scale alone (neither → imitation fix only): final-return IQM +100.0 (110.0 → 210.0; means 110.0 → "
+        "The imitation fix alone (neither → imitation fix only): final-return IQM +100.0 (110.0 → 210.0; means 110.0 → "
         "210.0), the intervals separate (higher); agreement after imitation 30.0% → 90.0%.",
         "The weights fix alone (neither → weights fix only): final-return IQM +0.0 (110.0 → 110.0; means 110.0 → "
         "110.0), the intervals overlap; agreement after imitation 30.0% → 40.0%.",
-        "The reward scale on top of the weights fix (weights fix only → both): final-return IQM +200.0 (110.0 → 310.0; "
+        "The imitation fix on top of the weights fix (weights fix only → both): final-return IQM +200.0 (110.0 → 310.0; "
         "means 110.0 → 310.0), the intervals separate (higher); agreement after imitation 40.0% → 95.0%.",
-        "The weights fix on top of the reward scale (imitation fix only → both): final-return IQM +100.0 (210.0 → "
+        "The weights fix on top of the imitation fix (imitation fix only → both): final-return IQM +100.0 (210.0 → "
         "310.0; means 210.0 → 310.0), the intervals separate (higher); agreement after imitation 90.0% → 95.0%.",
         "Both changes together (neither → both): final-return IQM +200.0 (110.0 → 310.0; means 110.0 → 310.0), the "
         "intervals separate (higher); agreement after imitation 30.0% → 95.0%.",
     ]
     medium = aggregate.ablation_sentences([r for r in rows if r["demos"] == "lunarlander-medium"])
     assert medium[0] == (
-        "The reward scale alone (neither → imitation fix only): not measured yet (*imitation fix only* not run yet)."
+        "The imitation fix alone (neither → imitation fix only): not measured yet (*imitation fix only* not run yet)."
     )
     assert medium[2] == (
-        "The reward scale on top of the weights fix (weights fix only → both): not measured yet (*weights fix only* and "
+        "The imitation fix on top of the weights fix (weights fix only → both): not measured yet (*weights fix only* and "
         "*both* not run yet)."
     )
     low = aggregate.ablation_sentences([r for r in rows if r["demos"] == "lunarlander-low"])
@@ -606,14 +610,14 @@ def test_separation_statements() -> None:
         f"{interval('lunarlander-high', 'forger')}, 3 seeds) separates from DQfD ({interval('lunarlander-high', 'dqfd')}, "
         "3 seeds): higher; does not separate from constant share 0.5 "
         f"({interval('lunarlander-high', 'constant-0.5')}, 3 seeds): the intervals overlap; is not compared with "
-        "forget-at-once: its cell has only earlier-loss (v1) runs."
+        "forget-at-once: its cell has only runs of an earlier loss (v1)."
     )
     assert interval("lunarlander-high", "forger").startswith("310.0 [") and interval("lunarlander-high", "dqfd").startswith(
         "110.0 ["
     )
     assert statements[("CartPole-v1", "cartpole-high")]["sentence"].endswith("3 seeds): lower.")
     assert statements[("LunarLander-v2", "lunarlander-medium")]["sentence"] == (
-        "LunarLander-v2, medium demos (final return, current loss only): not compared yet: ForgER has only runs of the "
+        "LunarLander-v2, medium demos (final return, current loss only): not compared yet: ForgER has only runs of an "
         "earlier loss (v1)."
     )
     assert statements[("LunarLander-v2", "lunarlander-low")]["sentence"].endswith("not compared yet: ForgER has no runs.")
@@ -639,29 +643,33 @@ def test_report_with_earlier_loss_and_ablation(tmp_path: Path) -> None:
     # from the earlier loss: the medium tier's forger and the high tier's dqfd (3 + 3); its high and low forger runs
     # are replaced by the current loss's
     assert f"17 runs: 11 from `{results}` and 6 run with the earlier loss from" in report
-    assert "**cells marked v1 were run with the earlier loss**" in report and "\n\n\n" not in report
+    assert "**v1** the first loss" in report and "\n\n\n" not in report
     # the high tier's forger cell is the current loss's 3 seeds (300..320), not the earlier loss's (50..70)
-    assert re.search(r"\| ForgER \(linear\) \(`forger`\) \| 3 \| 310\.0 \[.*\| v2 \(buffer, batch, auto\) \|", report)
+    current_label = r"v3 \(buffer, batch, auto, margin temperature 0\.1\)"
+    assert re.search(r"\| ForgER \(linear\) \(`forger`\) \| 3 \| 310\.0 \[.*\| " + current_label + r" \|", report)
     assert re.search(r"\| DQfD \(`dqfd`\) \| 3 \| 110\.0 \[.*\| v1 \(earlier loss\) \|", report)
     assert "(`forger-no-demos`) (no demos) | 2 | 20.0 [" in report
-    assert "| ForgER (linear) (`forger`) | v2 (buffer, batch, auto) | 3 | 95.0% | 210.0 |" in report  # imitating phase
+    imitating = "| ForgER (linear) (`forger`) | v3 (buffer, batch, auto, margin temperature 0.1) | 3 | 95.0% | 210.0 |"
+    assert imitating in report
     assert "| DQfD (`dqfd`) | v1 (earlier loss) | 3 | not measured | 10.0 |" in report
     assert "| tiers | LunarLander-v2 | lunarlander-high | `dqfd` | v1 (earlier loss) | 0, 1, 2 | 3 |" in report
     assert "| tiers | LunarLander-v2 | lunarlander-medium | `forger` | v1 (earlier loss) | 0, 1, 2 | 3 |" in report
     assert "ForgER (IQM 310.0 [" in report and "separates from DQfD" not in report  # DQfD's cell is the earlier loss
-    assert "is not compared with DQfD: its cell has only earlier-loss (v1) runs" in report
+    assert "is not compared with DQfD: its cell has only runs of an earlier loss (v1)" in report
     ablation = tmp_path / "results" / "ablation"
-    assert f"| high | imitation fix only | `forger-imitation-fix` in `{ablation}` | v2 (mixture, demo, auto) | 3 |" in report
+    imitation_arm = f"`forger-imitation-fix` in `{ablation}` | v3 (mixture, demo, auto, margin temperature 0.1) | 3 |"
+    assert f"| high | imitation fix only | {imitation_arm}" in report
     assert f"| medium | neither | `forger` in `{tmp_path / 'results' / 'paper-loss1'}` | v1 (earlier loss) | 3 |" in report
     not_run = "| medium | imitation fix only | `forger-imitation-fix` | — | 0 | not run yet | not run yet | not run yet |"
     assert not_run in report
-    assert "- The reward scale alone (neither → imitation fix only): final-return IQM +100.0 (110.0 → 210.0;" in report
+    assert "- The imitation fix alone (neither → imitation fix only): final-return IQM +100.0 (110.0 → 210.0;" in report
     assert "### Ablation of the two changes (LunarLander tiers)" in tables and "Imitating phase:" in tables
 
     assert summary["earlier_results"] == str(tmp_path / "results" / "paper-loss1")
     assert summary["ablation_results"] == str(ablation)
     # current: forger high and low, forger-no-demos; earlier: forger medium, dqfd high
-    assert summary["loss_counts"] == {"forger_family_cells": 5, "current": 3, "earlier": 2}
+    assert summary["loss_counts"] == {"forger_family_cells": 5, "current": 3, "v3": 3, "v1": 2}
+    assert "Of the 5 ForgER-family cells, 3 were run with loss v3, 0 were run with loss v2, 2 were run with loss v1" in report
     assert "../paper-loss1/runs/tiers/LunarLander-v2/lunarlander-high/dqfd/seed0.json" in summary["generated_from"]
     assert not any("lunarlander-high/forger/" in p and "paper-loss1" in p for p in summary["generated_from"])
     assert len(summary["ablation"]) == 12 and {s["demos"] for s in summary["separation"]} >= {"lunarlander-high"}
@@ -680,7 +688,7 @@ def test_plot_legend_gives_the_loss() -> None:
 
     earlier = [make_run("dqfd", s, 1.0, loss=V1) for s in range(3)]
     assert legend_label("dqfd", earlier) == "DQfD (3 seeds, loss v1)"
-    assert legend_label("forger", [make_run("forger", 0, 1.0)]) == "ForgER (linear) (1 seed, loss v2)"
+    assert legend_label("forger", [make_run("forger", 0, 1.0)]) == "ForgER (linear) (1 seed, loss v3)"
     assert legend_label("bc", [make_run("bc", s, 1.0) for s in range(2)]) == "bc (2 seeds)"  # not a ForgER loss
 
 
@@ -697,13 +705,14 @@ def _learner_fixture() -> Dict[str, List[Dict[str, Any]]]:
     paper += [make_run("forger", 3, 900.0, demos="lunarlander-high", loss=V1)]  # the earlier loss: left out
     learners = [make_run("forger-qrdqn", s, 300.0 + 10 * s) for s in range(3)]
     learners += [make_run("qrdqn", s, 50.0 + 10 * s) for s in range(3)]
+    learners += [make_run("forger-qrdqn", 3, 900.0, loss=V2_LOSS)]  # run with the hard max before it: left out
     return {"paper": paper, "learners": learners}
 
 
 def test_learner_runs_and_sentences() -> None:
     fixture = _learner_fixture()
     runs = aggregate.learner_runs(fixture["paper"], fixture["learners"])
-    # 3 seeds of each of the four methods; no DQfD, no run of the earlier loss, no tier outside the learners grid
+    # 3 seeds of each of the four methods; no DQfD, no run of an earlier loss, no tier outside the learners grid
     assert sorted((r["method"], r["seed"]) for r in runs) == sorted(
         (m, s) for m in ("forger-qrdqn", "qrdqn", "forger", "dqn") for s in range(3)
     )

@@ -618,27 +618,19 @@ def test_shutdown_kills_a_run_that_ignores_sigterm(tmp_path):
     assert not is_running(worker) and multiprocessing.active_children() == []
 
 
-def test_a_margin_temperature_is_part_of_a_runs_spec_only_when_set():
+def test_the_smooth_margin_default_is_loss_version_3_and_the_hard_margin_keeps_version_2s_spec():
     from harness.methods import METHODS, loss_settings
 
-    plain = loss_settings(METHODS["forger"], "LunarLander-v2")
-    smooth = loss_settings(METHODS["forger"], "LunarLander-v2", {"margin_temperature": 0.1})
-    # the runs made before the setting existed keep their spec, so they stay current
-    assert plain == {"version": 2, "importance_weights": "buffer", "margin_normalization": "batch", "reward_scale": "auto"}
-    assert smooth == {**plain, "margin_temperature": 0.1}
-    assert loss_settings(METHODS["forger"], "LunarLander-v2", {"margin_temperature": 0.0}) == plain
-
-
-def test_a_new_margin_temperature_default_would_turn_the_earlier_runs_stale(monkeypatch):
-    from harness.methods import METHODS, loss_settings
-
-    from sb3_forger import ForgERDQN
-
-    def init_with_another_default(
-        self, importance_weights="buffer", margin_normalization="batch", reward_scale="auto", margin_temperature=0.1
-    ):
-        pass
-
-    monkeypatch.setattr(ForgERDQN, "__init__", init_with_another_default)
-    # the runs made with the hard max recorded no temperature: with a new default they must no longer match
-    assert loss_settings(METHODS["forger"], "LunarLander-v2")["margin_temperature"] == 0.1
+    # what every version-2 run file holds (written before the smooth margin existed)
+    version_2 = {"version": 2, "importance_weights": "buffer", "margin_normalization": "batch", "reward_scale": "auto"}
+    default = loss_settings(METHODS["forger"], "LunarLander-v2")
+    assert default == {**version_2, "version": 3, "margin_temperature": 0.1}  # so those runs are stale for it
+    assert loss_settings(METHODS["dqfd"], "LunarLander-v2")["margin_temperature"] == 0.1
+    assert loss_settings(METHODS["forger"], "LunarLander-v2", {"margin_temperature": 0.0}) == version_2
+    assert loss_settings(METHODS["forger"], "LunarLander-v2", {"margin_temperature": 0.5})["margin_temperature"] == 0.5
+    # the ablation's hard-margin arms stay current: their committed version-2 runs are what they ask for
+    assert loss_settings(METHODS["forger-weights-fix"], "LunarLander-v2") == {**version_2, "reward_scale": 1.0}
+    assert loss_settings(METHODS["forger-neither-fix"], "LunarLander-v2") == {
+        "version": 2, "importance_weights": "mixture", "margin_normalization": "demo", "reward_scale": 1.0
+    }  # fmt: skip
+    assert loss_settings(METHODS["forger-imitation-fix"], "LunarLander-v2")["version"] == 3

@@ -240,6 +240,8 @@ def test_demo_ratio_floor_reaches_every_forger_and_leaves_older_run_files_curren
     assert [schedule.value(episodes=k, timesteps=0) for k in (0, 15, 30, 100)] == pytest.approx([1.0, 0.55, 0.1, 0.1])
     schedule = parse_demo_ratio(forger_kwargs(STANDARD_SETTINGS, pretrain_steps=0)["demo_ratio"])
     assert [schedule.value(episodes=k, timesteps=0) for k in (15, 30, 100)] == pytest.approx([0.5, 0.0, 0.0])
+    # the committed Crafter runs trained with the hard max, which their settings do not record: it stays pinned
+    assert forger_kwargs(STANDARD_SETTINGS, pretrain_steps=0)["margin_temperature"] == 0.0
     with pytest.raises(ValueError, match="demo_ratio_floor=1.5 must lie in"):
         CrafterSettings(demo_ratio_floor=1.5)
 

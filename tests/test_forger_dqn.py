@@ -117,18 +117,22 @@ def test_loss_terms_match_hand_computation():
     assert th.allclose(fused, table.grad)
 
 
-def test_margin_loss_is_zero_when_expert_action_leads_by_the_margin():
+def test_the_hard_margin_loss_is_zero_when_expert_action_leads_by_the_margin_and_the_default_smooth_one_is_not():
     env = gym.make("CartPole-v1")
-    model = ForgERDQN("MlpPolicy", env, margin=0.4)
-    model.q_net = model.q_net_target = TableQ([[1.0, 0.5], [0.0, 0.0]])
+    hard = ForgERDQN("MlpPolicy", env, margin=0.4, margin_temperature=0.0)
+    default = ForgERDQN("MlpPolicy", env, margin=0.4)
+    for model in (hard, default):
+        model.q_net = model.q_net_target = TableQ([[1.0, 0.5], [0.0, 0.0]])
     batch = ForgERReplaySamples(
         *(
             [th.zeros(1, 1), th.tensor([0]), th.zeros(1, 1), th.zeros(1), th.zeros(1), th.zeros(1, 1)]
             + [th.zeros(1), th.zeros(1), th.ones(1), th.ones(1), np.array([0]), np.array([True])]
         )
     )
-    _, terms, _ = model.compute_loss(batch)
-    assert terms["margin_loss"].item() == pytest.approx(0.0)  # 1.0 >= 0.5 + 0.4
+    assert hard.compute_loss(batch)[1]["margin_loss"].item() == pytest.approx(0.0)  # 1.0 >= 0.5 + 0.4
+    # the default temperature 0.1: logits [1.0, 0.9] / 0.1, so 0.1 * log(1 + exp(-1)) = 0.1 * 0.3132617
+    assert default.margin_temperature == 0.1
+    assert default.compute_loss(batch)[1]["margin_loss"].item() == pytest.approx(0.03132617, rel=1e-5)
 
 
 def _demonstrated_actions_batch(actions):
@@ -150,6 +154,23 @@ def test_a_margin_temperature_makes_the_margin_loss_a_cross_entropy_with_the_mar
     assert terms["margin_loss"].item() == pytest.approx(0.2 * 0.4740770, rel=1e-5)
     with pytest.raises(ValueError, match="margin_temperature"):
         ForgERDQN("MlpPolicy", env, margin_temperature=-0.1)
+
+
+def test_a_model_saved_before_the_margin_temperature_existed_loads_with_the_hard_max_it_trained_with(tmp_path):
+    import json
+    import zipfile
+
+    path = tmp_path / "model.zip"
+    ForgERDQN("MlpPolicy", gym.make("CartPole-v1")).save(path)
+    with zipfile.ZipFile(path) as archive:
+        files = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(files["data"])
+    assert data.pop("margin_temperature") == 0.1  # today's default is saved ...
+    files["data"] = json.dumps(data).encode()  # ... and a file written before the setting existed lacks it
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, content in files.items():
+            archive.writestr(name, content)
+    assert ForgERDQN.load(path).margin_temperature == 0.0
 
 
 def test_only_the_smooth_margin_ranks_an_action_demonstrated_less_than_half_the_time_first():

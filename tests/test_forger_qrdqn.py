@@ -158,8 +158,9 @@ def test_loss_terms_match_hand_computation():
     # item 1: terminal: y1 = (-1, -1), yn = (3, 3); current quantiles of (s1, a1): (0, 4)
     td_loss = (1.0 * rho_sum([0, 2], [16, 26]) + 0.5 * rho_sum([0, 4], [-1, -1])) / 2
     nstep_loss = (1.0 * rho_sum([0, 2], [1.75, 2.25]) + 0.5 * rho_sum([0, 4], [3, 3])) / 2
-    # margin on the demo item only, on the means (1, 1) at s0: max(1 + 0, 1 + 0.4) - 1 = 0.4
-    margin_loss = 0.4
+    # margin on the demo item only, on the means (1, 1) at s0, with the default smooth max at temperature 0.1:
+    # 0.1 * log(exp(1 / 0.1) + exp(1.4 / 0.1)) - 1 = 0.4 + 0.1 * log(1 + exp(-4)) (the hard max gives 0.4)
+    margin_loss = 0.4 + 0.1 * 0.01814993
     l2_loss = float(np.sum(np.square(ONLINE)))
     assert terms["td_loss"].item() == pytest.approx(td_loss, rel=1e-6)
     assert terms["nstep_loss"].item() == pytest.approx(nstep_loss, rel=1e-6)
@@ -173,7 +174,7 @@ def test_loss_terms_match_hand_computation():
 
     model.margin_normalization = "batch"
     _, terms, _ = model.compute_loss(hand_batch())
-    assert terms["margin_loss"].item() == pytest.approx(0.4 / 2)
+    assert terms["margin_loss"].item() == pytest.approx(margin_loss / 2, rel=1e-6)
     _, terms, _ = model.compute_loss(hand_batch(), include_l2=False)
     assert "l2_loss" not in terms
 
@@ -199,7 +200,7 @@ def test_loss_gradient_matches_sb3_contribs_loss_per_sample():
     reference = (
         weighted(targets_1)
         + 0.5 * weighted(targets_n)
-        + 2.0 * ((means_s0 + th.tensor([0.0, 0.4])).max() - means_s0[0])
+        + 2.0 * (0.1 * th.logsumexp((means_s0 + th.tensor([0.0, 0.4])) / 0.1, dim=0) - means_s0[0])
         + 0.01 * table.pow(2).sum()
     )
     reference.backward()

@@ -98,12 +98,15 @@ def identical_demo_model(**kwargs):
     return model, obs[0]
 
 
+@pytest.mark.parametrize("temperature", [0.0, 0.1])
 @pytest.mark.parametrize("normalization", ["batch", "demo"])
-def test_batch_margin_is_proportional_to_the_demo_share(normalization):
-    model, demo_obs = identical_demo_model(margin_normalization=normalization)
+def test_batch_margin_is_proportional_to_the_demo_share(normalization, temperature):
+    model, demo_obs = identical_demo_model(margin_normalization=normalization, margin_temperature=temperature)
     with th.no_grad():
         q = model.q_net(th.as_tensor(demo_obs[None]))[0]
-    gap = float(th.max(q + th.tensor([0.0, model.margin])) - q[0])  # max_a [Q + l] - Q(a_E), a_E = 0
+    logits = q + th.tensor([0.0, model.margin])  # Q + l(a_E, .), a_E = 0
+    top = th.max(logits) if temperature == 0 else temperature * th.logsumexp(logits / temperature, dim=0)
+    gap = float(top - q[0])  # the hard or the smooth max of Q + l, less Q(a_E)
     for w in (0.9, 0.5, 0.2, 0.0):
         batch = model.replay_buffer.sample(64, demo_ratio=w, beta=1.0)
         _, terms, _ = model.compute_loss(batch)

@@ -32,7 +32,7 @@ def test_the_grid_measurement_skips_what_its_file_already_holds(monkeypatch):
     monkeypatch.setattr(script, "grid_datasets", lambda: [("CartPole-v1", "cartpole-low")])
     done = [
         {"dataset": "cartpole-low", "seed": 0, "method": "bc"},
-        {"dataset": "cartpole-low", "seed": 0, "method": "forger:default"},
+        {"dataset": "cartpole-low", "seed": 0, "method": "forger:margin_temperature=0.1"},  # today's defaults
     ]
     recorded = []
     # nothing left to measure: no dataset is recorded or loaded, nothing trained
@@ -44,7 +44,7 @@ def test_the_grid_measurement_measures_only_the_datasets_asked_for(monkeypatch):
     monkeypatch.setattr(script, "grid_datasets", lambda: [("CartPole-v1", "cartpole-high"), ("CartPole-v1", "cartpole-low")])
     done = [
         {"dataset": "cartpole-low", "seed": 0, "method": "bc"},
-        {"dataset": "cartpole-low", "seed": 0, "method": "forger:default"},
+        {"dataset": "cartpole-low", "seed": 0, "method": "forger:margin_temperature=0.1"},
     ]
     recorded = []
     # cartpole-high has nothing in the file, but it is not asked for: nothing is trained
@@ -100,9 +100,18 @@ def test_a_variant_reaches_the_model_is_labelled_by_its_settings_and_reuses_the_
     monkeypatch.setattr(script, "ForgERDQN", FakeForgER)
     done = [
         {"dataset": "cartpole-low", "seed": 0, "method": "bc"},
-        {"dataset": "cartpole-low", "seed": 0, "method": "forger:default"},
+        {"dataset": "cartpole-low", "seed": 0, "method": "forger:margin_temperature=0.1"},
+        {"dataset": "cartpole-low", "seed": 1, "method": "bc"},
+        {"dataset": "cartpole-low", "seed": 1, "method": "forger:margin_temperature=0.0"},  # the earlier default
     ]
     recorded = []
     script.measure_grid([0], recorded.append, done=done, overrides={"lambda_margin": 5.0, "margin": 0.8})
-    assert [(run["method"], run["agreement"]) for run in recorded] == [("forger:lambda_margin=5.0,margin=0.8", 1.0)]
+    assert [(run["method"], run["agreement"]) for run in recorded] == [
+        ("forger:lambda_margin=5.0,margin=0.8,margin_temperature=0.1", 1.0)
+    ]
     assert built[0]["lambda_margin"] == 5.0 and built[0]["margin"] == 0.8 and built[0]["gamma"] == 0.9
+    # a run of the hard max, the default before loss version 3, is not taken for one of today's defaults
+    script.measure_grid([1], recorded.append, done=done)
+    assert [run["method"] for run in recorded[1:]] == ["forger:margin_temperature=0.1"] and "margin_temperature" not in built[
+        1
+    ]

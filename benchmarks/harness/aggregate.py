@@ -149,8 +149,8 @@ SHORT_NAMES = {
 #: that reading run files needs neither torch nor gymnasium; a test checks that the two lists agree.
 FORGER_FAMILY = METHOD_ORDER[: METHOD_ORDER.index("dqn")]
 #: The loss version of the runs made with the current code (:data:`harness.methods.LOSS_VERSION`).
-CURRENT_LOSS_VERSION = 2
-#: The ForgERDQN settings a version-2 run records in ``spec["loss"]``, in the order of its loss label.
+CURRENT_LOSS_VERSION = 3
+#: The ForgERDQN settings a run of version 2 or later records in ``spec["loss"]``, in the order of its loss label.
 LOSS_SETTING_NAMES = ("importance_weights", "margin_normalization", "reward_scale")
 #: The loss label of methods that do not train with ForgER's loss (BC, SQIL, GAIL, DQN): reported as they are.
 NO_FORGER_LOSS = "—"
@@ -993,7 +993,8 @@ def paper_claims(runs: Iterable[Mapping[str, Any]] = ()) -> List[Claim]:
 def _describe(row: Mapping[str, Any], first: bool) -> str:
     seeds = f"{row['n_seeds']} seed{'s' if row['n_seeds'] != 1 else ''}"
     # a claim may set a cell of the earlier loss against one of the current loss while the grid is rerun: say so
-    seeds += ", earlier loss v1" if row.get("loss_version") == 1 else ""
+    version = row.get("loss_version")
+    seeds += f", earlier loss v{version}" if version is not None and version < CURRENT_LOSS_VERSION else ""
     if row["n_seeds"] < 2:
         return f"{'IQM ' if first else ''}{_fmt(row['iqm'])}, {seeds}"
     return f"{'IQM ' if first else ''}{_fmt(row['iqm'])} [{_fmt(row['ci_low'])}, {_fmt(row['ci_high'])}], {seeds}"
@@ -1192,10 +1193,10 @@ ABLATION_ARMS: Tuple[Tuple[str, str, str], ...] = (
 )
 #: What the ablation's sentences compare: the change, the arm without it and the arm with it.
 ABLATION_CHANGES: Tuple[Tuple[str, str, str], ...] = (
-    ("the reward scale alone", "neither", "imitation"),
+    ("the imitation fix alone", "neither", "imitation"),
     ("the weights fix alone", "neither", "weights"),
-    ("the reward scale on top of the weights fix", "weights", "both"),
-    ("the weights fix on top of the reward scale", "imitation", "both"),
+    ("the imitation fix on top of the weights fix", "weights", "both"),
+    ("the weights fix on top of the imitation fix", "imitation", "both"),
     ("both changes together", "neither", "both"),
 )
 
@@ -1223,8 +1224,8 @@ def ablation_table(
 
     - ``neither``: ``forger-neither-fix`` of the ablation grid when that tier has runs of it, else the paper grid's
       ``forger`` runs of the earlier loss (loss version 1, the same loss);
-    - ``imitation`` (reward scale only) and ``weights`` (per-buffer weights and batch margin only): the ablation
-      grid's ``forger-imitation-fix`` and ``forger-weights-fix``;
+    - ``imitation`` (reward scale and smooth margin only) and ``weights`` (per-buffer weights and batch margin only):
+      the ablation grid's ``forger-imitation-fix`` and ``forger-weights-fix``, each cell's runs of its newest loss;
     - ``both``: the paper grid's ``forger`` with the current loss (:data:`CURRENT_LOSS_VERSION`).
 
     :param current: Runs of the paper grid's results folder.
@@ -1242,7 +1243,9 @@ def ablation_table(
         ``ci_low``, ``ci_high`` (as :func:`cell_table`), ``mean`` (plain mean of the final returns), ``agreement``
         and ``agreement_seeds``, by tier then arm.
     """
-    current, earlier, ablation = list(current), list(earlier), list(ablation)
+    current, earlier = list(current), list(earlier)
+    # an arm's cell keeps its runs of the newest loss only, as the paper grid's cells do
+    ablation = select_cells(ablation, current_source=ablation_source)
 
     def of(runs: Sequence[Mapping[str, Any]], group: GroupKey, method: str) -> List[Mapping[str, Any]]:
         return sorted((r for r in runs if cell_key(r) == (*group, method)), key=lambda r: r["seed"])
@@ -1352,7 +1355,7 @@ def learner_runs(paper_runs: Iterable[Mapping[str, Any]], learners: Iterable[Map
     :param learners: Runs of the ``learners`` grid.
     :return: The runs, each of one of :data:`LEARNER_METHODS`.
     """
-    learners = [r for r in learners if r["method"] in LEARNER_METHODS]
+    learners = select_cells([r for r in learners if r["method"] in LEARNER_METHODS], current_source="learners")
     cells = {(r["experiment"], r["env"], r["demos"]) for r in learners}
     envs = {(experiment, env) for experiment, env, _ in cells}
 
@@ -1422,7 +1425,7 @@ def separation_statements(
         prefix = f"{group_title(group)} (final return, current loss only):"
         comparisons: List[Dict[str, Any]] = []
         if forger is None or forger["loss_version"] != CURRENT_LOSS_VERSION:
-            why = "no runs" if forger is None else "only runs of the earlier loss (v1)"
+            why = "no runs" if forger is None else f"only runs of an earlier loss (v{forger['loss_version']})"
             sentence = f"{prefix} not compared yet: ForgER has {why}."
         else:
             clauses = []
@@ -1432,7 +1435,8 @@ def separation_statements(
                 if row is None:
                     status, clause = "not_run", f"is not compared with {name}: not run yet"
                 elif row["loss_version"] != CURRENT_LOSS_VERSION:
-                    status, clause = "not_current", f"is not compared with {name}: its cell has only earlier-loss (v1) runs"
+                    status = "not_current"
+                    clause = f"is not compared with {name}: its cell has only runs of an earlier loss (v{row['loss_version']})"
                 elif min(forger["n_seeds"], row["n_seeds"]) < MIN_SEEDS_TO_DECIDE:
                     status = "too_few_seeds"
                     clause = f"is not compared with {name} ({_describe(row, False)}): fewer than {MIN_SEEDS_TO_DECIDE} seeds"

@@ -77,14 +77,16 @@ _DROP = object()  # an override that removes the key from the base settings
 
 IMITATING_FAMILIES = ("forger", "bc")
 """Method families whose runs record ``agreement_after_imitation``."""
-LOSS_VERSION = 2
-"""Version of the ForgER family's loss: 2 has ``reward_scale``, per-buffer weights and beta over the whole forging."""
+LOSS_VERSION = 3
+"""Version of the ForgER family's loss: 2 has ``reward_scale``, per-buffer weights and beta over the whole forging; 3
+has the smooth margin (``margin_temperature``). A run whose :data:`LOSS_SETTINGS_WHEN_SET` are all at their earlier
+values computes version 2's loss exactly and records version 2."""
 LOSS_SETTINGS = ("importance_weights", "margin_normalization", "reward_scale")
 """The ForgERDQN settings that select the loss's variant, recorded in every ForgER-family run's spec."""
 LOSS_SETTINGS_WHEN_SET: Dict[str, Any] = {"margin_temperature": 0.0}
-"""Loss settings recorded in a run's spec only when they differ from the value every run made before they existed
-trained with (here, not ForgERDQN's default: were that to change, those runs must turn stale), so those runs stay
-current."""
+"""Loss settings added with :data:`LOSS_VERSION` 3, with the value every version-2 run trained with (the hard max,
+no longer ForgERDQN's default). They are recorded in a run's spec only when they differ from it, so a version-2 run
+stays current for a spec that sets them to it (the ablation's hard-margin arms) and stale for one that does not."""
 
 METHODS: Dict[str, Method] = {
     method.name: method
@@ -98,24 +100,24 @@ METHODS: Dict[str, Method] = {
         Method("dqfd", "DQfD", "forger", {"buffer_mode": "dqfd", "demo_ratio": _DROP}),
         # ForgERDQN's replay machinery (prioritized n-step double DQN) without demonstrations
         Method("forger-no-demos", "ForgERDQN without demonstrations", "forger", {"pretrain_steps": 0}, needs_demos=False),
-        # the ablation of the two levers: the margin's scale (reward_scale) and the importance weights
+        # the ablation of the two levers: the imitation (reward_scale, margin_temperature) and the importance weights
         Method(
             "forger-neither-fix",
-            "ForgER, mixture weights, margin over demo items, unscaled rewards",
+            "ForgER, mixture weights, margin over demo items, unscaled rewards, hard-max margin",
             "forger",
-            {"importance_weights": "mixture", "margin_normalization": "demo", "reward_scale": 1.0},
+            {"importance_weights": "mixture", "margin_normalization": "demo", "reward_scale": 1.0, "margin_temperature": 0.0},
         ),
         Method(
             "forger-imitation-fix",
-            "ForgER, scaled rewards only (mixture weights, margin over demo items)",
+            "ForgER, scaled rewards and smooth margin only (mixture weights, margin over demo items)",
             "forger",
             {"importance_weights": "mixture", "margin_normalization": "demo"},
         ),
         Method(
             "forger-weights-fix",
-            "ForgER, per-buffer weights and batch margin only (unscaled rewards)",
+            "ForgER, per-buffer weights and batch margin only (unscaled rewards, hard-max margin)",
             "forger",
-            {"reward_scale": 1.0},
+            {"reward_scale": 1.0, "margin_temperature": 0.0},
         ),
         Method("dqn", "DQN (rl-zoo settings, no demonstrations)", "dqn", needs_demos=False),
         # the second learner: ForgER on QR-DQN, against sb3-contrib's QR-DQN from scratch
@@ -283,7 +285,7 @@ def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any
     """
     The loss variant a ForgER-family run trains with: :data:`LOSS_SETTINGS` as ForgERDQN resolves them (its defaults,
     the env's yaml entry, the method's and the cell's overrides), those of :data:`LOSS_SETTINGS_WHEN_SET` that are
-    not at the earlier runs' value, and :data:`LOSS_VERSION`.
+    not at the earlier runs' value, and the version: :data:`LOSS_VERSION`, or the one before where none is.
 
     :param method: A method of the ``"forger"`` family.
     :param env: The yaml key.
@@ -296,12 +298,13 @@ def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any
 
     defaults = inspect.signature(ForgERDQN.__init__).parameters
     settings = forger_hyperparams(env, {**method.overrides, **(overrides or {})}, learner=method.learner)
-    loss = {"version": LOSS_VERSION, **{name: settings.get(name, defaults[name].default) for name in LOSS_SETTINGS}}
+    loss = {name: settings.get(name, defaults[name].default) for name in LOSS_SETTINGS}
     for name, earlier in LOSS_SETTINGS_WHEN_SET.items():
         value = settings.get(name, defaults[name].default)
         if value != earlier:
             loss[name] = value
-    return loss
+    version = LOSS_VERSION if set(loss) - set(LOSS_SETTINGS) else LOSS_VERSION - 1
+    return {"version": version, **loss}
 
 
 def imitation_agreement(policy: Any, demos_path: str) -> float:

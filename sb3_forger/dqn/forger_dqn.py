@@ -84,10 +84,11 @@ class ForgERDQN(ForgERMixin, DQN):
         by the batch size, as DQfD's loss over a mixed minibatch: its weight falls with the demo share and is 0 at
         share 0. ``"demo"`` averages over the demonstration samples only, so imitation keeps full strength until the
         share reaches exactly 0
-    :param margin_temperature: 0 (default) for DQfD's margin loss, ``max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E)``. A
-        positive ``t`` takes the smooth max ``t * logsumexp(. / t)`` instead (a cross-entropy with a margin), which
-        ranks the most demonstrated action first also where it is taken less than half the time, as in heavily
-        noised demonstrations; the hard max then prefers none (see ``docs/loss.md``)
+    :param margin_temperature: A positive ``t`` (default 0.1, in the scaled units of ``reward_scale``) takes the
+        smooth max ``t * logsumexp(. / t)`` in the margin loss (a cross-entropy with a margin), which ranks the most
+        demonstrated action first also where it is taken less than half the time, as in heavily noised
+        demonstrations. 0 is DQfD's hard max, ``max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E)``, which then prefers no
+        action (see ``docs/loss.md``)
     :param reward_scale: Factor on every reward (demonstrations and agent data alike) in the loss, so that Q-values,
         and with them the margin, are on a known scale. ``"auto"``: one over the largest absolute discounted
         return-to-go in the demonstrations (1 without demonstrations), which puts the demonstrator's Q-values in
@@ -157,7 +158,7 @@ class ForgERDQN(ForgERMixin, DQN):
         lambda_margin: float = 1.0,
         margin: float = 0.4,
         margin_normalization: str = "batch",
-        margin_temperature: float = 0.0,
+        margin_temperature: float = 0.1,
         reward_scale: Union[float, str] = "auto",
         importance_weights: str = "buffer",
         l2_coef: float = 1e-5,
@@ -185,6 +186,7 @@ class ForgERDQN(ForgERMixin, DQN):
             replay_buffer_class=replay_buffer_class,
             optimize_memory_usage=optimize_memory_usage,
             n_steps=n_steps,
+            loading=not _init_setup_model,
         )
 
         super().__init__(

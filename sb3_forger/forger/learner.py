@@ -55,7 +55,7 @@ FORGER_DEFAULTS: Dict[str, Any] = dict(
     lambda_margin=1.0,
     margin=0.4,
     margin_normalization="batch",
-    margin_temperature=0.0,
+    margin_temperature=0.1,
     reward_scale="auto",
     importance_weights="buffer",
     l2_coef=1e-5,
@@ -66,6 +66,8 @@ FORGER_DEFAULTS: Dict[str, Any] = dict(
     eps_demo=1.0,
     exploration_decay=0.99,
 )
+#: settings added after ForgER models were first saved, with the value a file that lacks them was trained with
+SETTINGS_OF_EARLIER_FILES: Dict[str, Any] = dict(margin_temperature=0.0)
 
 
 class ForgERMixin(_AlgorithmBase):
@@ -89,7 +91,7 @@ class ForgERMixin(_AlgorithmBase):
     lambda_margin: float
     margin: float
     margin_normalization: str
-    margin_temperature: float = 0.0  # the default also serves models saved before the setting existed
+    margin_temperature: float
     reward_scale: Union[float, str]
     importance_weights: str
     l2_coef: float
@@ -120,6 +122,7 @@ class ForgERMixin(_AlgorithmBase):
         replay_buffer_class: Any,
         optimize_memory_usage: bool,
         n_steps: Optional[int],
+        loading: bool = False,
     ) -> None:
         """
         Store and check the ForgER settings and start the counters; called before the algorithm's ``__init__``.
@@ -132,13 +135,16 @@ class ForgERMixin(_AlgorithmBase):
         :param replay_buffer_class: None or a :class:`ForgERReplayBuffer` subclass.
         :param optimize_memory_usage: Must be False.
         :param n_steps: Stable-Baselines3's n-step replay: must be None.
+        :param loading: Whether the model is built by ``load`` (``_init_setup_model=False``), which then sets the
+            saved attributes: the settings of :data:`SETTINGS_OF_EARLIER_FILES` start at the value a file without them
+            was trained with, not at today's default.
         """
         if n_steps is not None:
             raise ValueError(_n_steps_refusal(n_steps, type(self).__name__))
         unknown = sorted(set(settings) - set(FORGER_DEFAULTS))
         if unknown:
             raise TypeError(f"unknown ForgER settings {unknown}")
-        for name, value in {**FORGER_DEFAULTS, **settings}.items():
+        for name, value in {**FORGER_DEFAULTS, **settings, **(SETTINGS_OF_EARLIER_FILES if loading else {})}.items():
             setattr(self, name, value)
         self.demo_ratio = parse_demo_ratio(self.demo_ratio)
         self.replay_buffer_class = replay_buffer_class

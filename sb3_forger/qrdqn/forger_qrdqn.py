@@ -68,7 +68,7 @@ class ForgERQRDQN(ForgERMixin, QRDQN):
     :param lambda_margin: Weight of the large-margin loss
     :param margin: Expert margin ``l(a_E, a)`` for ``a != a_E``
     :param margin_normalization: ``"batch"`` or ``"demo"``
-    :param margin_temperature: 0 for DQfD's hard max in the margin loss, or the smooth max's temperature
+    :param margin_temperature: The smooth max's temperature in the margin loss, or 0 for DQfD's hard max
     :param reward_scale: Factor on every reward in the loss, or ``"auto"``
     :param importance_weights: ``"buffer"`` or ``"mixture"``
     :param l2_coef: Weight of the L2 penalty
@@ -126,7 +126,7 @@ class ForgERQRDQN(ForgERMixin, QRDQN):
         lambda_margin: float = 1.0,
         margin: float = 0.4,
         margin_normalization: str = "batch",
-        margin_temperature: float = 0.0,
+        margin_temperature: float = 0.1,
         reward_scale: Union[float, str] = "auto",
         importance_weights: str = "buffer",
         l2_coef: float = 1e-5,
@@ -154,6 +154,7 @@ class ForgERQRDQN(ForgERMixin, QRDQN):
             replay_buffer_class=replay_buffer_class,
             optimize_memory_usage=optimize_memory_usage,
             n_steps=n_steps,
+            loading=not _init_setup_model,
         )
 
         super().__init__(
