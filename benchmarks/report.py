@@ -73,6 +73,7 @@ from harness.aggregate import (
     learner_runs,
     learner_sentences,
     load_runs,
+    margin_comparison,
     markdown_group_table,
     markdown_imitation_table,
     method_sort_key,
@@ -333,14 +334,47 @@ def _ablation_lines(
     return lines
 
 
+def _margin_lines(rows: Sequence[Mapping[str, Any]], hard_results: Optional[str]) -> List[str]:
+    """The table of :func:`harness.aggregate.margin_comparison`: the smooth margin against the hard max."""
+    lines = [
+        "### The smooth margin against the hard max (LunarLander tiers)",
+        "",
+        "`forger` and `dqfd` with DQfD's hard max (loss v2"
+        + (f", their run files kept in `{hard_results}`" if hard_results else ", no run files given")
+        + ") and with the smooth margin (loss v3, the current default), everything else equal. *Agreement* is the "
+        "agreement after imitation and *first point* the greedy return right after the imitating phase, means over "
+        "seeds; the last column compares the final-return intervals by the claims' rule.",
+        "",
+        "| tier | method | hard max: seeds | final return IQM [95% CI] | agreement | first point "
+        "| smooth: seeds | final return IQM [95% CI] | agreement | first point | smooth against hard |",
+        "|---|---|---:|---|---:|---:|---:|---|---:|---:|---|",
+    ]
+
+    def cells(row: Optional[Mapping[str, Any]]) -> str:
+        if row is None:
+            return "0 | not run yet | — | —"
+        return f"{row['n_seeds']} | {format_interval(row)} | {format_agreement(row)} | {row['first_return']:.1f}"
+
+    for row in rows:
+        tier = row["demos"].rsplit("-", 1)[-1]
+        lines.append(
+            f"| {tier} | `{row['method']}` | {cells(row['hard'])} | {cells(row['smooth'])} | "
+            f"{row['comparison'] or 'not compared yet'} |"
+        )
+    return lines + [""]
+
+
 def _loss_section(
     earlier_results: Optional[str],
     ablation_results: Optional[str],
     counts: Mapping[str, int],
     separation: Sequence[Mapping[str, Any]],
     ablation_rows: Sequence[Mapping[str, Any]],
+    margin_rows: Sequence[Mapping[str, Any]] = (),
+    hard_results: Optional[str] = None,
 ) -> List[str]:
-    """The section on the two loss versions: what the loss column means, the separation statements, the ablation."""
+    """The section on the loss versions: what the loss column means, the separation statements, the ablation, the
+    smooth margin against the hard max."""
     earlier = f" The v1 run files are in `{earlier_results}`." if earlier_results else ""
     lines = [
         "## Loss versions",
@@ -377,6 +411,7 @@ def _loss_section(
     ]
     lines += [f"- {statement['sentence']}" for statement in separation] + [""]
     lines += _ablation_lines(ablation_rows, earlier_results, ablation_results)
+    lines += _margin_lines(margin_rows, hard_results)
     return lines
 
 
@@ -898,6 +933,14 @@ def default_earlier_results(results: str) -> str:
     return os.path.normpath(results) + "-loss1"
 
 
+def default_hard_margin_results(results: str) -> str:
+    """
+    :param results: The grid's results folder (``benchmarks/results/paper``).
+    :return: The folder of its runs made with the hard max (loss v2): ``<results>-loss2``.
+    """
+    return os.path.normpath(results) + "-loss2"
+
+
 def _beside(results: str, name: str) -> str:
     return os.path.join(os.path.dirname(os.path.normpath(results)), name)
 
@@ -940,6 +983,7 @@ def build_report(
     ablation_results: Optional[str] = None,
     protocol_results: Sequence[str] = (),
     learners_results: Optional[str] = None,
+    hard_margin_results: Optional[str] = None,
 ) -> Dict[str, Any]:
     """
     Load the runs of ``results`` (and of the earlier loss, ``earlier_results``) and write the tables, summary and
@@ -957,6 +1001,8 @@ def build_report(
     :param protocol_results: The folders of crafter's own protocol, one section of REPORT.md each (none: no section).
     :param learners_results: Folder of the second learner's grid (``benchmarks/results/learners``; none: its section
         says it has no runs).
+    :param hard_margin_results: Folder of the grid's runs made with the hard max (``benchmarks/results/paper-loss2``),
+        set beside the smooth margin's (none: that table says they are not given).
     :return: The summary written to ``summary.json``.
     """
     if earlier_results is not None and os.path.abspath(earlier_results) == os.path.abspath(results):
@@ -981,6 +1027,8 @@ def build_report(
         ablation_source=ablation_results or "ablation",
     )
     loss_counts = _loss_counts(tables["final_return"])
+    hard_runs = load_runs(hard_margin_results) if hard_margin_results is not None else []
+    margin_rows = margin_comparison(tables["final_return"], hard_runs, reps=reps, seed=seed, backend=backend_used)
     protocol = _protocol(runs)
     groups = group_keys(runs)
     imitation = {group: imitation_rows(tables["final_return"], group) for group in groups}
@@ -1051,7 +1099,9 @@ def build_report(
             "",
             _existing_notes(report_path),
             "",
-            *_loss_section(earlier_results, ablation_results, loss_counts, separation, ablation_rows),
+            *_loss_section(
+                earlier_results, ablation_results, loss_counts, separation, ablation_rows, margin_rows, hard_margin_results
+            ),
             *sections,
             *_learners_lines(learners_results, runs, out, reps, seed, backend_used),
             _seed_table(tables["final_return"]),
@@ -1094,6 +1144,8 @@ def build_report(
         "claim_counts": dict(counts),
         "separation": [_compact_statement(statement) for statement in separation],
         "ablation": ablation_rows,
+        "hard_margin_results": hard_margin_results,
+        "margin_comparison": margin_rows,
     }
     _write(os.path.join(results, "tables.md"), "\n".join(tables_md))
     _write(os.path.join(results, "summary.json"), json.dumps(_clean(summary), indent=2, allow_nan=False) + "\n")
@@ -1125,6 +1177,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         "i.e. benchmarks/results/ablation, when it exists)",
     )
     parser.add_argument(
+        "--hard-margin-results",
+        help="folder of the grid's runs made with the hard max (loss v2), set beside the smooth margin's (default: "
+        "'<results>-loss2', i.e. benchmarks/results/paper-loss2, when it exists)",
+    )
+    parser.add_argument(
         "--learners-results",
         help="folder of the second learner's grid (default: the 'learners' folder beside --results, i.e. "
         "benchmarks/results/learners, when it exists)",
@@ -1148,6 +1205,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         ("--earlier-results", args.earlier_results, default_earlier_results(args.results)),
         ("--ablation-results", args.ablation_results, default_ablation_results(args.results)),
         ("--learners-results", args.learners_results, default_learners_results(args.results)),
+        ("--hard-margin-results", args.hard_margin_results, default_hard_margin_results(args.results)),
     ):
         if given is not None and not os.path.isdir(given):
             parser.error(f"{name} {given}: no such folder; give an existing results folder, or leave the option out")
@@ -1169,6 +1227,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         earlier_results=folders["--earlier-results"],
         ablation_results=folders["--ablation-results"],
         learners_results=folders["--learners-results"],
+        hard_margin_results=folders["--hard-margin-results"],
     )
     n_cells = len(summary["cells"]["final_return"])
     print(

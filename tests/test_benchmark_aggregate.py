@@ -757,3 +757,53 @@ def test_report_learners_section(tmp_path: Path) -> None:
     assert (out / image.group(1)).resolve().parent == (tmp_path / "results" / "learners" / "plots").resolve()
     summary = json.loads((results / "summary.json").read_text())
     assert summary["learners_results"] == str(tmp_path / "results" / "learners")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The smooth margin against the hard max
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def _margin_fixture() -> Dict[str, List[Dict[str, Any]]]:
+    smooth = [make_run("forger", s, 300.0 + 10 * s, agreement=0.9) for s in range(3)]
+    hard = [make_run("forger", s, 100.0 + 10 * s, loss=V2_LOSS, agreement=0.6) for s in range(3)]
+    hard += [make_run("dqfd", s, 200.0 + s, loss=V2_LOSS) for s in range(3)]
+    hard += [make_run("forger", 3, 900.0, loss=V1), make_run("forger", 4, 900.0)]  # neither is the hard max of v2
+    return {"smooth": smooth, "hard": hard}
+
+
+def test_margin_comparison_sets_the_hard_max_beside_the_smooth_margin() -> None:
+    fixture = _margin_fixture()
+    rows = aggregate.margin_comparison(
+        tables_of(fixture["smooth"])["final_return"], fixture["hard"], reps=REPS, backend="numpy"
+    )
+    assert [(r["demos"], r["method"]) for r in rows] == [
+        (f"lunarlander-{tier}", method) for tier in ("high", "medium", "low") for method in ("forger", "dqfd")
+    ]
+    forger, dqfd = rows[0], rows[1]
+    # three seeds: the IQM is the mean; make_run's curves start 100 below the final return
+    assert (forger["hard"]["n_seeds"], forger["hard"]["iqm"], forger["hard"]["first_return"]) == (3, 110.0, 10.0)
+    assert forger["hard"]["agreement"] == pytest.approx(0.6) and forger["smooth"]["agreement"] == pytest.approx(0.9)
+    assert (forger["smooth"]["iqm"], forger["smooth"]["first_return"]) == (310.0, 210.0)
+    assert forger["comparison"] == "the intervals separate (higher)"
+    assert dqfd["hard"]["iqm"] == pytest.approx(201.0) and dqfd["smooth"] is None and dqfd["comparison"] is None
+    assert rows[2]["hard"] is None and rows[2]["smooth"] is None
+
+
+def test_report_sets_the_hard_max_beside_the_smooth_margin(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    results, out = tmp_path / "results" / "paper", tmp_path / "out"
+    fixture = _margin_fixture()
+    write_runs(results, fixture["smooth"])
+    write_runs(tmp_path / "results" / "paper-loss2", fixture["hard"])  # found beside --results by default
+    out.mkdir()
+    assert _report_module().main(["--results", str(results), "--out", str(out), "--reps", "200", "--backend", "numpy"]) == 0
+    report = (out / "REPORT.md").read_text()
+    assert "### The smooth margin against the hard max (LunarLander tiers)" in report
+    assert f"their run files kept in `{tmp_path / 'results' / 'paper-loss2'}`" in report
+    assert re.search(r"\| high \| `forger` \| 3 \| 110\.0 \[.*\] \| 60\.0% \| 10\.0 \| 3 \| 310\.0 \[.*\] \| 90\.0% \| "
+                     r"210\.0 \| the intervals separate \(higher\) \|", report)  # fmt: skip
+    assert "| high | `dqfd` | 3 | 201.0 [" in report and "| 0 | not run yet | — | — | not compared yet |" in report
+    summary = json.loads((results / "summary.json").read_text())
+    assert summary["hard_margin_results"] == str(tmp_path / "results" / "paper-loss2")
+    assert len(summary["margin_comparison"]) == 6

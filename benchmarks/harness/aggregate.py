@@ -60,6 +60,7 @@ __all__ = [
     "Interval",
     "ablation_sentences",
     "ablation_table",
+    "margin_comparison",
     "aggregate_curve",
     "align_curves",
     "bootstrap_backend",
@@ -1294,6 +1295,59 @@ def ablation_table(
 
 def _signed(value: float) -> str:
     return "n/a" if not math.isfinite(value) else f"{value:+.1f}"
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The smooth margin against the hard max
+# ----------------------------------------------------------------------------------------------------------------
+
+#: The methods whose runs with the hard max (loss v2, kept in ``benchmarks/results/paper-loss2``) the report sets
+#: beside their runs with the smooth margin (loss v3), on the LunarLander tiers.
+MARGIN_METHODS = ("forger", "dqfd")
+
+
+def margin_comparison(
+    smooth_rows: Iterable[Mapping[str, Any]],
+    hard_runs: Iterable[Mapping[str, Any]],
+    reps: int = DEFAULT_REPS,
+    seed: int = DEFAULT_SEED,
+    confidence: float = DEFAULT_CONFIDENCE,
+    backend: str = "auto",
+) -> List[Dict[str, Any]]:
+    """
+    Per LunarLander tier and method of :data:`MARGIN_METHODS`, the cell with the hard max beside the cell with the
+    smooth margin: what the margin's shape alone did (everything else is the same loss, version 2's).
+
+    :param smooth_rows: :func:`cell_table` rows of ``final_return`` of the paper grid; its loss-v3 cells are used.
+    :param hard_runs: Runs made with the hard max; their loss-v2 runs are used.
+    :param reps: Bootstrap resamples.
+    :param seed: Seed of the resampling.
+    :param confidence: Coverage of the interval.
+    :param backend: See :func:`interval_estimate`.
+    :return: Rows with ``experiment``, ``env``, ``demos``, ``method``, ``hard`` and ``smooth`` (:func:`cell_table`
+        rows, ``None`` when not run) and ``comparison`` (the smooth cell against the hard one by the report's rule,
+        ``None`` unless both ran).
+    """
+    hard = [run for run in hard_runs if run["method"] in MARGIN_METHODS and loss_version(run) == 2]
+    hard_rows = _rows_by_key(cell_table(hard, "final_return", reps=reps, seed=seed, confidence=confidence, backend=backend))
+    smooth = _rows_by_key(row for row in smooth_rows if row["loss_version"] == CURRENT_LOSS_VERSION)
+    rows = []
+    for env, demos in PAPER_GROUPS["tiers"]:
+        for method in MARGIN_METHODS:
+            key = ("tiers", env, demos, method)
+            a, b = hard_rows.get(key), smooth.get(key)
+            rows.append(
+                {
+                    "experiment": "tiers",
+                    "env": env,
+                    "demos": demos,
+                    "method": method,
+                    "hard": a,
+                    "smooth": b,
+                    "comparison": _interval_comparison(a, b) if a is not None and b is not None else None,
+                }
+            )
+    return rows
 
 
 def _interval_comparison(a: Mapping[str, Any], b: Mapping[str, Any]) -> str:
