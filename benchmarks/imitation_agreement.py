@@ -14,8 +14,9 @@ phase alone takes hours here) is measured with its environment's settings from `
 (the imitating phase's length, network, learning rate, batch size and target period), and BC with the same network,
 learning rate, batch size and number of gradient steps.
 
-Settings: ``default`` (ForgERDQN's defaults: ``reward_scale="auto"``), ``paper`` (``reward_scale=1``, the margin
-and weights at the paper's values, which assume rewards clipped to [-1, 1]). The demonstrations are 20 episodes of
+Settings: ``default`` (ForgERDQN's defaults: ``reward_scale="auto"``, the smooth margin), ``paper`` (``reward_scale=1``
+and ``margin_temperature=0``, the hard max; the margin and weights at the paper's values, which assume rewards clipped
+to [-1, 1]). The demonstrations are 20 episodes of
 gymnasium's LunarLander heuristic with epsilon 0.2 random actions (the quickstart's). Results are appended run by run
 to ``--out`` (JSON).
 """
@@ -40,7 +41,7 @@ from sb3_forger.forger.learner import FORGER_DEFAULTS
 
 SETTINGS: Dict[str, Dict[str, Any]] = {
     "default": {},
-    "paper": {"reward_scale": 1.0},
+    "paper": {"reward_scale": 1.0, "margin_temperature": 0.0},
 }
 # the quickstart's ForgERDQN settings that the imitating phase uses
 QUICKSTART = dict(
@@ -282,6 +283,7 @@ def main(argv: Sequence[str] = ()) -> int:
                     method=f"forger:{name}",
                     settings=SETTINGS[name],
                     reward_scale=model.effective_reward_scale,
+                    margin_temperature=model.margin_temperature,
                     seed=seed,
                     agreement=agreement(predict, episodes),
                     greedy_return=greedy_return(predict, env_id, args.eval_episodes, seed),
