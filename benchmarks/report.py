@@ -274,11 +274,8 @@ def _seed_table(rows: Sequence[Mapping[str, Any]]) -> str:
 def _loss_counts(rows: Sequence[Mapping[str, Any]]) -> Dict[str, int]:
     """How many ForgER-family cells were run with each loss version (``v<k>``) and with the current one."""
     family = [row for row in rows if row["method"] in FORGER_FAMILY]
-    counts = {"forger_family_cells": len(family), "current": 0}
-    for row in family:
-        counts[f"v{row['loss_version']}"] = counts.get(f"v{row['loss_version']}", 0) + 1
-    counts["current"] = counts.get(f"v{CURRENT_LOSS_VERSION}", 0)
-    return counts
+    by_version = Counter(f"v{row['loss_version']}" for row in family)
+    return {"forger_family_cells": len(family), "current": by_version[f"v{CURRENT_LOSS_VERSION}"], **by_version}
 
 
 IMITATION_INTRO = (

@@ -1328,7 +1328,8 @@ def margin_comparison(
         rows, ``None`` when not run) and ``comparison`` (the smooth cell against the hard one by the report's rule,
         ``None`` unless both ran).
     """
-    hard = [run for run in hard_runs if run["method"] in MARGIN_METHODS and loss_version(run) == 2]
+    # only the cells the table shows: each cell costs a bootstrap
+    hard = [r for r in hard_runs if r["experiment"] == "tiers" and r["method"] in MARGIN_METHODS and loss_version(r) == 2]
     hard_rows = _rows_by_key(cell_table(hard, "final_return", reps=reps, seed=seed, confidence=confidence, backend=backend))
     smooth = _rows_by_key(row for row in smooth_rows if row["loss_version"] == CURRENT_LOSS_VERSION)
     rows = []
