@@ -8,11 +8,13 @@ gradient steps on the same demonstrations.
     python benchmarks/imitation_agreement.py --grid-datasets --seeds 0 # every dataset of the benchmark grid
     python benchmarks/imitation_agreement.py --grid-datasets --seeds 1 2 --datasets acrobot-low cartpole-low
     python benchmarks/imitation_agreement.py --grid-datasets --datasets acrobot-low --forger-set lambda_margin=5
+    python benchmarks/imitation_agreement.py --grid-datasets --learner qrdqn --datasets lunarlander-high lunarlander-low
 
 With ``--grid-datasets`` each demonstration dataset of the benchmark grid (CarRacing's excepted: its CNN imitating
 phase alone takes hours here) is measured with its environment's settings from ``zoo_hyperparams/forger_dqn.yml``
 (the imitating phase's length, network, learning rate, batch size and target period), and BC with the same network,
-learning rate, batch size and number of gradient steps.
+learning rate, batch size and number of gradient steps. ``--learner qrdqn`` measures ForgERQRDQN instead, with
+``zoo_hyperparams/forger_qrdqn.yml``.
 
 Settings: ``default`` (ForgERDQN's defaults: ``reward_scale="auto"``, the smooth margin), ``paper`` (``reward_scale=1``
 and ``margin_temperature=0``, the hard max; the margin and weights at the paper's values, which assume rewards clipped
@@ -38,6 +40,7 @@ from sb3_forger.demonstrations import Episode, demonstrations_summary
 from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
 from sb3_forger.experts.rollouts import collect_episodes
 from sb3_forger.forger.learner import FORGER_DEFAULTS
+from sb3_forger.qrdqn import ForgERQRDQN
 
 SETTINGS: Dict[str, Dict[str, Any]] = {
     "default": {},
@@ -117,7 +120,9 @@ def quickstart_demonstrations(env_id: str) -> List[Episode]:
     return collect_episodes(env, LunarLanderExpert(epsilon=0.2, seed=0), 20, seed=0)
 
 
-# the ForgERDQN settings of a yaml entry that the imitating phase uses
+# the learners by name: their class and the prefix of their runs' method
+LEARNERS: Dict[str, Tuple[Any, str]] = {"dqn": (ForgERDQN, "forger"), "qrdqn": (ForgERQRDQN, "forger-qrdqn")}
+# the ForgER settings of a yaml entry that the imitating phase uses
 IMITATION_KEYS = ("policy", "learning_rate", "batch_size", "gamma", "target_update_interval", "policy_kwargs", "n_step")
 
 
@@ -135,6 +140,7 @@ def measure_grid(
     done: Sequence[Dict[str, Any]] = (),
     datasets: Optional[Sequence[str]] = None,
     overrides: Optional[Dict[str, Any]] = None,
+    learner: str = "dqn",
 ) -> None:
     """
     The imitating phase against BC on every dataset of :func:`grid_datasets` (or on ``datasets`` of them), with the
@@ -143,6 +149,8 @@ def measure_grid(
     :param overrides: ForgERDQN settings that replace the yaml's (e.g. ``{"lambda_margin": 5.0}``). The run's method
         is ``forger:key=value,...``: the overrides and always the margin's temperature, whose default changed (0,
         the hard max, before loss version 3), so that a run of the earlier default is never taken for one of today's.
+    :param learner: ``"dqn"`` (ForgERDQN, ``forger_dqn.yml``) or ``"qrdqn"`` (ForgERQRDQN, ``forger_qrdqn.yml``; the
+        method is ``forger-qrdqn:...`` and also names ``margin_per_quantile``, whose default changed with it).
     """
     from harness.methods import forger_hyperparams, make_env_fn
 
@@ -154,8 +162,11 @@ def measure_grid(
     if unknown:
         raise ValueError(f"Not datasets of the grid: {', '.join(unknown)}; choose from {', '.join(d for _, d in pairs)}")
     overrides = dict(overrides or {})
+    learner_class, prefix = LEARNERS[learner]
     named = {"margin_temperature": FORGER_DEFAULTS["margin_temperature"], **overrides}
-    method = "forger:" + ",".join(f"{key}={value}" for key, value in sorted(named.items()))
+    if learner == "qrdqn":
+        named = {"margin_per_quantile": True, **named}
+    method = f"{prefix}:" + ",".join(f"{key}={value}" for key, value in sorted(named.items()))
     measured = {(run["dataset"], run["seed"], run["method"]) for run in done}
     for env, dataset in pairs:
         if datasets is not None and dataset not in datasets:
@@ -163,7 +174,7 @@ def measure_grid(
         todo = [seed for seed in seeds if {(dataset, seed, "bc"), (dataset, seed, method)} - measured]
         if not todo:
             continue
-        settings = forger_hyperparams(env)
+        settings = forger_hyperparams(env, learner=learner)
         steps = int(settings["pretrain_steps"])
         model_settings = {key: settings[key] for key in IMITATION_KEYS if key in settings} | overrides
         episodes = load_demonstrations(ensure_dataset(dataset))
@@ -179,10 +190,10 @@ def measure_grid(
             if (dataset, seed, method) in measured:
                 continue
             started = time.time()
-            model = ForgERDQN(env=venv_factory(), demonstrations=episodes, seed=seed, buffer_size=1000, **model_settings)
+            model = learner_class(env=venv_factory(), demonstrations=episodes, seed=seed, buffer_size=1000, **model_settings)
             model.pretrain(steps)
 
-            def predict(batch: np.ndarray, model: ForgERDQN = model) -> np.ndarray:
+            def predict(batch: np.ndarray, model: Any = model) -> np.ndarray:
                 return model.predict(batch, deterministic=True)[0]
 
             record(dict(env=env, dataset=dataset, method=method, seed=seed, steps=steps,
@@ -215,17 +226,17 @@ def main(argv: Sequence[str] = ()) -> int:
     parser.add_argument("--datasets", nargs="+", help="with --grid-datasets: only these datasets of the grid")
     parser.add_argument("--forger-set", nargs="+", default=[], metavar="KEY=VALUE",
                         help="with --grid-datasets: ForgERDQN settings that replace the yaml's")  # fmt: skip
-    parser.add_argument("--out", help="results file (default benchmarks/results/imitation_agreement[_grid].json)")
+    parser.add_argument("--learner", choices=sorted(LEARNERS), default="dqn", help="with --grid-datasets: the learner")
+    parser.add_argument("--out", help="results file (default benchmarks/results/imitation_agreement[_grid[_qrdqn]].json)")
     args = parser.parse_args(list(argv) or None)
     overrides = parse_overrides(args.forger_set)
     results_dir = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
-    out = args.out or os.path.join(
-        results_dir, "imitation_agreement_grid.json" if args.grid_datasets else "imitation_agreement.json"
-    )
+    grid_file = "imitation_agreement_grid.json" if args.learner == "dqn" else f"imitation_agreement_grid_{args.learner}.json"
+    out = args.out or os.path.join(results_dir, grid_file if args.grid_datasets else "imitation_agreement.json")
 
     if args.grid_datasets:
         # a stopped measurement resumes: the pairs of the file so far are kept and not measured again
-        grid_result: Dict[str, Any] = {"settings": "zoo_hyperparams/forger_dqn.yml", "runs": []}
+        grid_result: Dict[str, Any] = {"settings": f"zoo_hyperparams/forger_{args.learner}.yml", "runs": []}
         if os.path.exists(out):
             with open(out) as file:
                 grid_result = json.load(file)
@@ -236,7 +247,9 @@ def main(argv: Sequence[str] = ()) -> int:
             text = json.dumps(grid_result, indent=1)
             write_file_atomically(out, lambda file: file.write(text.encode()))
 
-        measure_grid(args.seeds, record_grid, done=list(grid_result["runs"]), datasets=args.datasets, overrides=overrides)
+        measure_grid(
+            args.seeds, record_grid, list(grid_result["runs"]), args.datasets, overrides=overrides, learner=args.learner
+        )
         return 0
 
     env_id = lunar_lander_env_id()

@@ -634,3 +634,9 @@ def test_the_smooth_margin_default_is_loss_version_3_and_the_hard_margin_keeps_v
         "version": 2, "importance_weights": "mixture", "margin_normalization": "demo", "reward_scale": 1.0
     }  # fmt: skip
     assert loss_settings(METHODS["forger-imitation-fix"], "LunarLander-v2")["version"] == 3
+    # ForgERQRDQN's version 3 also counts the margin once per quantile; counted once and with the hard max, it is the
+    # version-2 loss of the learners grid's committed runs
+    qrdqn = loss_settings(METHODS["forger-qrdqn"], "LunarLander-v2")
+    assert qrdqn == {**version_2, "version": 3, "margin_temperature": 0.1, "margin_per_quantile": True}
+    earlier = {"margin_temperature": 0.0, "margin_per_quantile": False}
+    assert loss_settings(METHODS["forger-qrdqn"], "LunarLander-v2", earlier) == version_2

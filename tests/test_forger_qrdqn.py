@@ -159,8 +159,9 @@ def test_loss_terms_match_hand_computation():
     td_loss = (1.0 * rho_sum([0, 2], [16, 26]) + 0.5 * rho_sum([0, 4], [-1, -1])) / 2
     nstep_loss = (1.0 * rho_sum([0, 2], [1.75, 2.25]) + 0.5 * rho_sum([0, 4], [3, 3])) / 2
     # margin on the demo item only, on the means (1, 1) at s0, with the default smooth max at temperature 0.1:
-    # 0.1 * log(exp(1 / 0.1) + exp(1.4 / 0.1)) - 1 = 0.4 + 0.1 * log(1 + exp(-4)) (the hard max gives 0.4)
-    margin_loss = 0.4 + 0.1 * 0.01814993
+    # 0.1 * log(exp(1 / 0.1) + exp(1.4 / 0.1)) - 1 = 0.4 + 0.1 * log(1 + exp(-4)) (the hard max gives 0.4),
+    # counted once per quantile (2 of them)
+    margin_loss = 2 * (0.4 + 0.1 * 0.01814993)
     l2_loss = float(np.sum(np.square(ONLINE)))
     assert terms["td_loss"].item() == pytest.approx(td_loss, rel=1e-6)
     assert terms["nstep_loss"].item() == pytest.approx(nstep_loss, rel=1e-6)
@@ -175,6 +176,9 @@ def test_loss_terms_match_hand_computation():
     model.margin_normalization = "batch"
     _, terms, _ = model.compute_loss(hand_batch())
     assert terms["margin_loss"].item() == pytest.approx(margin_loss / 2, rel=1e-6)
+    model.margin_per_quantile = False
+    _, terms, _ = model.compute_loss(hand_batch())
+    assert terms["margin_loss"].item() == pytest.approx(margin_loss / 4, rel=1e-6)
     _, terms, _ = model.compute_loss(hand_batch(), include_l2=False)
     assert "l2_loss" not in terms
 
@@ -200,11 +204,65 @@ def test_loss_gradient_matches_sb3_contribs_loss_per_sample():
     reference = (
         weighted(targets_1)
         + 0.5 * weighted(targets_n)
-        + 2.0 * (0.1 * th.logsumexp((means_s0 + th.tensor([0.0, 0.4])) / 0.1, dim=0) - means_s0[0])
+        + 2.0 * 2 * (0.1 * th.logsumexp((means_s0 + th.tensor([0.0, 0.4])) / 0.1, dim=0) - means_s0[0])
         + 0.01 * table.pow(2).sum()
     )
     reference.backward()
     assert th.allclose(fused, table.grad, atol=1e-6)
+
+
+def margin_gradient(model) -> th.Tensor:
+    """The margin term's gradient on the online table: the loss's gradient less that of the loss without it."""
+    gradients, lambda_margin = [], model.lambda_margin
+    for model.lambda_margin in (lambda_margin, 0.0):
+        model.quantile_net.table.grad = None
+        loss, _, _ = model.compute_loss(hand_batch(), include_l2=False)
+        loss.backward()
+        gradients.append(model.quantile_net.table.grad.clone())
+    model.lambda_margin = lambda_margin
+    return gradients[0] - gradients[1]
+
+
+@pytest.mark.parametrize("n_quantiles", [2, 4])
+def test_the_margin_pulls_each_quantile_as_forger_dqns_margin_pulls_its_q_value(n_quantiles):
+    # at s0 the demonstrated action 0 and action 1 have equal means, so DQfD's hard max with margin 0.4 picks action
+    # 1 and ForgERDQN's margin loss Q(s0, 1) + 0.4 - Q(s0, 0) has gradient -1 on Q(s0, 0) and +1 on Q(s0, 1)
+    # (one demo item, "demo" normalization, importance weight 1)
+    online = [[[1.0, 1.0]] * n_quantiles] + [[[0.0, 0.0]] * n_quantiles] * 3
+    model = ForgERQRDQN(
+        "MlpPolicy", gym.make("CartPole-v1"), policy_kwargs=dict(n_quantiles=n_quantiles), margin_temperature=0.0,
+        margin_normalization="demo",
+    )  # fmt: skip
+    model.quantile_net, model.quantile_net_target = TableQuantiles(online), TableQuantiles(np.zeros((4, n_quantiles, 2)))
+    expected = th.zeros(4, n_quantiles, 2)
+    expected[0, :, 0], expected[0, :, 1] = -1.0, 1.0
+    assert th.allclose(margin_gradient(model), expected)
+    # counted once, the pull on each quantile is 1 / n_quantiles of it
+    model.margin_per_quantile = False
+    assert th.allclose(margin_gradient(model), expected / n_quantiles)
+
+
+def test_a_model_saved_before_margin_per_quantile_existed_loads_with_the_margin_counted_once(tmp_path):
+    import json
+    import zipfile
+
+    path = tmp_path / "model.zip"
+    small_model().save(path)
+    assert ForgERQRDQN.load(path).margin_per_quantile is True
+    with zipfile.ZipFile(path) as archive:
+        files = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(files["data"])
+    del data["margin_per_quantile"]  # a file written before the setting existed lacks it
+    files["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, content in files.items():
+            archive.writestr(name, content)
+    assert ForgERQRDQN.load(path).margin_per_quantile is False
+
+
+def test_margin_per_quantile_must_be_a_bool():
+    with pytest.raises(ValueError, match="margin_per_quantile must be True or False"):
+        small_model(margin_per_quantile="yes")
 
 
 # ---------------------------------------------------------------------------- QR-DQN's parts kept

@@ -77,8 +77,13 @@ def test_a_variant_reaches_the_model_is_labelled_by_its_settings_and_reuses_the_
 
     episode = Episode(obs=np.zeros((3, 2), dtype=np.float32), acts=np.array([1, 1]), rews=np.zeros(2), terminated=True)
     monkeypatch.setattr(script, "grid_datasets", lambda: [("CartPole-v1", "cartpole-low")])
-    monkeypatch.setattr(harness.methods, "forger_hyperparams", lambda env: {"pretrain_steps": 7, "learning_rate": 1e-3,
-                                                                           "batch_size": 4, "gamma": 0.9})  # fmt: skip
+    read_yamls = []
+
+    def forger_hyperparams(env, learner):
+        read_yamls.append(learner)
+        return {"pretrain_steps": 7, "learning_rate": 1e-3, "batch_size": 4, "gamma": 0.9}
+
+    monkeypatch.setattr(harness.methods, "forger_hyperparams", forger_hyperparams)
     monkeypatch.setattr(harness.methods, "make_env_fn", lambda env: lambda: type("Env", (), {"action_space": Discrete(2)})())
     monkeypatch.setattr(sb3_forger.datasets, "ensure_dataset", lambda name: name)
     monkeypatch.setattr(sb3_forger.demonstrations, "load_demonstrations", lambda path: [episode])
@@ -97,7 +102,7 @@ def test_a_variant_reaches_the_model_is_labelled_by_its_settings_and_reuses_the_
         def predict(self, batch, deterministic):
             return np.ones(len(batch), dtype=int), None
 
-    monkeypatch.setattr(script, "ForgERDQN", FakeForgER)
+    monkeypatch.setattr(script, "LEARNERS", {"dqn": (FakeForgER, "forger"), "qrdqn": (FakeForgER, "forger-qrdqn")})
     done = [
         {"dataset": "cartpole-low", "seed": 0, "method": "bc"},
         {"dataset": "cartpole-low", "seed": 0, "method": "forger:margin_temperature=0.1"},
@@ -115,3 +120,7 @@ def test_a_variant_reaches_the_model_is_labelled_by_its_settings_and_reuses_the_
     assert [run["method"] for run in recorded[1:]] == ["forger:margin_temperature=0.1"] and "margin_temperature" not in built[
         1
     ]
+    # ForgERQRDQN's runs have their own method, which also names the per-quantile margin (its default changed too)
+    script.measure_grid([0], recorded.append, done=done, learner="qrdqn")
+    assert [run["method"] for run in recorded[2:]] == ["forger-qrdqn:margin_per_quantile=True,margin_temperature=0.1"]
+    assert read_yamls == ["dqn", "dqn", "qrdqn"]

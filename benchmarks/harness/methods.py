@@ -79,14 +79,19 @@ IMITATING_FAMILIES = ("forger", "bc")
 """Method families whose runs record ``agreement_after_imitation``."""
 LOSS_VERSION = 3
 """Version of the ForgER family's loss: 2 has ``reward_scale``, per-buffer weights and beta over the whole forging; 3
-has the smooth margin (``margin_temperature``). A run whose :data:`LOSS_SETTINGS_WHEN_SET` are all at their earlier
-values computes version 2's loss exactly and records version 2."""
+has the smooth margin (``margin_temperature``) and, in ForgERQRDQN, the margin counted once per quantile
+(``margin_per_quantile``). A run whose :data:`LOSS_SETTINGS_WHEN_SET` are all at their earlier values computes
+version 2's loss exactly and records version 2."""
 LOSS_SETTINGS = ("importance_weights", "margin_normalization", "reward_scale")
 """The ForgERDQN settings that select the loss's variant, recorded in every ForgER-family run's spec."""
-LOSS_SETTINGS_WHEN_SET: Dict[str, Any] = {"margin_temperature": 0.0}
-"""Loss settings added with :data:`LOSS_VERSION` 3, with the value every version-2 run trained with (the hard max,
-no longer ForgERDQN's default). They are recorded in a run's spec only when they differ from it, so a version-2 run
-stays current for a spec that sets them to it (the ablation's hard-margin arms) and stale for one that does not."""
+LOSS_SETTINGS_WHEN_SET: Dict[str, Dict[str, Any]] = {
+    "dqn": {"margin_temperature": 0.0},
+    "qrdqn": {"margin_temperature": 0.0, "margin_per_quantile": False},
+}
+"""Loss settings added with :data:`LOSS_VERSION` 3, by learner, with the value every version-2 run trained with (the
+hard max, the margin counted once: no longer the defaults). They are recorded in a run's spec only when they differ
+from it, so a version-2 run stays current for a spec that sets them to it (the ablation's hard-margin arms) and stale
+for one that does not."""
 
 METHODS: Dict[str, Method] = {
     method.name: method
@@ -283,7 +288,7 @@ class EvaluationCurve:
 
 def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
     """
-    The loss variant a ForgER-family run trains with: :data:`LOSS_SETTINGS` as ForgERDQN resolves them (its defaults,
+    The loss variant a ForgER-family run trains with: :data:`LOSS_SETTINGS` as its learner resolves them (its defaults,
     the env's yaml entry, the method's and the cell's overrides), those of :data:`LOSS_SETTINGS_WHEN_SET` that are
     not at the earlier runs' value, and the version: :data:`LOSS_VERSION`, or the one before where none is.
 
@@ -295,11 +300,13 @@ def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any
     import inspect
 
     from sb3_forger import ForgERDQN
+    from sb3_forger.qrdqn import ForgERQRDQN
 
-    defaults = inspect.signature(ForgERDQN.__init__).parameters
+    learner_class = ForgERQRDQN if method.learner == "qrdqn" else ForgERDQN
+    defaults = inspect.signature(learner_class.__init__).parameters
     settings = forger_hyperparams(env, {**method.overrides, **(overrides or {})}, learner=method.learner)
     loss = {name: settings.get(name, defaults[name].default) for name in LOSS_SETTINGS}
-    for name, earlier in LOSS_SETTINGS_WHEN_SET.items():
+    for name, earlier in LOSS_SETTINGS_WHEN_SET[method.learner].items():
         value = settings.get(name, defaults[name].default)
         if value != earlier:
             loss[name] = value

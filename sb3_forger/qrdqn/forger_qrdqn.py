@@ -31,7 +31,8 @@ class ForgERQRDQN(ForgERMixin, QRDQN):
     ``Q(s, a)`` is their mean. The loss is ``L = L_DQ + lambda_nstep * L_n + lambda_margin * L_E + l2_coef * L_L2``
     with the importance-weighted quantile Huber loss towards the 1-step and the n-step double-Q quantile targets
     (the online net's mean picks the action, the target net's quantiles of it are bootstrapped), the large-margin
-    loss on the mean of the quantiles, and L2 on the online network's weights. Priorities are the 1-step TD errors
+    loss on the mean of the quantiles, counted once per quantile (``margin_per_quantile``), and L2 on the online
+    network's weights. Priorities are the 1-step TD errors
     of the means. As in QR-DQN, unless ``policy_kwargs`` has an ``optimizer_class`` the optimizer is Adam with
     ``eps=0.01 / batch_size``, which replaces any ``optimizer_kwargs`` (name the class to pass your own).
 
@@ -69,6 +70,10 @@ class ForgERQRDQN(ForgERMixin, QRDQN):
     :param margin: Expert margin ``l(a_E, a)`` for ``a != a_E``
     :param margin_normalization: ``"batch"`` or ``"demo"``
     :param margin_temperature: The smooth max's temperature in the margin loss, or 0 for DQfD's hard max
+    :param margin_per_quantile: Whether the margin loss counts ``n_quantiles`` times, as the quantile loss is summed
+        over the quantiles: each quantile of ``Q(s, a)`` then feels the pull that ForgERDQN's margin puts on its
+        ``Q(s, a)``. False counts it once, so that its pull on each quantile is ``1 / n_quantiles`` of that (a model
+        saved before the setting existed loads with False, the loss it trained with).
     :param reward_scale: Factor on every reward in the loss, or ``"auto"``
     :param importance_weights: ``"buffer"`` or ``"mixture"``
     :param l2_coef: Weight of the L2 penalty
@@ -127,6 +132,7 @@ class ForgERQRDQN(ForgERMixin, QRDQN):
         margin: float = 0.4,
         margin_normalization: str = "batch",
         margin_temperature: float = 0.1,
+        margin_per_quantile: bool = True,
         reward_scale: Union[float, str] = "auto",
         importance_weights: str = "buffer",
         l2_coef: float = 1e-5,
@@ -156,6 +162,12 @@ class ForgERQRDQN(ForgERMixin, QRDQN):
             n_steps=n_steps,
             loading=not _init_setup_model,
         )
+
+        if not isinstance(margin_per_quantile, bool):
+            raise ValueError(f"margin_per_quantile must be True or False, got {margin_per_quantile!r}")
+        # load() builds the model with _init_setup_model=False, then sets the saved attributes: a file written
+        # before this setting existed has none, and trained with the margin counted once
+        self.margin_per_quantile = margin_per_quantile if _init_setup_model else False
 
         super().__init__(
             policy,
@@ -204,7 +216,8 @@ class ForgERQRDQN(ForgERMixin, QRDQN):
 
         ``L_DQ`` and ``L_n`` are the importance-weighted quantile Huber losses (summed over quantiles) towards the
         1-step and n-step quantile targets; ``L_E`` is the large-margin loss on ``Q(s, .)``, the mean of the
-        quantiles. The L2 term is a constant in the returned graph: :meth:`backward` adds its gradient.
+        quantiles, times ``n_quantiles`` when ``margin_per_quantile`` (the logged ``margin_loss`` is the term as it
+        enters ``L``). The L2 term is a constant in the returned graph: :meth:`backward` adds its gradient.
 
         :param batch: A batch from :meth:`ForgERReplayBuffer.sample`.
         :param include_l2: Whether to evaluate the L2 term (its value only, see :meth:`l2_loss`).
@@ -229,6 +242,10 @@ class ForgERQRDQN(ForgERMixin, QRDQN):
         loss_e = large_margin_loss(
             quantiles.mean(dim=1), batch, self.margin, self.margin_normalization, self.margin_temperature
         )
+        if self.margin_per_quantile:
+            # the margin's gradient on each quantile is 1 / n_quantiles of its gradient on the mean, while each
+            # quantile's own Huber loss pulls it at full strength: counted n times, it matches ForgERDQN's balance
+            loss_e = self.n_quantiles * loss_e
 
         loss = loss_dq + self.lambda_nstep * loss_n + self.lambda_margin * loss_e
         terms = {"td_loss": loss_dq, "nstep_loss": loss_n, "margin_loss": loss_e}
