@@ -229,6 +229,10 @@ def main(argv: Sequence[str] = ()) -> int:
     parser.add_argument("--learner", choices=sorted(LEARNERS), default="dqn", help="with --grid-datasets: the learner")
     parser.add_argument("--out", help="results file (default benchmarks/results/imitation_agreement[_grid[_qrdqn]].json)")
     args = parser.parse_args(list(argv) or None)
+    grid_only = [flag for flag, given in (("--learner", args.learner != "dqn"), ("--forger-set", args.forger_set),
+                                          ("--datasets", args.datasets)) if given]  # fmt: skip
+    if grid_only and not args.grid_datasets:
+        parser.error(f"{', '.join(grid_only)}: only with --grid-datasets (add it, or leave them out)")
     overrides = parse_overrides(args.forger_set)
     results_dir = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
     grid_file = "imitation_agreement_grid.json" if args.learner == "dqn" else f"imitation_agreement_grid_{args.learner}.json"

@@ -124,3 +124,12 @@ def test_a_variant_reaches_the_model_is_labelled_by_its_settings_and_reuses_the_
     script.measure_grid([0], recorded.append, done=done, learner="qrdqn")
     assert [run["method"] for run in recorded[2:]] == ["forger-qrdqn:margin_per_quantile=True,margin_temperature=0.1"]
     assert read_yamls == ["dqn", "dqn", "qrdqn"]
+
+
+@pytest.mark.parametrize(
+    "flags", [["--learner", "qrdqn"], ["--forger-set", "lambda_margin=5"], ["--datasets", "cartpole-low"]]
+)
+def test_grid_flags_without_grid_datasets_are_refused_before_any_work(flags, capsys):
+    with pytest.raises(SystemExit):
+        script.main(flags)
+    assert f"{flags[0]}: only with --grid-datasets (add it, or leave them out)" in capsys.readouterr().err
