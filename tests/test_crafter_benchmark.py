@@ -240,10 +240,24 @@ def test_demo_ratio_floor_reaches_every_forger_and_leaves_older_run_files_curren
     assert [schedule.value(episodes=k, timesteps=0) for k in (0, 15, 30, 100)] == pytest.approx([1.0, 0.55, 0.1, 0.1])
     schedule = parse_demo_ratio(forger_kwargs(STANDARD_SETTINGS, pretrain_steps=0)["demo_ratio"])
     assert [schedule.value(episodes=k, timesteps=0) for k in (15, 30, 100)] == pytest.approx([0.5, 0.0, 0.0])
-    # the committed Crafter runs trained with the hard max, which their settings do not record: it stays pinned
-    assert forger_kwargs(STANDARD_SETTINGS, pretrain_steps=0)["margin_temperature"] == 0.0
     with pytest.raises(ValueError, match="demo_ratio_floor=1.5 must lie in"):
         CrafterSettings(demo_ratio_floor=1.5)
+
+
+def test_margin_temperature_is_a_setting_the_run_files_record():
+    results = os.path.join(os.path.dirname(__file__), os.pardir, "benchmarks", "results", "crafter")
+    # the committed runs trained with the hard max before the setting existed: at 0 it is not stored, so they are done
+    assert forger_kwargs(STANDARD_SETTINGS, pretrain_steps=0)["margin_temperature"] == 0.0
+    assert "margin_temperature" not in STANDARD_SETTINGS.to_dict()
+    specs = crafter_runs(seeds=[0], experiments=["main"], methods=["forger"], settings=STANDARD_SETTINGS)
+    assert (len(grid_status(specs, results).done), grid_status(specs, results).stale) == (1, [])
+    smooth = STANDARD_SETTINGS.with_assignments(["margin_temperature=0.1"])
+    assert forger_kwargs(smooth, pretrain_steps=0)["margin_temperature"] == 0.1
+    assert json.loads(json.dumps(smooth.to_dict()))["margin_temperature"] == 0.1
+    stale = grid_status(crafter_runs(seeds=[0], experiments=["main"], methods=["forger"], settings=smooth), results).stale
+    assert [spec.run_id for spec in stale] == ["main/forger/seed0"]
+    with pytest.raises(ValueError, match="margin_temperature=-0.1 must be >= 0"):
+        CrafterSettings(margin_temperature=-0.1)
 
 
 def test_settings_from_command_line_assignments(tmp_path, capsys):

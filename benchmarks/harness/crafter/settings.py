@@ -54,6 +54,9 @@ class CrafterSettings:
         from clipped scores. Its doubling values (up to 1024) give n-step targets in the hundreds, whose TD loss drowns
         the large-margin loss: the flat ForgERDQN then hardly imitates at all. The subgoal models have their
         pseudo-rewards (+1 per unit of their item) either way, and the evaluation counts items, not reward.
+    :param margin_temperature: Temperature of the large-margin loss's max over actions (``ForgERDQN``'s
+        ``margin_temperature``): 0 is DQfD's hard max, which every committed Crafter run used; ForgERDQN's own default
+        became the smooth max later, so the benchmark names the value it trains with instead of inheriting it.
     :param demo_env_id: The registered env the demonstrations are recorded on (part of their file name unless it is
         :data:`~harness.crafter.constants.ENV_ID`, so that pixel and symbolic demonstrations never mix).
     """
@@ -81,6 +84,7 @@ class CrafterSettings:
     ablation_eval_episodes: int = 20
     ablation_eval_max_steps: int = 300
     clip_flat_reward: bool = True
+    margin_temperature: float = 0.0
     demo_env_id: str = ENV_ID
 
     #: whether runs of these settings include the ablation (whose fields are then checked against the pool)
@@ -96,6 +100,9 @@ class CrafterSettings:
                     raise ValueError(f"CrafterSettings.clip_flat_reward={value!r} must be True or False")
             elif field.name == "demo_env_id":
                 _check_crafter_id(field.name, value)
+            elif field.name == "margin_temperature":
+                if float(value) < 0.0:
+                    raise ValueError(f"CrafterSettings.margin_temperature={value} must be >= 0 (0 is the hard max)")
             elif field.name in ("eval_epsilon", "demo_noise", "demo_ratio_floor", "learning_rate"):
                 if not 0.0 <= float(value) <= 1.0:
                     raise ValueError(f"CrafterSettings.{field.name}={value} must lie in [0, 1]")
@@ -119,13 +126,14 @@ class CrafterSettings:
         """
         The settings as JSON types.
 
-        ``demo_ratio_floor`` is left out at 0, and ``demo_env_id`` at :data:`~harness.crafter.constants.ENV_ID`: run
-        files written before they existed ran with those values, and their stored settings must keep matching the
-        settings that would rerun them.
+        ``demo_ratio_floor`` and ``margin_temperature`` are left out at 0, and ``demo_env_id`` at
+        :data:`~harness.crafter.constants.ENV_ID`: run files written before they existed ran with those values, and their
+        stored settings must keep matching the settings that would rerun them.
         """
         fields = dataclasses.asdict(self)
-        if fields["demo_ratio_floor"] == 0.0:
-            del fields["demo_ratio_floor"]
+        for name in ("demo_ratio_floor", "margin_temperature"):
+            if fields[name] == 0.0:
+                del fields[name]
         if fields["demo_env_id"] == ENV_ID:
             del fields["demo_env_id"]
         return fields

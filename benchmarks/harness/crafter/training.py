@@ -66,9 +66,7 @@ def forger_kwargs(settings: CrafterSettings, pretrain_steps: int) -> Dict[str, A
         pretrain_steps=pretrain_steps,
         demo_ratio=f"linear({settings.demo_ratio_episodes}, end={settings.demo_ratio_floor!r})",
         n_step=10,
-        # the hard max every Crafter run file was made with; ForgERDQN's default became the smooth max later, and the
-        # files record these settings, not ForgERDQN's defaults
-        margin_temperature=0.0,
+        margin_temperature=settings.margin_temperature,
         exploration_initial_eps=0.1,
         exploration_final_eps=0.01,
     )
