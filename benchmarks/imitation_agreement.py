@@ -39,7 +39,6 @@ from sb3_forger.common.files import write_file_atomically
 from sb3_forger.demonstrations import Episode, demonstrations_summary
 from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
 from sb3_forger.experts.rollouts import collect_episodes
-from sb3_forger.forger.learner import FORGER_DEFAULTS
 from sb3_forger.qrdqn import ForgERQRDQN
 
 SETTINGS: Dict[str, Dict[str, Any]] = {
@@ -152,7 +151,7 @@ def measure_grid(
     :param learner: ``"dqn"`` (ForgERDQN, ``forger_dqn.yml``) or ``"qrdqn"`` (ForgERQRDQN, ``forger_qrdqn.yml``; the
         method is ``forger-qrdqn:...`` and also names ``margin_per_quantile``, whose default changed with it).
     """
-    from harness.methods import forger_hyperparams, make_env_fn
+    from harness.methods import LOSS_SETTINGS_WHEN_SET, forger_hyperparams, learner_defaults, make_env_fn
 
     from sb3_forger.datasets import ensure_dataset
     from sb3_forger.demonstrations import load_demonstrations
@@ -163,9 +162,9 @@ def measure_grid(
         raise ValueError(f"Not datasets of the grid: {', '.join(unknown)}; choose from {', '.join(d for _, d in pairs)}")
     overrides = dict(overrides or {})
     learner_class, prefix = LEARNERS[learner]
-    named = {"margin_temperature": FORGER_DEFAULTS["margin_temperature"], **overrides}
-    if learner == "qrdqn":
-        named = {"margin_per_quantile": True, **named}
+    # the method always names the loss settings whose defaults changed with loss version 3, at today's defaults
+    defaults = learner_defaults(learner)
+    named = {**{name: defaults[name] for name in LOSS_SETTINGS_WHEN_SET[learner]}, **overrides}
     method = f"{prefix}:" + ",".join(f"{key}={value}" for key, value in sorted(named.items()))
     measured = {(run["dataset"], run["seed"], run["method"]) for run in done}
     for env, dataset in pairs:

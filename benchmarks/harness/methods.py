@@ -286,6 +286,22 @@ class EvaluationCurve:
         self.venv.close()
 
 
+def learner_defaults(learner: str) -> Dict[str, Any]:
+    """
+    The keyword defaults of a ForgER learner's constructor.
+
+    :param learner: ``"dqn"`` (:class:`~sb3_forger.ForgERDQN`) or ``"qrdqn"`` (:class:`~sb3_forger.qrdqn.ForgERQRDQN`).
+    :return: Each argument's default, by name.
+    """
+    import inspect
+
+    from sb3_forger import ForgERDQN
+    from sb3_forger.qrdqn import ForgERQRDQN
+
+    learner_class = ForgERQRDQN if learner == "qrdqn" else ForgERDQN
+    return {name: parameter.default for name, parameter in inspect.signature(learner_class.__init__).parameters.items()}
+
+
 def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
     """
     The loss variant a ForgER-family run trains with: :data:`LOSS_SETTINGS` as its learner resolves them (its defaults,
@@ -297,17 +313,11 @@ def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any
     :param overrides: The cell's overrides.
     :return: JSON-ready settings.
     """
-    import inspect
-
-    from sb3_forger import ForgERDQN
-    from sb3_forger.qrdqn import ForgERQRDQN
-
-    learner_class = ForgERQRDQN if method.learner == "qrdqn" else ForgERDQN
-    defaults = inspect.signature(learner_class.__init__).parameters
+    defaults = learner_defaults(method.learner)
     settings = forger_hyperparams(env, {**method.overrides, **(overrides or {})}, learner=method.learner)
-    loss = {name: settings.get(name, defaults[name].default) for name in LOSS_SETTINGS}
+    loss = {name: settings.get(name, defaults[name]) for name in LOSS_SETTINGS}
     for name, earlier in LOSS_SETTINGS_WHEN_SET[method.learner].items():
-        value = settings.get(name, defaults[name].default)
+        value = settings.get(name, defaults[name])
         if value != earlier:
             loss[name] = value
     version = LOSS_VERSION if set(loss) - set(LOSS_SETTINGS) else LOSS_VERSION - 1
