@@ -39,7 +39,6 @@ from sb3_forger.common.files import write_file_atomically
 from sb3_forger.demonstrations import Episode, demonstrations_summary
 from sb3_forger.experts import LunarLanderExpert, lunar_lander_env_id
 from sb3_forger.experts.rollouts import collect_episodes
-from sb3_forger.qrdqn import ForgERQRDQN
 
 SETTINGS: Dict[str, Dict[str, Any]] = {
     "default": {},
@@ -119,8 +118,8 @@ def quickstart_demonstrations(env_id: str) -> List[Episode]:
     return collect_episodes(env, LunarLanderExpert(epsilon=0.2, seed=0), 20, seed=0)
 
 
-# the learners by name: their class and the prefix of their runs' method
-LEARNERS: Dict[str, Tuple[Any, str]] = {"dqn": (ForgERDQN, "forger"), "qrdqn": (ForgERQRDQN, "forger-qrdqn")}
+# the learners by name (harness.methods.learner_class): the prefix of their runs' method
+LEARNERS: Dict[str, str] = {"dqn": "forger", "qrdqn": "forger-qrdqn"}
 # the ForgER settings of a yaml entry that the imitating phase uses
 IMITATION_KEYS = ("policy", "learning_rate", "batch_size", "gamma", "target_update_interval", "policy_kwargs", "n_step")
 
@@ -151,7 +150,7 @@ def measure_grid(
     :param learner: ``"dqn"`` (ForgERDQN, ``forger_dqn.yml``) or ``"qrdqn"`` (ForgERQRDQN, ``forger_qrdqn.yml``; the
         method is ``forger-qrdqn:...`` and also names ``margin_per_quantile``, whose default changed with it).
     """
-    from harness.methods import LOSS_SETTINGS_WHEN_SET, forger_hyperparams, learner_defaults, make_env_fn
+    from harness.methods import LOSS_SETTINGS_WHEN_SET, forger_hyperparams, learner_class, learner_defaults, make_env_fn
 
     from sb3_forger.datasets import ensure_dataset
     from sb3_forger.demonstrations import load_demonstrations
@@ -161,7 +160,7 @@ def measure_grid(
     if unknown:
         raise ValueError(f"Not datasets of the grid: {', '.join(unknown)}; choose from {', '.join(d for _, d in pairs)}")
     overrides = dict(overrides or {})
-    learner_class, prefix = LEARNERS[learner]
+    model_class, prefix = learner_class(learner), LEARNERS[learner]
     # the method always names the loss settings whose defaults changed with loss version 3, at today's defaults
     defaults = learner_defaults(learner)
     named = {**{name: defaults[name] for name in LOSS_SETTINGS_WHEN_SET[learner]}, **overrides}
@@ -189,7 +188,7 @@ def measure_grid(
             if (dataset, seed, method) in measured:
                 continue
             started = time.time()
-            model = learner_class(env=venv_factory(), demonstrations=episodes, seed=seed, buffer_size=1000, **model_settings)
+            model = model_class(env=venv_factory(), demonstrations=episodes, seed=seed, buffer_size=1000, **model_settings)
             model.pretrain(steps)
 
             def predict(batch: np.ndarray, model: Any = model) -> np.ndarray:

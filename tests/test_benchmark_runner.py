@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from benchmark_fakes import dying_execute, fake_execute, sigterm_ignoring_execute, sleeping_execute
 from harness.grids import GRIDS, Cell, RunSpec, grid_runs
-from harness.methods import METHODS, EvaluationCurve, forger_hyperparams, make_env_fn
+from harness.methods import METHODS, EvaluationCurve, forger_hyperparams, learner_class, make_env_fn
 from harness.runner import RUN_FORMAT, _LocalPool, execute_run, grid_status, run_grid, run_path
 
 yaml = pytest.importorskip("yaml")
@@ -66,6 +66,16 @@ def test_unknown_filters_are_rejected():
         grid_runs("paper", [0], methods=["forgr"])
     with pytest.raises(ValueError, match="Unknown grid 'papr'"):
         grid_runs("papr", [0])
+
+
+def test_a_methods_learner_names_its_forger_class_and_an_unknown_one_is_refused():
+    from sb3_forger import ForgERDQN
+    from sb3_forger.qrdqn import ForgERQRDQN
+
+    assert learner_class("dqn") is ForgERDQN and learner_class("qrdqn") is ForgERQRDQN
+    assert {METHODS[name].learner for name in ("forger", "dqfd", "forger-qrdqn")} == {"dqn", "qrdqn"}
+    with pytest.raises(ValueError, match="Unknown ForgER learner 'ppo': choose from dqn, qrdqn"):
+        learner_class("ppo")
 
 
 def test_methods_read_the_zoo_entry_and_apply_their_overrides():

@@ -93,7 +93,8 @@ def test_a_variant_reaches_the_model_is_labelled_by_its_settings_and_reuses_the_
     class FakeForgER:
         effective_reward_scale = 0.5
 
-        def __init__(self, **kwargs):
+        # the defaults a method name records (those of LOSS_SETTINGS_WHEN_SET), as in ForgERDQN and ForgERQRDQN
+        def __init__(self, margin_temperature=0.1, margin_per_quantile=True, **kwargs):
             built.append(kwargs)
 
         def pretrain(self, steps):
@@ -102,7 +103,7 @@ def test_a_variant_reaches_the_model_is_labelled_by_its_settings_and_reuses_the_
         def predict(self, batch, deterministic):
             return np.ones(len(batch), dtype=int), None
 
-    monkeypatch.setattr(script, "LEARNERS", {"dqn": (FakeForgER, "forger"), "qrdqn": (FakeForgER, "forger-qrdqn")})
+    monkeypatch.setattr(harness.methods, "learner_class", lambda learner: FakeForgER)
     done = [
         {"dataset": "cartpole-low", "seed": 0, "method": "bc"},
         {"dataset": "cartpole-low", "seed": 0, "method": "forger:margin_temperature=0.1"},

@@ -286,20 +286,34 @@ class EvaluationCurve:
         self.venv.close()
 
 
-def learner_defaults(learner: str) -> Dict[str, Any]:
+def learner_class(learner: str) -> type:
     """
-    The keyword defaults of a ForgER learner's constructor.
+    The ForgER class a method's ``learner`` names.
 
     :param learner: ``"dqn"`` (:class:`~sb3_forger.ForgERDQN`) or ``"qrdqn"`` (:class:`~sb3_forger.qrdqn.ForgERQRDQN`).
+    :return: The class.
+    :raises ValueError: For another name.
+    """
+    from sb3_forger import ForgERDQN
+    from sb3_forger.qrdqn import ForgERQRDQN
+
+    classes: Dict[str, type] = {"dqn": ForgERDQN, "qrdqn": ForgERQRDQN}
+    if learner not in classes:
+        raise ValueError(f"Unknown ForgER learner {learner!r}: choose from {', '.join(sorted(classes))}")
+    return classes[learner]
+
+
+def learner_defaults(learner: str) -> Dict[str, Any]:
+    """
+    The keyword defaults of a ForgER learner's constructor (:func:`learner_class`).
+
+    :param learner: ``"dqn"`` or ``"qrdqn"``.
     :return: Each argument's default, by name.
     """
     import inspect
 
-    from sb3_forger import ForgERDQN
-    from sb3_forger.qrdqn import ForgERQRDQN
-
-    learner_class = ForgERQRDQN if learner == "qrdqn" else ForgERDQN
-    return {name: parameter.default for name, parameter in inspect.signature(learner_class.__init__).parameters.items()}
+    parameters = inspect.signature(learner_class(learner).__init__).parameters
+    return {name: parameter.default for name, parameter in parameters.items()}
 
 
 def loss_settings(method: Method, env: str, overrides: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
@@ -536,12 +550,9 @@ def _train(
 ) -> Tuple[Dict[str, Any], Any, Optional[float]]:
     callback = _EvalEvery(curve, eval_freq, demos_path if method.needs_demos and method.family in IMITATING_FAMILIES else None)
     if method.family == "forger":
-        from sb3_forger import ForgERDQN, ForgERQRDQN
-
         # the run's dataset replaces the one the yaml names
         settings = forger_hyperparams(env, {**method.overrides, **overrides, "demonstrations": _DROP}, learner=method.learner)
-        learner_class = ForgERQRDQN if method.learner == "qrdqn" else ForgERDQN
-        model = learner_class(env=venv, demonstrations=demos_path, seed=seed, verbose=0, **settings)
+        model = learner_class(method.learner)(env=venv, demonstrations=demos_path, seed=seed, verbose=0, **settings)
         model.learn(budget, callback=callback)
         return settings, model, callback.agreement
     if method.family == "dqn":
