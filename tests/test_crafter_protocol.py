@@ -330,6 +330,22 @@ def test_smoke_grid_runs_every_method_to_a_complete_run_file(tmp_path, capsys):
     report = load_benchmark_script("report")
     assert report.default_protocol_results(str(tmp_path / "paper")) == []  # the smoke folder gets no section
     assert report.protocol_section(str(results)) == section
+    options = [
+        "health: health < 4 until 7",
+        "drink: drink < 3 until 7",
+        "food: food < 3 until 6",
+        "energy: energy < 3 until 9",
+    ]
+    line = "`hier-survival`'s survival options, in priority order: {}."
+    assert line.format(", ".join(f"`{option}`" for option in options)) in section
+    # the line names the options the runs recorded (a folder may keep only some of them), not the protocol's list
+    survival_file = run_path(str(results), next(spec for spec in specs if spec.method == "hier-survival"))
+    with open(survival_file) as file:
+        record = json.load(file)
+    record["agent"]["survival"] = options[:3]
+    with open(survival_file, "w") as file:
+        json.dump(record, file)
+    assert line.format(", ".join(f"`{option}`" for option in options[:3])) in protocol_markdown(str(results))
 
 
 def test_a_run_writes_the_agents_log_when_asked(tmp_path):
@@ -392,6 +408,40 @@ def test_interruption_reaches_the_protocols_hierarchy(tmp_path):
     env = gym.make(settings.env_id, max_episode_steps=settings.train_max_steps)
     assert build_protocol_hierarchy(env, demos, settings, 0, survival=True)[0].interruption == "cut"
     assert build_protocol_hierarchy(env, demos, PROTOCOL_SMOKE_SETTINGS, 0, survival=True)[0].interruption == "resume"
+
+
+def test_survival_vitals_choose_the_options_in_priority_order_and_only_the_survival_runs_record_them(tmp_path):
+    no_energy = dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, survival_vitals="food, health,drink")
+    # named in any order, kept in the protocol's priority order: health, drink, food (energy dropped)
+    assert [str(option) for option in no_energy.survival_options] == [
+        "health: health < 4 until 7",
+        "drink: drink < 3 until 7",
+        "food: food < 3 until 6",
+    ]
+    assert len(PROTOCOL_SMOKE_SETTINGS.survival_options) == 4
+    # every option kept is the default: left out of the settings, so the committed run files stay current
+    assert "survival_vitals" not in PROTOCOL_SMOKE_SETTINGS.to_dict()
+    assert (
+        "survival_vitals"
+        not in dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, survival_vitals="energy,food,drink,health").to_dict()
+    )
+    specs = {spec.method: spec.to_dict() for spec in protocol_runs(seeds=[0], smoke=True, settings=no_energy)}
+    assert specs["hier-survival"]["settings"]["survival_vitals"] == "food, health,drink"
+    assert all("survival_vitals" not in spec["settings"] for method, spec in specs.items() if method != "hier-survival")
+    for bad in ("health,thirst", "", "food,food"):
+        with pytest.raises(
+            ValueError, match="must name each of its vitals once, comma-separated, from health,drink,food,energy"
+        ):
+            dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, survival_vitals=bad)
+    pytest.importorskip("crafter")
+    from harness.crafter.demonstrations import ensure_crafter_demonstrations
+    from harness.crafter.protocol import build_protocol_hierarchy
+
+    demos = ensure_crafter_demonstrations(no_energy, str(tmp_path), log=lambda line: None)
+    env = gym.make(no_energy.env_id, max_episode_steps=no_energy.train_max_steps)
+    agent, info = build_protocol_hierarchy(env, demos, no_energy, 0, survival=True)
+    assert [option.vital for option in agent.chain.survival] == ["health", "drink", "food"]
+    assert info["survival"] == ["health: health < 4 until 7", "drink: drink < 3 until 7", "food: food < 3 until 6"]
 
 
 def test_hierarchy_runs_share_a_cached_imitating_phase(tmp_path, monkeypatch):

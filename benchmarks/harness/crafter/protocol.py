@@ -18,7 +18,8 @@ The methods (:data:`~harness.crafter.constants.PROTOCOL_METHODS`), all with the 
 ``mlp_width`` units on the flattened observation, Stable-Baselines3's ``MultiInputPolicy``):
 
 - ``hier-survival``: :class:`~sb3_forger.hierarchy.HierarchicalForgER` with the chain extracted from the
-  demonstrations and the survival options :data:`~harness.crafter.constants.PROTOCOL_SURVIVAL`;
+  demonstrations and the survival options :data:`~harness.crafter.constants.PROTOCOL_SURVIVAL` (those the setting
+  ``survival_vitals`` keeps);
 - ``hier``: the same chain without survival options;
 - ``forger``: a flat :class:`~sb3_forger.ForgERDQN` with the same demonstrations, their reward relabelled to crafter's
   own (:func:`~harness.crafter.demonstrations.with_crafter_rewards`), since it learns from the env's reward;
@@ -44,7 +45,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.utils import set_random_seed
 
-from harness.crafter.constants import PROTOCOL_DEMO_METHODS, PROTOCOL_EXPERIMENT, PROTOCOL_METHODS, PROTOCOL_SURVIVAL
+from harness.crafter.constants import PROTOCOL_DEMO_METHODS, PROTOCOL_EXPERIMENT, PROTOCOL_METHODS
 from harness.crafter.demonstrations import ensure_crafter_demonstrations, with_crafter_rewards
 from harness.crafter.evaluation import epsilon_greedy, hierarchy_actor, model_actor
 from harness.crafter.protocol_settings import (
@@ -78,8 +79,9 @@ def _mlp_kwargs(settings: ProtocolSettings) -> Dict[str, Any]:
 
 def protocol_chain(episodes: List[Any], settings: ProtocolSettings, survival: bool) -> Any:
     """
-    The chain of the protocol's hierarchies: extracted from the demonstrations as ``hier-extract``'s, with
-    :data:`~harness.crafter.constants.PROTOCOL_SURVIVAL` for ``survival``.
+    The chain of the protocol's hierarchies: extracted from the demonstrations as ``hier-extract``'s, with the
+    settings' survival options (``survival_vitals`` of :data:`~harness.crafter.constants.PROTOCOL_SURVIVAL`) for
+    ``survival``.
 
     :param episodes: The demonstrations.
     :param settings: The settings.
@@ -90,7 +92,7 @@ def protocol_chain(episodes: List[Any], settings: ProtocolSettings, survival: bo
     from sb3_forger.hierarchy.crafter import CRAFTER_ITEMS, CRAFTER_VITALS
 
     chain = extract_chain(episodes, keys=CRAFTER_ITEMS, ignore=CRAFTER_VITALS, **extract_kwargs(settings))
-    return chain.with_survival(PROTOCOL_SURVIVAL) if survival else chain
+    return chain.with_survival(settings.survival_options) if survival else chain
 
 
 def build_protocol_hierarchy(

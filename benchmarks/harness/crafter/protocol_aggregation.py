@@ -19,7 +19,6 @@ from harness.crafter.constants import (
     ITEM_LABELS,
     PROTOCOL_EXPERIMENT,
     PROTOCOL_METHODS,
-    PROTOCOL_SURVIVAL,
 )
 from harness.crafter.protocol_settings import protocol_runs
 from harness.crafter.scores import crafter_score
@@ -279,8 +278,15 @@ def protocol_markdown(results_dir: str) -> str:
                 f"| `{row['method']}` | " + " | ".join(str(row["train_death_causes"][c]) for c in HEALTH_LOSS_CAUSES) + " |"
             )
         lines.append("")
-        survival = ", ".join(f"`{option}`" for option in PROTOCOL_SURVIVAL)
-        lines += [f"`hier-survival`'s survival options, in priority order: {survival}.", ""]
+        # the options as each run recorded them: a folder's settings may keep only some of them (survival_vitals)
+        recorded = {
+            tuple(r["agent"]["survival"])
+            for r in records
+            if r["spec"]["method"] == "hier-survival" and "survival" in r["agent"]
+        }
+        for options in sorted(recorded):
+            survival = ", ".join(f"`{option}`" for option in options)
+            lines += [f"`hier-survival`'s survival options, in priority order: {survival}.", ""]
     if tables["partial"]:
         lines += [
             "Unfinished runs (from their side files of training-episode statistics; no evaluation yet):",

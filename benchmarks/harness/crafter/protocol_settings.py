@@ -2,7 +2,7 @@
 
 import dataclasses
 import os
-from typing import Any, ClassVar, Dict, List, Optional, Sequence
+from typing import Any, ClassVar, Dict, List, Optional, Sequence, Tuple
 
 from harness.crafter.constants import (
     PROTOCOL_DEMO_ENV_ID,
@@ -11,6 +11,7 @@ from harness.crafter.constants import (
     PROTOCOL_EXPERIMENT,
     PROTOCOL_METHODS,
     PROTOCOL_SEEDS,
+    PROTOCOL_SURVIVAL,
 )
 from harness.crafter.settings import CrafterSettings, _check_crafter_id
 
@@ -49,6 +50,9 @@ class ProtocolSettings(CrafterSettings):
     :param interruption: The hierarchies' ``interruption`` (what a model's sub-episode does when a survival option
         takes control: ``"resume"``, its waiting step ends where it gets control back; ``"cut"``, it ends there as a
         truncation, as in the runs made before the setting existed). Only ``hier-survival`` runs record it.
+    :param survival_vitals: The survival options of ``hier-survival``: the vitals of
+        :data:`~harness.crafter.constants.PROTOCOL_SURVIVAL` to keep, comma-separated (``"health,drink,food"`` drops the
+        energy option); they keep that tuple's priority order whatever order they are named in.
     :param imitation_cache: A folder where a hierarchy run saves itself after its imitating phase, and where a later
         run whose imitating phase would be the same (:data:`IMITATION_FREE_SETTINGS` aside) loads it instead of
         imitating again; empty: no cache, the imitating phase runs inside ``learn``.
@@ -71,6 +75,7 @@ class ProtocolSettings(CrafterSettings):
     log_interval: int = 0
     restrict_actions: bool = False
     interruption: str = "resume"
+    survival_vitals: str = ",".join(option.vital for option in PROTOCOL_SURVIVAL)
     imitation_cache: str = ""
 
     runs_ablation: ClassVar[bool] = False
@@ -86,12 +91,26 @@ class ProtocolSettings(CrafterSettings):
             raise ValueError(f"ProtocolSettings.log_interval={self.log_interval} must be >= 0 (0: no log)")
         if self.interruption not in ("resume", "cut"):
             raise ValueError(f"ProtocolSettings.interruption={self.interruption!r} must be 'resume' or 'cut'")
+        known = [option.vital for option in PROTOCOL_SURVIVAL]
+        named = [vital.strip() for vital in str(self.survival_vitals).split(",")]
+        unknown = [vital for vital in named if vital not in known]
+        if unknown or not named or len(set(named)) != len(named):
+            raise ValueError(
+                f"ProtocolSettings.survival_vitals={self.survival_vitals!r} must name each of its vitals once, "
+                f"comma-separated, from {','.join(known)}"
+            )
+
+    @property
+    def survival_options(self) -> Tuple[Any, ...]:
+        """The survival options of ``hier-survival``: those of ``survival_vitals``, in priority order."""
+        named = {vital.strip() for vital in self.survival_vitals.split(",")}
+        return tuple(option for option in PROTOCOL_SURVIVAL if option.vital in named)
 
     def to_dict(self) -> Dict[str, Any]:
         """
         The settings as JSON types; ``log_interval`` left out at 0, ``restrict_actions`` when off,
-        ``interruption`` at ``"cut"`` and ``imitation_cache`` when empty, as in the run files written before they
-        existed.
+        ``interruption`` at ``"cut"``, ``survival_vitals`` when it keeps every option and ``imitation_cache`` when
+        empty, as in the run files written before they existed.
         """
         fields = super().to_dict()
         if fields["log_interval"] == 0:
@@ -100,6 +119,8 @@ class ProtocolSettings(CrafterSettings):
             del fields["restrict_actions"]
         if fields["interruption"] == "cut":
             del fields["interruption"]
+        if self.survival_options == PROTOCOL_SURVIVAL:
+            del fields["survival_vitals"]
         if not fields["imitation_cache"]:
             del fields["imitation_cache"]
         return fields
@@ -188,12 +209,13 @@ class ProtocolRunSpec:
 
     def to_dict(self) -> Dict[str, Any]:
         """
-        The spec as stored in the run's file; ``interruption`` only for ``hier-survival``, the one method with survival
-        options, so the other methods' run files stay current.
+        The spec as stored in the run's file; ``interruption`` and ``survival_vitals`` only for ``hier-survival``, the
+        one method with survival options, so the other methods' run files stay current.
         """
         settings = self.settings.to_dict()
         if self.method != "hier-survival":
             settings.pop("interruption", None)
+            settings.pop("survival_vitals", None)
         return {
             "grid": self.grid,
             "experiment": PROTOCOL_EXPERIMENT,
