@@ -263,6 +263,17 @@ def test_aggregation_takes_the_mean_and_std_of_the_per_seed_scores():
     assert dqn["train_hours"] == 1.0
 
 
+def test_a_folders_settings_are_one_when_only_the_survival_runs_record_more():
+    wood = achievement_mask({"collect_wood": 1})
+    hier, survival = fake_record("hier", 0, 1.0, [wood], [30]), fake_record("hier-survival", 0, 2.0, [wood], [30])
+    hier["spec"]["settings"] = {"budget": 100}
+    survival["spec"]["settings"] = {"budget": 100, "interruption": "resume", "survival_vitals": "health,drink"}
+    assert aggregate_protocol([hier, survival])["settings"] == [{"budget": 100}]
+    other_budget = fake_record("dqn", 0, 1.0, [wood], [30])
+    other_budget["spec"]["settings"] = {"budget": 200}
+    assert len(aggregate_protocol([hier, survival, other_budget])["settings"]) == 2
+
+
 def test_a_run_rewrites_its_partial_statistics_while_it_trains(tmp_path, monkeypatch):
     pytest.importorskip("crafter")
     from harness.crafter import protocol

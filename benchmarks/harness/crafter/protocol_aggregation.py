@@ -20,7 +20,7 @@ from harness.crafter.constants import (
     PROTOCOL_EXPERIMENT,
     PROTOCOL_METHODS,
 )
-from harness.crafter.protocol_settings import protocol_runs
+from harness.crafter.protocol_settings import SURVIVAL_ONLY_SETTINGS, protocol_runs
 from harness.crafter.scores import crafter_score
 from harness.crafter.training_episodes import TRAINING_STATS_FORMAT, success_rates
 from harness.runner import RUN_FORMAT
@@ -94,7 +94,8 @@ def aggregate_protocol(
         (tech-tree item -> evaluation episodes, summed over seeds), ``eval_episodes``, ``eval_deaths``,
         ``eval_score_mean``, ``steps_per_second`` (mean), ``train_hours`` (summed), ``budget`` and ``env_steps`` (per
         seed); ``partial``: per unfinished run ``run_id``, ``method``, ``seed``, ``env_steps``, ``budget``,
-        ``n_episodes`` and ``crafter_score`` so far; ``curve_bins``; ``settings`` (the distinct settings).
+        ``n_episodes`` and ``crafter_score`` so far; ``curve_bins``; ``settings`` (the distinct settings, without
+        those only ``hier-survival`` records).
     """
     by_method: Dict[str, List[Mapping[str, Any]]] = {}
     for record in records:
@@ -149,7 +150,9 @@ def aggregate_protocol(
         }
         for p in partials
     ]
-    settings = sorted({json.dumps(r["spec"]["settings"], sort_keys=True) for r in records})
+    # a folder's hier-survival runs record settings the other methods leave out: its runs still share one setting
+    shared = [{k: v for k, v in r["spec"]["settings"].items() if k not in SURVIVAL_ONLY_SETTINGS} for r in records]
+    settings = sorted({json.dumps(s, sort_keys=True) for s in shared})
     return {
         "methods": methods,
         "partial": partial,

@@ -21,6 +21,7 @@ __all__ = [
     "ProtocolRunSpec",
     "ProtocolSettings",
     "IMITATION_FREE_SETTINGS",
+    "SURVIVAL_ONLY_SETTINGS",
     "partial_stats_path",
     "progress_log_folder",
     "protocol_runs",
@@ -153,6 +154,10 @@ IMITATION_FREE_SETTINGS = (
     "clip_flat_reward",
 )
 
+#: the settings only ``hier-survival`` runs record (the other methods have no survival options, so their run files
+#: stay current whatever these are)
+SURVIVAL_ONLY_SETTINGS = ("interruption", "survival_vitals")
+
 PROTOCOL_STANDARD_SETTINGS = ProtocolSettings()
 """The settings of the protocol's results (``python benchmarks/crafter_protocol.py``)."""
 
@@ -209,13 +214,13 @@ class ProtocolRunSpec:
 
     def to_dict(self) -> Dict[str, Any]:
         """
-        The spec as stored in the run's file; ``interruption`` and ``survival_vitals`` only for ``hier-survival``, the
-        one method with survival options, so the other methods' run files stay current.
+        The spec as stored in the run's file; :data:`SURVIVAL_ONLY_SETTINGS` only for ``hier-survival``, the one
+        method with survival options, so the other methods' run files stay current.
         """
         settings = self.settings.to_dict()
         if self.method != "hier-survival":
-            settings.pop("interruption", None)
-            settings.pop("survival_vitals", None)
+            for name in SURVIVAL_ONLY_SETTINGS:
+                settings.pop(name, None)
         return {
             "grid": self.grid,
             "experiment": PROTOCOL_EXPERIMENT,
