@@ -14,6 +14,7 @@ from harness.crafter.constants import (
     PROTOCOL_SURVIVAL,
 )
 from harness.crafter.settings import CrafterSettings, _check_crafter_id
+from sb3_forger.hierarchy.survival import SurvivalOption
 
 __all__ = [
     "PROTOCOL_SMOKE_SETTINGS",
@@ -93,18 +94,20 @@ class ProtocolSettings(CrafterSettings):
         if self.interruption not in ("resume", "cut"):
             raise ValueError(f"ProtocolSettings.interruption={self.interruption!r} must be 'resume' or 'cut'")
         known = [option.vital for option in PROTOCOL_SURVIVAL]
-        named = [vital.strip() for vital in str(self.survival_vitals).split(",")]
-        unknown = [vital for vital in named if vital not in known]
-        if unknown or not named or len(set(named)) != len(named):
+        named = self._named_vitals()
+        if any(vital not in known for vital in named) or len(set(named)) != len(named):
             raise ValueError(
                 f"ProtocolSettings.survival_vitals={self.survival_vitals!r} must name each of its vitals once, "
                 f"comma-separated, from {','.join(known)}"
             )
 
+    def _named_vitals(self) -> List[str]:
+        return [vital.strip() for vital in str(self.survival_vitals).split(",")]
+
     @property
-    def survival_options(self) -> Tuple[Any, ...]:
+    def survival_options(self) -> Tuple[SurvivalOption, ...]:
         """The survival options of ``hier-survival``: those of ``survival_vitals``, in priority order."""
-        named = {vital.strip() for vital in self.survival_vitals.split(",")}
+        named = self._named_vitals()
         return tuple(option for option in PROTOCOL_SURVIVAL if option.vital in named)
 
     def to_dict(self) -> Dict[str, Any]:
