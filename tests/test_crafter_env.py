@@ -17,8 +17,10 @@ from sb3_forger.envs.crafter import (  # noqa: E402
     CRAFTER_MAX_EPISODE_STEPS,
     HEALTH_LOSS_CAUSES,
     INVENTORY_KEYS,
+    NIGHT_DAYLIGHT,
     OBTAIN_DIAMOND_REWARDS,
     CrafterEnv,
+    daylight_at_step,
 )
 from sb3_forger.registration import register_envs  # noqa: E402
 
@@ -280,3 +282,19 @@ def test_dqn_multi_input_policy_learns():
     buffer = model.replay_buffer
     assert buffer.observations["pov"].shape[2:] == (3, 64, 64)  # SB3 transposed the image for its CNN
     assert buffer.timeouts[: buffer.pos].any()
+
+
+def test_daylight_at_step_follows_crafters_clock():
+    # by hand: 1 - |cos(pi * (step / 300 % 1 + 0.3))|^3 is 1 - cos(0.3 pi)^3 = 0.796925 at reset, 1 at step 60 (noon),
+    # 0 at step 210 (midnight), and the cycle starts again at step 300
+    assert daylight_at_step(np.array([0, 60, 210, 300, 510])) == pytest.approx([0.796925, 1.0, 0.0, 0.796925, 0.0], abs=1e-6)
+    env = make_env()
+    env.reset(seed=3)
+    clock = env.crafter_env  # crafter's own clock, set to each step of two days (a player would not live them all)
+    seen = []
+    for step in range(600):
+        clock._step = step
+        clock._update_time()
+        seen.append(clock._world.daylight)
+    assert daylight_at_step(np.arange(600)) == pytest.approx(seen, abs=1e-12)
+    assert [step for step in range(300) if daylight_at_step(step) < NIGHT_DAYLIGHT] == list(range(161, 260))

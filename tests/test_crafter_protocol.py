@@ -29,7 +29,7 @@ from harness.crafter import (
     with_crafter_rewards,
 )
 from harness.crafter.demonstrations import _demo_file_name
-from harness.crafter.protocol_aggregation import score_curve
+from harness.crafter.protocol_aggregation import death_timing, score_curve
 from harness.crafter.protocol_settings import progress_log_folder
 from harness.crafter.training_episodes import achievement_mask, mask_achievements
 from harness.runner import grid_status, run_path
@@ -218,7 +218,13 @@ def fake_record(method, seed, score, masks, ends, budget=100):
             "achievement_rates": success_rates(masks),
             "return_mean": 1.0,
             "death_causes": {"attack": 1, "attack_asleep": 0, "needs": 0, "lava": 0},
-            "episodes": {"end_step": ends, "achievements": masks},
+            # one death, by day (crafter's clock at step 10 of the episode: daylight 0.86)
+            "episodes": {
+                "end_step": ends,
+                "achievements": masks,
+                "length": [10] * len(masks),
+                "death_cause": ["attack"] + [None] * (len(masks) - 1),
+            },
         },
         "eval": {"success": dict.fromkeys(TECH, 1), "n_episodes": 10, "deaths": 2, "crafter_score": 0.5},
         "wall_seconds": {"train": 1800.0},
@@ -261,6 +267,26 @@ def test_aggregation_takes_the_mean_and_std_of_the_per_seed_scores():
     assert dqn["curve"] == pytest.approx([101 ** (1 / 22) - 1, (101 ** (1 / 22) - 1) / 2])
     assert ppo["curve"][1] is None and ppo["score_std"] == 0.0
     assert dqn["train_hours"] == 1.0
+
+
+def test_deaths_at_night_are_those_whose_step_is_dark_on_crafters_clock():
+    # night is steps 161 to 259 of each 300-step day (daylight below 0.35); players that lived are not deaths
+    logs = [
+        {"length": [170, 100, 300], "death_cause": ["attack", None, "needs"]},
+        {"length": [259, 160, 461], "death_cause": ["attack", "lava", "attack_asleep"]},
+    ]
+    # deaths at 170 (night), 300 (day: the clock is back at 0.80), 259 (night), 160 (day), 461 (night: 161 of day 2)
+    assert death_timing(logs) == {"train_deaths_at_night": 3, "train_death_step_median": 259.0}
+    assert death_timing([{"length": [50], "death_cause": [None]}]) == {
+        "train_deaths_at_night": 0,
+        "train_death_step_median": None,
+    }
+    wood = achievement_mask({"collect_wood": 1})
+    record = fake_record("dqn", 0, 1.0, [wood, wood], [170, 400])
+    record["train"]["episodes"].update(length=[170, 230], death_cause=["attack", "attack"])
+    record["train"]["death_causes"]["attack"] = 2
+    row = aggregate_protocol([record])["methods"][0]
+    assert row["train_deaths_at_night"] == 2 and row["train_death_step_median"] == 200.0
 
 
 def test_a_folders_settings_are_one_when_only_the_survival_runs_record_more():

@@ -125,6 +125,27 @@ TECH_TREE: Tuple[str, ...] = tuple(OBTAIN_DIAMOND_REWARDS)
 CRAFTER_MAX_EPISODE_STEPS: int = GYM_IDS["sb3_forger/Crafter-v0"][2] or 10_000
 """Time limit of every registered Crafter id (crafter's default ``length``), enforced by gymnasium's ``TimeLimit``."""
 
+DAY_LENGTH: int = 300
+"""Env steps of one of crafter's day-night cycles (see :func:`daylight_at_step`)."""
+
+NIGHT_DAYLIGHT: float = 0.35
+"""Daylight below which it counts as night here (the scripted expert's default ``dark``): steps 161 to 259 of each
+300-step day, a third of it, around the darkest step 210. Zombies spawn on grass in numbers that grow as the light
+falls (crafter's ``Env._balance_chunk``)."""
+
+
+def daylight_at_step(step: Any) -> np.ndarray:
+    """
+    Crafter's ``world.daylight`` after ``step`` steps of an episode (crafter 1.8.3's ``Env._update_time``): 0.80 at
+    reset, 1 at step 60, 0 at step 210, on a cycle of :data:`DAY_LENGTH` steps.
+
+    :param step: Steps since the episode's reset (an int or an array of them).
+    :return: The daylight in ``[0, 1]``, one per step.
+    """
+    progress = (np.asarray(step, dtype=np.float64) / DAY_LENGTH) % 1 + 0.3
+    return 1.0 - np.abs(np.cos(np.pi * progress)) ** 3
+
+
 _CRAFTER_ENTRY_POINTS = ("sb3_forger.envs.crafter:CrafterEnv", "sb3_forger.envs.crafter_symbolic:CrafterSymbolicEnv")
 
 #: The ids registered for :class:`CrafterEnv` and its symbolic subclass

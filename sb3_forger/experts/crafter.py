@@ -24,7 +24,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import gymnasium as gym
 import numpy as np
 
-from sb3_forger.envs.crafter import ACTION_NAMES, TECH_TREE
+from sb3_forger.envs.crafter import ACTION_NAMES, NIGHT_DAYLIGHT, TECH_TREE
 
 __all__ = ["CrafterExpert", "DIRECTIONS", "TECH_TREE", "plan_path"]
 
@@ -304,7 +304,7 @@ class CrafterExpert:
         energy_low: int = 2,
         health_low: int = 3,
         night_shelter: bool = True,
-        dark: float = 0.35,
+        dark: float = NIGHT_DAYLIGHT,
         near_cost: float = 12.0,
         verbose: bool = False,
     ) -> None:

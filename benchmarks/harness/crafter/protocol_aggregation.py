@@ -24,9 +24,9 @@ from harness.crafter.protocol_settings import SURVIVAL_ONLY_SETTINGS, protocol_r
 from harness.crafter.scores import crafter_score
 from harness.crafter.training_episodes import TRAINING_STATS_FORMAT, success_rates
 from harness.runner import RUN_FORMAT
-from sb3_forger.envs.crafter import HEALTH_LOSS_CAUSES, TECH_TREE
+from sb3_forger.envs.crafter import HEALTH_LOSS_CAUSES, NIGHT_DAYLIGHT, TECH_TREE, daylight_at_step
 
-__all__ = ["aggregate_protocol", "load_protocol_records", "protocol_markdown", "score_curve"]
+__all__ = ["aggregate_protocol", "death_timing", "load_protocol_records", "protocol_markdown", "score_curve"]
 
 
 def load_protocol_records(results_dir: str) -> Tuple[List[Dict[str, Any]], List[Dict[str, Any]]]:
@@ -90,7 +90,8 @@ def aggregate_protocol(
         ``seeds``, ``scores`` (per seed, over its training episodes), ``score_mean`` and ``score_std`` (numpy's, over
         seeds, as crafter's ``print_scores.py``), ``achievement_rates`` (per achievement, the mean over seeds of its
         rate), ``train_episodes`` (summed), ``train_return_mean`` (mean over seeds), ``train_death_causes``
-        (summed), ``curve`` (the mean over seeds of each window's score, where every seed has one), ``eval_success``
+        (summed), ``train_deaths_at_night`` and ``train_death_step_median`` (see :func:`death_timing`), ``curve``
+        (the mean over seeds of each window's score, where every seed has one), ``eval_success``
         (tech-tree item -> evaluation episodes, summed over seeds), ``eval_episodes``, ``eval_deaths``,
         ``eval_score_mean``, ``steps_per_second`` (mean), ``train_hours`` (summed), ``budget`` and ``env_steps`` (per
         seed); ``partial``: per unfinished run ``run_id``, ``method``, ``seed``, ``env_steps``, ``budget``,
@@ -126,6 +127,7 @@ def aggregate_protocol(
                 "train_death_causes": {
                     cause: int(sum(r["train"]["death_causes"][cause] for r in runs)) for cause in HEALTH_LOSS_CAUSES
                 },
+                **death_timing([r["train"]["episodes"] for r in runs]),
                 "curve": curve,
                 "eval_success": {item: int(sum(r["eval"]["success"][item] for r in runs)) for item in TECH_TREE},
                 "eval_episodes": int(sum(r["eval"]["n_episodes"] for r in runs)),
@@ -158,6 +160,26 @@ def aggregate_protocol(
         "partial": partial,
         "curve_bins": curve_bins,
         "settings": [json.loads(s) for s in settings],
+    }
+
+
+def death_timing(logs: Sequence[Mapping[str, Sequence[Any]]]) -> Dict[str, Any]:
+    """
+    When in the day the training episodes' players died: a death's step is its episode's length (crafter's clock
+    starts at each reset), and it came at night when the daylight of that step is below
+    :data:`~sb3_forger.envs.crafter.NIGHT_DAYLIGHT`.
+
+    :param logs: The runs' training-episode columns (``length`` and ``death_cause``, ``None`` for a player that lived).
+    :return: ``train_deaths_at_night`` (deaths at night, summed over the logs) and ``train_death_step_median`` (the
+        median step of death over all of them, ``None`` without deaths).
+    """
+    steps = np.array(
+        [length for log in logs for length, cause in zip(log["length"], log["death_cause"]) if cause is not None],
+        dtype=np.int64,
+    )
+    return {
+        "train_deaths_at_night": int(np.sum(daylight_at_step(steps) < NIGHT_DAYLIGHT)),
+        "train_death_step_median": float(np.median(steps)) if len(steps) else None,
     }
 
 
@@ -274,11 +296,20 @@ def protocol_markdown(results_dir: str) -> str:
             )
         lines.append("")
         causes = " | ".join(HEALTH_LOSS_CAUSES)
-        lines += ["Deaths in the training episodes, by cause:", ""]
-        lines += [f"| method | {causes} |", "|:--|" + "--:|" * len(HEALTH_LOSS_CAUSES)]
+        lines += [
+            "Deaths in the training episodes, by cause, and when: those at night (the step's daylight below "
+            f"{NIGHT_DAYLIGHT:g}: steps 161 to 259 of each 300-step day, the first night beginning at step 161) and the "
+            "median step of death:",
+            "",
+        ]
+        lines += [f"| method | {causes} | at night | median step |", "|:--|" + "--:|" * (len(HEALTH_LOSS_CAUSES) + 2)]
         for row in rows:
+            deaths = sum(row["train_death_causes"].values())
+            night = f"{row['train_deaths_at_night']} ({100.0 * row['train_deaths_at_night'] / deaths:.0f}%)" if deaths else "0"
             lines.append(
-                f"| `{row['method']}` | " + " | ".join(str(row["train_death_causes"][c]) for c in HEALTH_LOSS_CAUSES) + " |"
+                f"| `{row['method']}` | "
+                + " | ".join(str(row["train_death_causes"][c]) for c in HEALTH_LOSS_CAUSES)
+                + f" | {night} | {_number(row['train_death_step_median'], 0)} |"
             )
         lines.append("")
         # the options as each run recorded them: a folder's settings may keep only some of them (survival_vitals)
