@@ -90,9 +90,11 @@ def aggregate_protocol(
         ``seeds``, ``scores`` (per seed, over its training episodes), ``score_mean`` and ``score_std`` (numpy's, over
         seeds, as crafter's ``print_scores.py``), ``achievement_rates`` (per achievement, the mean over seeds of its
         rate), ``train_episodes`` (summed), ``train_return_mean`` (mean over seeds), ``train_death_causes``
-        (summed), ``train_deaths_at_night`` and ``train_death_step_median`` (see :func:`death_timing`), ``curve``
-        (the mean over seeds of each window's score, where every seed has one), ``eval_success``
-        (tech-tree item -> evaluation episodes, summed over seeds), ``eval_episodes``, ``eval_deaths``,
+        (summed), ``train_deaths_at_night`` and ``train_death_step_median`` (see :func:`death_timing`),
+        ``subgoals_reached`` (a hierarchy's: the chain's subgoals reached when each seed's last recorded training
+        episodes ended -> episodes, summed; empty for a flat agent), ``chain_subgoals`` (its chain's items and counts,
+        ``None`` for a flat agent), ``curve`` (the mean over seeds of each window's score, where every seed has one),
+        ``eval_success`` (tech-tree item -> evaluation episodes, summed over seeds), ``eval_episodes``, ``eval_deaths``,
         ``eval_score_mean``, ``steps_per_second`` (mean), ``train_hours`` (summed), ``budget`` and ``env_steps`` (per
         seed); ``partial``: per unfinished run ``run_id``, ``method``, ``seed``, ``env_steps``, ``budget``,
         ``n_episodes`` and ``crafter_score`` so far; ``curve_bins``; ``settings`` (the distinct settings, without
@@ -128,6 +130,8 @@ def aggregate_protocol(
                     cause: int(sum(r["train"]["death_causes"][cause] for r in runs)) for cause in HEALTH_LOSS_CAUSES
                 },
                 **death_timing([r["train"]["episodes"] for r in runs]),
+                "subgoals_reached": _subgoals_reached(runs),
+                "chain_subgoals": runs[0].get("agent", {}).get("chain_subgoals"),
                 "curve": curve,
                 "eval_success": {item: int(sum(r["eval"]["success"][item] for r in runs)) for item in TECH_TREE},
                 "eval_episodes": int(sum(r["eval"]["n_episodes"] for r in runs)),
@@ -181,6 +185,12 @@ def death_timing(logs: Sequence[Mapping[str, Sequence[Any]]]) -> Dict[str, Any]:
         "train_deaths_at_night": int(np.sum(daylight_at_step(steps) < NIGHT_DAYLIGHT)),
         "train_death_step_median": float(np.median(steps)) if len(steps) else None,
     }
+
+
+def _subgoals_reached(runs: Sequence[Mapping[str, Any]]) -> Dict[int, int]:
+    """Subgoals reached -> training episodes, over the last episodes each hierarchy run recorded (see ``agent``)."""
+    reached = [int(n) for r in runs for n in r.get("agent", {}).get("train_subgoals_reached_last_episodes", [])]
+    return {n: reached.count(n) for n in sorted(set(reached))}
 
 
 def _mean_if_all(values: Sequence[Optional[float]]) -> Optional[float]:
@@ -312,6 +322,23 @@ def protocol_markdown(results_dir: str) -> str:
                 + f" | {night} | {_number(row['train_death_step_median'], 0)} |"
             )
         lines.append("")
+        hierarchies = [row for row in rows if row["subgoals_reached"]]
+        if hierarchies:
+            most = max(max(row["subgoals_reached"]) for row in hierarchies)
+            subgoals = hierarchies[0]["chain_subgoals"] or []
+            chain = ", ".join(f"{i} `{g['item']} x {g['count']}`" for i, g in enumerate(subgoals[: most + 1], start=1))
+            lines += [
+                "How far along its chain each hierarchy was when its last training episodes ended (the last 100 of each "
+                "seed, summed over seeds): episodes by the number of the chain's subgoals reached, in order (the "
+                f"chain: {chain}):",
+                "",
+                "| method | " + " | ".join(str(n) for n in range(most + 1)) + " |",
+                "|:--|" + "--:|" * (most + 1),
+            ]
+            for row in hierarchies:
+                counts = " | ".join(str(row["subgoals_reached"].get(n, 0)) for n in range(most + 1))
+                lines.append(f"| `{row['method']}` | {counts} |")
+            lines.append("")
         # the options as each run recorded them: a folder's settings may keep only some of them (survival_vitals)
         recorded = {
             tuple(r["agent"]["survival"])
