@@ -445,6 +445,24 @@ def test_restrict_actions_reaches_the_protocols_hierarchy(tmp_path):
     assert agent.chain.executed_actions(wood, env.action_space.n, 0)[place_table] == 0
 
 
+def test_first_subgoal_pretrain_steps_reach_the_first_model_only(tmp_path):
+    pytest.importorskip("crafter")
+    from harness.crafter.demonstrations import ensure_crafter_demonstrations
+    from harness.crafter.protocol import build_protocol_hierarchy
+
+    assert "first_subgoal_pretrain_steps" not in PROTOCOL_SMOKE_SETTINGS.to_dict()  # older run files stay current
+    settings = PROTOCOL_SMOKE_SETTINGS.with_assignments(["first_subgoal_pretrain_steps=7"])
+    assert settings.to_dict()["first_subgoal_pretrain_steps"] == 7
+    with pytest.raises(ValueError, match="first_subgoal_pretrain_steps=-1 must be >= 0"):
+        dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, first_subgoal_pretrain_steps=-1)
+    demos = ensure_crafter_demonstrations(settings, str(tmp_path), log=lambda line: None)
+    env = gym.make(settings.env_id, max_episode_steps=settings.train_max_steps)
+    agent, info = build_protocol_hierarchy(env, demos, settings, 0, survival=False)
+    assert info["subgoal_segments"][0] > 0  # the first subgoal has demonstrations to imitate
+    steps = [model.pretrain_steps for model, parts in zip(agent.models, info["subgoal_segments"]) if parts]
+    assert steps[0] == 7 and set(steps[1:]) == {PROTOCOL_SMOKE_SETTINGS.subgoal_pretrain_steps} == {2}
+
+
 def test_interruption_is_in_the_survival_runs_spec_only():
     resume, cut = PROTOCOL_SMOKE_SETTINGS, dataclasses.replace(PROTOCOL_SMOKE_SETTINGS, interruption="cut")
     assert resume.to_dict()["interruption"] == "resume" and "interruption" not in cut.to_dict()

@@ -117,6 +117,8 @@ def build_protocol_hierarchy(
     segments = slice_demonstrations(episodes, chain, keys=CRAFTER_ITEMS)
     # a subgoal or option without demonstration segments has nothing to imitate: it learns from its own experience
     subgoal_kwargs: Dict[Any, Dict[str, Any]] = {i: {"pretrain_steps": 0} for i, parts in enumerate(segments) if not parts}
+    if settings.first_subgoal_pretrain_steps and segments[0]:
+        subgoal_kwargs[0] = {"pretrain_steps": int(settings.first_subgoal_pretrain_steps)}
     info: Dict[str, Any] = {
         "chain": str(chain),
         "chain_subgoals": [{"item": g.item, "count": g.count} for g in chain],

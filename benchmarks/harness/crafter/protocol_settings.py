@@ -55,6 +55,9 @@ class ProtocolSettings(CrafterSettings):
     :param survival_vitals: The survival options of ``hier-survival``: the vitals of
         :data:`~harness.crafter.constants.PROTOCOL_SURVIVAL` to keep, comma-separated (``"health,drink,food"`` drops the
         energy option); they keep that tuple's priority order whatever order they are named in.
+    :param first_subgoal_pretrain_steps: Imitating-phase steps of the model of the chain's first subgoal (Crafter's
+        ``wood x 9``, the one that holds control longest), where the others keep ``subgoal_pretrain_steps``; 0: the
+        same ``subgoal_pretrain_steps`` as the others.
     :param imitation_cache: A folder where a hierarchy run saves itself after its imitating phase, and where a later
         run whose imitating phase would be the same (:data:`IMITATION_FREE_SETTINGS` aside) loads it instead of
         imitating again; empty: no cache, the imitating phase runs inside ``learn``.
@@ -78,6 +81,7 @@ class ProtocolSettings(CrafterSettings):
     restrict_actions: bool = False
     interruption: str = "resume"
     survival_vitals: str = ",".join(option.vital for option in PROTOCOL_SURVIVAL)
+    first_subgoal_pretrain_steps: int = 0
     imitation_cache: str = ""
 
     runs_ablation: ClassVar[bool] = False
@@ -89,6 +93,11 @@ class ProtocolSettings(CrafterSettings):
         for name in ("stats_interval", "mlp_width", "mlp_depth", "ppo_n_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ProtocolSettings.{name}={getattr(self, name)} must be >= 1")
+        if int(self.first_subgoal_pretrain_steps) < 0:
+            raise ValueError(
+                f"ProtocolSettings.first_subgoal_pretrain_steps={self.first_subgoal_pretrain_steps} must be >= 0 (0: "
+                "subgoal_pretrain_steps, as every other subgoal)"
+            )
         if int(self.log_interval) < 0:
             raise ValueError(f"ProtocolSettings.log_interval={self.log_interval} must be >= 0 (0: no log)")
         if self.interruption not in ("resume", "cut"):
@@ -113,8 +122,8 @@ class ProtocolSettings(CrafterSettings):
     def to_dict(self) -> Dict[str, Any]:
         """
         The settings as JSON types; ``log_interval`` left out at 0, ``restrict_actions`` when off,
-        ``interruption`` at ``"cut"``, ``survival_vitals`` when it keeps every option and ``imitation_cache`` when
-        empty, as in the run files written before they existed.
+        ``interruption`` at ``"cut"``, ``survival_vitals`` when it keeps every option, ``first_subgoal_pretrain_steps`` at 0
+        and ``imitation_cache`` when empty, as in the run files written before they existed.
         """
         fields = super().to_dict()
         if fields["log_interval"] == 0:
@@ -125,6 +134,8 @@ class ProtocolSettings(CrafterSettings):
             del fields["interruption"]
         if self.survival_options == PROTOCOL_SURVIVAL:
             del fields["survival_vitals"]
+        if fields["first_subgoal_pretrain_steps"] == 0:
+            del fields["first_subgoal_pretrain_steps"]
         if not fields["imitation_cache"]:
             del fields["imitation_cache"]
         return fields
