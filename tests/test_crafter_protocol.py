@@ -289,7 +289,7 @@ def test_deaths_at_night_are_those_whose_step_is_dark_on_crafters_clock():
     assert row["train_deaths_at_night"] == 2 and row["train_death_step_median"] == 200.0
 
 
-def test_the_report_says_how_far_along_its_chain_each_hierarchy_ended(tmp_path):
+def test_the_report_says_a_folders_settings_and_how_far_along_its_chain_each_hierarchy_ended(tmp_path):
     wood = achievement_mask({"collect_wood": 1})
     chain = [{"item": "wood", "count": 9}, {"item": "wood_pickaxe", "count": 1}, {"item": "stone", "count": 1}]
     records = [fake_record("hier", seed, 1.0, [wood, wood], [30, 90]) for seed in (0, 1)]
@@ -297,13 +297,16 @@ def test_the_report_says_how_far_along_its_chain_each_hierarchy_ended(tmp_path):
     records[1]["agent"] = {"chain_subgoals": chain, "train_subgoals_reached_last_episodes": [0, 1]}
     records.append(fake_record("dqn", 0, 1.0, [wood], [30]))  # a flat agent has no chain
     for record in records:
-        record["spec"]["settings"] = PROTOCOL_STANDARD_SETTINGS.to_dict()
+        record["spec"]["settings"] = dataclasses.replace(
+            PROTOCOL_STANDARD_SETTINGS, budget=250_000, restrict_actions=True
+        ).to_dict()
         folder = tmp_path / "runs" / "protocol" / record["method"]
         folder.mkdir(parents=True, exist_ok=True)
         (folder / f"seed{record['seed']}.json").write_text(json.dumps(record))
     rows = {row["method"]: row for row in aggregate_protocol(records)["methods"]}
     assert rows["hier"]["subgoals_reached"] == {0: 2, 1: 1, 3: 2} and rows["dqn"]["subgoals_reached"] == {}
     section = protocol_markdown(str(tmp_path))
+    assert "Settings that differ from the protocol's (`--set`): `budget=250000`, `restrict_actions=true`." in section
     assert "(the chain: 1 `wood x 9`, 2 `wood_pickaxe x 1`, 3 `stone x 1`):" in section
     assert "| method | 0 | 1 | 2 | 3 |" in section and "| `hier` | 2 | 1 | 0 | 2 |" in section
     assert "| `dqn` | 0 | 1 | 2 | 3 |" not in section and "| `dqn` | 2 |" not in section

@@ -20,7 +20,7 @@ from harness.crafter.constants import (
     PROTOCOL_EXPERIMENT,
     PROTOCOL_METHODS,
 )
-from harness.crafter.protocol_settings import SURVIVAL_ONLY_SETTINGS, protocol_runs
+from harness.crafter.protocol_settings import PROTOCOL_STANDARD_SETTINGS, SURVIVAL_ONLY_SETTINGS, protocol_runs
 from harness.crafter.scores import crafter_score
 from harness.crafter.training_episodes import TRAINING_STATS_FORMAT, success_rates
 from harness.runner import RUN_FORMAT
@@ -217,6 +217,12 @@ def _steps(steps: float) -> str:
     return f"{steps:g}"
 
 
+def _changed_settings(settings: Mapping[str, Any]) -> List[str]:
+    """``name=value`` for each of a folder's settings that is not the protocol's own (``PROTOCOL_STANDARD_SETTINGS``)."""
+    standard = PROTOCOL_STANDARD_SETTINGS.to_dict()
+    return [f"{name}={json.dumps(value)}" for name, value in sorted(settings.items()) if standard.get(name) != value]
+
+
 def _missing(records: Sequence[Mapping[str, Any]]) -> List[str]:
     """The runs of the committed plan (the smoke plan when every record is a smoke run) without a record."""
     smoke = bool(records) and all(r.get("grid") == "crafter-protocol-smoke" for r in records)
@@ -255,6 +261,9 @@ def protocol_markdown(results_dir: str) -> str:
             f"recorded on `{settings['demo_env_id']}`.",
             "",
         ]
+        changed = _changed_settings(settings)
+        if changed:
+            lines += ["Settings that differ from the protocol's (`--set`): " + ", ".join(f"`{c}`" for c in changed) + ".", ""]
     elif tables["settings"]:
         lines += [f"The run files hold {len(tables['settings'])} different settings: the rows mix them.", ""]
     if rows:
