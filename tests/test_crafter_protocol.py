@@ -218,7 +218,7 @@ def fake_record(method, seed, score, masks, ends, budget=100):
             "achievement_rates": success_rates(masks),
             "return_mean": 1.0,
             "death_causes": {"attack": 1, "attack_asleep": 0, "needs": 0, "lava": 0},
-            # one death, by day (crafter's clock at step 10 of the episode: daylight 0.86)
+            # one death, by day (crafter's clock at step 10 of the episode: 1 - cos(pi / 3)^3 = 0.875)
             "episodes": {
                 "end_step": ends,
                 "achievements": masks,

@@ -24,7 +24,7 @@ from harness.crafter.protocol_settings import PROTOCOL_STANDARD_SETTINGS, SURVIV
 from harness.crafter.scores import crafter_score
 from harness.crafter.training_episodes import TRAINING_STATS_FORMAT, success_rates
 from harness.runner import RUN_FORMAT
-from sb3_forger.envs.crafter import HEALTH_LOSS_CAUSES, NIGHT_DAYLIGHT, TECH_TREE, daylight_at_step
+from sb3_forger.envs.crafter import DAY_LENGTH, HEALTH_LOSS_CAUSES, NIGHT_DAYLIGHT, TECH_TREE, daylight_at_step
 
 __all__ = ["aggregate_protocol", "death_timing", "load_protocol_records", "protocol_markdown", "score_curve"]
 
@@ -315,20 +315,22 @@ def protocol_markdown(results_dir: str) -> str:
             )
         lines.append("")
         causes = " | ".join(HEALTH_LOSS_CAUSES)
+        night = np.flatnonzero(daylight_at_step(np.arange(DAY_LENGTH)) < NIGHT_DAYLIGHT)
         lines += [
             "Deaths in the training episodes, by cause, and when: those at night (the step's daylight below "
-            f"{NIGHT_DAYLIGHT:g}: steps 161 to 259 of each 300-step day, the first night beginning at step 161) and the "
-            "median step of death:",
+            f"{NIGHT_DAYLIGHT:g}: steps {night[0]} to {night[-1]} of each {DAY_LENGTH}-step day, the first night beginning "
+            f"at step {night[0]}) and the median step of death:",
             "",
         ]
         lines += [f"| method | {causes} | at night | median step |", "|:--|" + "--:|" * (len(HEALTH_LOSS_CAUSES) + 2)]
         for row in rows:
             deaths = sum(row["train_death_causes"].values())
-            night = f"{row['train_deaths_at_night']} ({100.0 * row['train_deaths_at_night'] / deaths:.0f}%)" if deaths else "0"
+            at_night = row["train_deaths_at_night"]
+            share = f"{at_night} ({100.0 * at_night / deaths:.0f}%)" if deaths else "0"
             lines.append(
                 f"| `{row['method']}` | "
                 + " | ".join(str(row["train_death_causes"][c]) for c in HEALTH_LOSS_CAUSES)
-                + f" | {night} | {_number(row['train_death_step_median'], 0)} |"
+                + f" | {share} | {_number(row['train_death_step_median'], 0)} |"
             )
         lines.append("")
         hierarchies = [row for row in rows if row["subgoals_reached"]]

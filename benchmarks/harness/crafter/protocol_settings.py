@@ -55,8 +55,8 @@ class ProtocolSettings(CrafterSettings):
     :param survival_vitals: The survival options of ``hier-survival``: the vitals of
         :data:`~harness.crafter.constants.PROTOCOL_SURVIVAL` to keep, comma-separated (``"health,drink,food"`` drops the
         energy option); they keep that tuple's priority order whatever order they are named in.
-    :param first_subgoal_pretrain_steps: Imitating-phase steps of the model of the chain's first subgoal (Crafter's
-        ``wood x 9``, the one that holds control longest), where the others keep ``subgoal_pretrain_steps``; 0: the
+    :param first_subgoal_pretrain_steps: Imitating-phase steps of the model of the chain's first subgoal (``wood x 9``
+        in the protocol's chain), where the others keep ``subgoal_pretrain_steps``; 0: the
         same ``subgoal_pretrain_steps`` as the others.
     :param imitation_cache: A folder where a hierarchy run saves itself after its imitating phase, and where a later
         run whose imitating phase would be the same (:data:`IMITATION_FREE_SETTINGS` aside) loads it instead of
