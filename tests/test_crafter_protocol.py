@@ -15,6 +15,7 @@ from harness.crafter import (
     PROTOCOL_SMOKE_SETTINGS,
     PROTOCOL_STANDARD_SETTINGS,
     CrafterSettings,
+    ProtocolRunSpec,
     TrainingEpisodeRecorder,
     aggregate_protocol,
     crafter_rewards,
@@ -296,18 +297,21 @@ def test_the_report_says_a_folders_settings_and_how_far_along_its_chain_each_hie
     records[0]["agent"] = {"chain_subgoals": chain, "train_subgoals_reached_last_episodes": [0, 3, 3]}
     records[1]["agent"] = {"chain_subgoals": chain, "train_subgoals_reached_last_episodes": [0, 1]}
     records.append(fake_record("dqn", 0, 1.0, [wood], [30]))  # a flat agent has no chain
+    settings = dataclasses.replace(PROTOCOL_STANDARD_SETTINGS, budget=250_000, restrict_actions=True)
     for record in records:
-        record["spec"]["settings"] = dataclasses.replace(
-            PROTOCOL_STANDARD_SETTINGS, budget=250_000, restrict_actions=True
-        ).to_dict()
+        # each run's spec as the runner writes it: the flat agent's leaves out restrict_actions
+        record["spec"]["settings"] = ProtocolRunSpec("crafter-protocol", record["method"], 0, settings).to_dict()["settings"]
         folder = tmp_path / "runs" / "protocol" / record["method"]
         folder.mkdir(parents=True, exist_ok=True)
         (folder / f"seed{record['seed']}.json").write_text(json.dumps(record))
+    assert "restrict_actions" not in records[2]["spec"]["settings"] and records[0]["spec"]["settings"]["restrict_actions"]
     rows = {row["method"]: row for row in aggregate_protocol(records)["methods"]}
     assert rows["hier"]["subgoals_reached"] == {0: 2, 1: 1, 3: 2} and rows["dqn"]["subgoals_reached"] == {}
     section = protocol_markdown(str(tmp_path))
     assert "Settings that differ from the protocol's (`--set`): `budget=250000`, `restrict_actions=true`." in section
     assert "(the chain: 1 `wood x 9`, 2 `wood_pickaxe x 1`, 3 `stone x 1`):" in section
+    # seed 0 recorded its last 3 episodes, seed 1 its last 2
+    assert "when its last training episodes ended (the last 2 to 3 of each seed, summed over seeds)" in section
     assert "| method | 0 | 1 | 2 | 3 |" in section and "| `hier` | 2 | 1 | 0 | 2 |" in section
     assert "| `dqn` | 0 | 1 | 2 | 3 |" not in section and "| `dqn` | 2 |" not in section
     # the deaths table: each record's one death came at step 10, by day
@@ -317,12 +321,37 @@ def test_the_report_says_a_folders_settings_and_how_far_along_its_chain_each_hie
 def test_a_folders_settings_are_one_when_only_the_survival_runs_record_more():
     wood = achievement_mask({"collect_wood": 1})
     hier, survival = fake_record("hier", 0, 1.0, [wood], [30]), fake_record("hier-survival", 0, 2.0, [wood], [30])
-    hier["spec"]["settings"] = {"budget": 100}
-    survival["spec"]["settings"] = {"budget": 100, "interruption": "resume", "survival_vitals": "health,drink"}
-    assert aggregate_protocol([hier, survival])["settings"] == [{"budget": 100}]
+    hier["spec"]["settings"] = {"budget": 100, "restrict_actions": True}
+    survival["spec"]["settings"] = {
+        "budget": 100,
+        "restrict_actions": True,
+        "interruption": "resume",
+        "survival_vitals": "health,drink",
+    }
+    dqn = fake_record("dqn", 0, 1.0, [wood], [30])
+    dqn["spec"]["settings"] = {"budget": 100}
+    # completed from the runs that record them: one setting, with every method-only setting in it
+    assert aggregate_protocol([hier, survival, dqn])["settings"] == [survival["spec"]["settings"]]
     other_budget = fake_record("dqn", 0, 1.0, [wood], [30])
     other_budget["spec"]["settings"] = {"budget": 200}
     assert len(aggregate_protocol([hier, survival, other_budget])["settings"]) == 2
+    # two hierarchies that disagree on restrict_actions: nothing to complete the flat agent's with
+    unrestricted = fake_record("hier", 1, 1.0, [wood], [30])
+    unrestricted["spec"]["settings"] = {"budget": 100}
+    settings = aggregate_protocol([hier, unrestricted, dqn])["settings"]
+    assert sorted(settings, key=len) == [{"budget": 100}, {"budget": 100, "restrict_actions": True}]
+
+
+def test_only_the_hierarchies_runs_record_the_hierarchy_settings():
+    settings = PROTOCOL_SMOKE_SETTINGS.with_assignments(["restrict_actions=true", "first_subgoal_pretrain_steps=7"])
+    specs = {spec.method: spec.to_dict()["settings"] for spec in protocol_runs(seeds=[0], smoke=True, settings=settings)}
+    for method in ("hier", "hier-survival"):
+        assert specs[method]["restrict_actions"] is True and specs[method]["first_subgoal_pretrain_steps"] == 7
+    plain = {spec.method: spec.to_dict()["settings"] for spec in protocol_runs(seeds=[0], smoke=True)}
+    for method in ("forger", "dqn", "ppo"):
+        # a flat agent does not use them: its spec is the one it has without them, so its run file stays current
+        assert specs[method] == plain[method]
+        assert "restrict_actions" not in specs[method] and "first_subgoal_pretrain_steps" not in specs[method]
 
 
 def test_a_run_rewrites_its_partial_statistics_while_it_trains(tmp_path, monkeypatch):

@@ -24,7 +24,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import gymnasium as gym
 import numpy as np
 
-from sb3_forger.envs.crafter import ACTION_NAMES, NIGHT_DAYLIGHT, TECH_TREE
+from sb3_forger.envs.crafter import ACTION_NAMES, DAY_LENGTH, NIGHT_DAYLIGHT, TECH_TREE
 
 __all__ = ["CrafterExpert", "DIRECTIONS", "TECH_TREE", "plan_path"]
 
@@ -614,7 +614,8 @@ class CrafterExpert:
         """
         step = self._step()
         daylight = self.world.daylight
-        dusk = self.dark <= daylight < 0.8 and (step % 300) < 210  # the light is falling (crafter's 300-step day)
+        # the light is falling: the day's first part, before its darkest step (daylight 0 at 70% of crafter's day)
+        dusk = self.dark <= daylight < 0.8 and (step % DAY_LENGTH) < 0.7 * DAY_LENGTH
         reach = 0.0
         if value <= 6:
             reach = 15.0 if dusk and self.inv["health"] > self.health_low + 2 else 8.0

@@ -129,6 +129,9 @@ PROTOCOL_METHODS: Dict[str, str] = {
 }
 """The protocol's methods, in the order they run, -> label."""
 
+PROTOCOL_HIERARCHY_METHODS: Tuple[str, ...] = ("hier-survival", "hier")
+"""The protocol's hierarchies (the others are flat agents)."""
+
 PROTOCOL_DEMO_METHODS: Tuple[str, ...] = ("hier-survival", "hier", "forger")
 """The protocol's methods that learn from the demonstrations (the others never record them)."""
 

@@ -45,7 +45,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.utils import set_random_seed
 
-from harness.crafter.constants import PROTOCOL_DEMO_METHODS, PROTOCOL_EXPERIMENT, PROTOCOL_METHODS
+from harness.crafter.constants import PROTOCOL_DEMO_METHODS, PROTOCOL_EXPERIMENT, PROTOCOL_HIERARCHY_METHODS, PROTOCOL_METHODS
 from harness.crafter.demonstrations import ensure_crafter_demonstrations, with_crafter_rewards
 from harness.crafter.evaluation import epsilon_greedy, hierarchy_actor, model_actor
 from harness.crafter.protocol_settings import (
@@ -259,7 +259,7 @@ def _train(
     With ``log_folder`` and ``settings.log_interval``, the agent's log goes there.
     """
     settings = spec.settings
-    if spec.method in ("hier", "hier-survival"):
+    if spec.method in PROTOCOL_HIERARCHY_METHODS:
         assert demos is not None
         # the hierarchy learns from its pseudo-rewards: the env's reward is never clipped for it
         survival = spec.method == "hier-survival"

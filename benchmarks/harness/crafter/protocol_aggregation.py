@@ -20,13 +20,26 @@ from harness.crafter.constants import (
     PROTOCOL_EXPERIMENT,
     PROTOCOL_METHODS,
 )
-from harness.crafter.protocol_settings import PROTOCOL_STANDARD_SETTINGS, SURVIVAL_ONLY_SETTINGS, protocol_runs
+from harness.crafter.protocol_settings import (
+    HIERARCHY_ONLY_SETTINGS,
+    PROTOCOL_STANDARD_SETTINGS,
+    SURVIVAL_ONLY_SETTINGS,
+    protocol_runs,
+    unrecorded_settings,
+)
 from harness.crafter.scores import crafter_score
 from harness.crafter.training_episodes import TRAINING_STATS_FORMAT, success_rates
 from harness.runner import RUN_FORMAT
 from sb3_forger.envs.crafter import DAY_LENGTH, HEALTH_LOSS_CAUSES, NIGHT_DAYLIGHT, TECH_TREE, daylight_at_step
 
-__all__ = ["aggregate_protocol", "death_timing", "load_protocol_records", "protocol_markdown", "score_curve"]
+__all__ = [
+    "aggregate_protocol",
+    "death_timing",
+    "folder_settings",
+    "load_protocol_records",
+    "protocol_markdown",
+    "score_curve",
+]
 
 
 def load_protocol_records(results_dir: str) -> Tuple[List[Dict[str, Any]], List[Dict[str, Any]]]:
@@ -92,13 +105,13 @@ def aggregate_protocol(
         rate), ``train_episodes`` (summed), ``train_return_mean`` (mean over seeds), ``train_death_causes``
         (summed), ``train_deaths_at_night`` and ``train_death_step_median`` (see :func:`death_timing`),
         ``subgoals_reached`` (a hierarchy's: the chain's subgoals reached when each seed's last recorded training
-        episodes ended -> episodes, summed; empty for a flat agent), ``chain_subgoals`` (its chain's items and counts,
+        episodes ended -> episodes, summed; empty for a flat agent), ``subgoals_window`` (how many of those last
+        episodes each seed recorded, the hierarchy's statistics window), ``chain_subgoals`` (its chain's items and counts,
         ``None`` for a flat agent), ``curve`` (the mean over seeds of each window's score, where every seed has one),
         ``eval_success`` (tech-tree item -> evaluation episodes, summed over seeds), ``eval_episodes``, ``eval_deaths``,
         ``eval_score_mean``, ``steps_per_second`` (mean), ``train_hours`` (summed), ``budget`` and ``env_steps`` (per
         seed); ``partial``: per unfinished run ``run_id``, ``method``, ``seed``, ``env_steps``, ``budget``,
-        ``n_episodes`` and ``crafter_score`` so far; ``curve_bins``; ``settings`` (the distinct settings, without
-        those only ``hier-survival`` records).
+        ``n_episodes`` and ``crafter_score`` so far; ``curve_bins``; ``settings`` (see :func:`folder_settings`).
     """
     by_method: Dict[str, List[Mapping[str, Any]]] = {}
     for record in records:
@@ -131,6 +144,7 @@ def aggregate_protocol(
                 },
                 **death_timing([r["train"]["episodes"] for r in runs]),
                 "subgoals_reached": _subgoals_reached(runs),
+                "subgoals_window": [len(r.get("agent", {}).get("train_subgoals_reached_last_episodes", [])) for r in runs],
                 "chain_subgoals": runs[0].get("agent", {}).get("chain_subgoals"),
                 "curve": curve,
                 "eval_success": {item: int(sum(r["eval"]["success"][item] for r in runs)) for item in TECH_TREE},
@@ -156,15 +170,37 @@ def aggregate_protocol(
         }
         for p in partials
     ]
-    # a folder's hier-survival runs record settings the other methods leave out: its runs still share one setting
-    shared = [{k: v for k, v in r["spec"]["settings"].items() if k not in SURVIVAL_ONLY_SETTINGS} for r in records]
-    settings = sorted({json.dumps(s, sort_keys=True) for s in shared})
     return {
         "methods": methods,
         "partial": partial,
         "curve_bins": curve_bins,
-        "settings": [json.loads(s) for s in settings],
+        "settings": folder_settings(records),
     }
+
+
+def folder_settings(records: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
+    """
+    The distinct settings of a folder's runs. A run's file leaves out the settings its method does not use (see
+    :func:`~harness.crafter.protocol_settings.unrecorded_settings`); they are completed from the runs whose method
+    records them, where those all agree: a folder whose hierarchies ran with ``restrict_actions=true`` beside flat
+    agents has one setting, with ``restrict_actions``.
+
+    :param records: The finished runs.
+    :return: Each distinct setting, sorted by its JSON.
+    """
+    values: Dict[str, set] = {}
+    for record in records:
+        settings, unrecorded = record["spec"]["settings"], unrecorded_settings(record["spec"]["method"])
+        for name in SURVIVAL_ONLY_SETTINGS + HIERARCHY_ONLY_SETTINGS:
+            if name not in unrecorded:  # absent from a run that records it: left out at its default
+                values.setdefault(name, set()).add(json.dumps(settings.get(name)))
+    agreed = {name: json.loads(next(iter(v))) for name, v in values.items() if len(v) == 1 and "null" not in v}
+    distinct = set()
+    for record in records:
+        settings, unrecorded = record["spec"]["settings"], unrecorded_settings(record["spec"]["method"])
+        completed = {name: agreed[name] for name in unrecorded if name in agreed}
+        distinct.add(json.dumps({**completed, **settings}, sort_keys=True))
+    return [json.loads(s) for s in sorted(distinct)]
 
 
 def death_timing(logs: Sequence[Mapping[str, Sequence[Any]]]) -> Dict[str, Any]:
@@ -338,9 +374,11 @@ def protocol_markdown(results_dir: str) -> str:
             most = max(max(row["subgoals_reached"]) for row in hierarchies)
             subgoals = hierarchies[0]["chain_subgoals"] or []
             chain = ", ".join(f"{i} `{g['item']} x {g['count']}`" for i, g in enumerate(subgoals[: most + 1], start=1))
+            windows = sorted({n for row in hierarchies for n in row["subgoals_window"] if n})
+            window = str(windows[0]) if len(windows) == 1 else f"{windows[0]} to {windows[-1]}"
             lines += [
-                "How far along its chain each hierarchy was when its last training episodes ended (the last 100 of each "
-                "seed, summed over seeds): episodes by the number of the chain's subgoals reached, in order (the "
+                f"How far along its chain each hierarchy was when its last training episodes ended (the last {window} of "
+                "each seed, summed over seeds): episodes by the number of the chain's subgoals reached, in order (the "
                 f"chain: {chain}):",
                 "",
                 "| method | " + " | ".join(str(n) for n in range(most + 1)) + " |",

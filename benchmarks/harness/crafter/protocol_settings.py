@@ -9,6 +9,7 @@ from harness.crafter.constants import (
     PROTOCOL_ENV_ID,
     PROTOCOL_EVAL_ENV_ID,
     PROTOCOL_EXPERIMENT,
+    PROTOCOL_HIERARCHY_METHODS,
     PROTOCOL_METHODS,
     PROTOCOL_SEEDS,
     PROTOCOL_SURVIVAL,
@@ -21,11 +22,14 @@ __all__ = [
     "PROTOCOL_STANDARD_SETTINGS",
     "ProtocolRunSpec",
     "ProtocolSettings",
+    "HIERARCHY_ONLY_SETTINGS",
     "IMITATION_FREE_SETTINGS",
+    "LEFT_OUT_AT",
     "SURVIVAL_ONLY_SETTINGS",
     "partial_stats_path",
     "progress_log_folder",
     "protocol_runs",
+    "unrecorded_settings",
 ]
 
 
@@ -121,23 +125,15 @@ class ProtocolSettings(CrafterSettings):
 
     def to_dict(self) -> Dict[str, Any]:
         """
-        The settings as JSON types; ``log_interval`` left out at 0, ``restrict_actions`` when off,
-        ``interruption`` at ``"cut"``, ``survival_vitals`` when it keeps every option, ``first_subgoal_pretrain_steps`` at 0
-        and ``imitation_cache`` when empty, as in the run files written before they existed.
+        The settings as JSON types; those of :data:`LEFT_OUT_AT` left out at that value, and ``survival_vitals`` when
+        it keeps every option, as in the run files written before they existed.
         """
         fields = super().to_dict()
-        if fields["log_interval"] == 0:
-            del fields["log_interval"]
-        if not fields["restrict_actions"]:
-            del fields["restrict_actions"]
-        if fields["interruption"] == "cut":
-            del fields["interruption"]
+        for name, value in LEFT_OUT_AT.items():
+            if fields[name] == value:
+                del fields[name]
         if self.survival_options == PROTOCOL_SURVIVAL:
             del fields["survival_vitals"]
-        if fields["first_subgoal_pretrain_steps"] == 0:
-            del fields["first_subgoal_pretrain_steps"]
-        if not fields["imitation_cache"]:
-            del fields["imitation_cache"]
         return fields
 
     @property
@@ -168,9 +164,32 @@ IMITATION_FREE_SETTINGS = (
     "clip_flat_reward",
 )
 
+#: the settings a run file leaves out at these values: the values of the runs made before each setting existed
+LEFT_OUT_AT: Dict[str, Any] = {
+    "log_interval": 0,
+    "restrict_actions": False,
+    "interruption": "cut",
+    "first_subgoal_pretrain_steps": 0,
+    "imitation_cache": "",
+}
+
 #: the settings only ``hier-survival`` runs record (the other methods have no survival options, so their run files
 #: stay current whatever these are)
 SURVIVAL_ONLY_SETTINGS = ("interruption", "survival_vitals")
+
+#: the settings only the hierarchies' runs record, for the same reason (``subgoal_pretrain_steps`` is recorded by
+#: every run, as it has been since the first ones)
+HIERARCHY_ONLY_SETTINGS = ("restrict_actions", "first_subgoal_pretrain_steps", "imitation_cache")
+
+
+def unrecorded_settings(method: str) -> Tuple[str, ...]:
+    """
+    The settings a method's run files never record, as it does not use them: :data:`SURVIVAL_ONLY_SETTINGS` but for
+    ``hier-survival``, :data:`HIERARCHY_ONLY_SETTINGS` but for the hierarchies.
+    """
+    unrecorded = () if method == "hier-survival" else SURVIVAL_ONLY_SETTINGS
+    return unrecorded + (() if method in PROTOCOL_HIERARCHY_METHODS else HIERARCHY_ONLY_SETTINGS)
+
 
 PROTOCOL_STANDARD_SETTINGS = ProtocolSettings()
 """The settings of the protocol's results (``python benchmarks/crafter_protocol.py``)."""
@@ -229,12 +248,12 @@ class ProtocolRunSpec:
     def to_dict(self) -> Dict[str, Any]:
         """
         The spec as stored in the run's file; :data:`SURVIVAL_ONLY_SETTINGS` only for ``hier-survival``, the one
-        method with survival options, so the other methods' run files stay current.
+        method with survival options, and :data:`HIERARCHY_ONLY_SETTINGS` only for the hierarchies, so the other
+        methods' run files stay current whatever those settings are.
         """
         settings = self.settings.to_dict()
-        if self.method != "hier-survival":
-            for name in SURVIVAL_ONLY_SETTINGS:
-                settings.pop(name, None)
+        for name in unrecorded_settings(self.method):
+            settings.pop(name, None)
         return {
             "grid": self.grid,
             "experiment": PROTOCOL_EXPERIMENT,
