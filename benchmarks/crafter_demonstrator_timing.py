@@ -32,18 +32,12 @@ from harness.runner import default_data_dir
 from sb3_forger.common.files import write_file_atomically
 from sb3_forger.common.json_utils import library_versions
 from sb3_forger.demonstrations import Episode, load_demonstrations
-from sb3_forger.envs.crafter import DAY_LENGTH, NIGHT_DAYLIGHT, daylight_at_step
+from sb3_forger.envs.crafter import NIGHT_STEPS
 from sb3_forger.hierarchy import SubgoalChain
 from sb3_forger.hierarchy.crafter import CRAFTER_ITEMS
 from sb3_forger.hierarchy.inventories import collected_counts, inventories
 
 BENCHMARKS_DIR = os.path.dirname(os.path.abspath(__file__))
-
-_NIGHT = daylight_at_step(np.arange(DAY_LENGTH)) < NIGHT_DAYLIGHT
-#: the first step of the first night on crafter's clock (161)
-FIRST_NIGHT_STEP = int(np.argmax(_NIGHT))
-#: the first step of daylight again after it (260)
-FIRST_NIGHT_END_STEP = int(FIRST_NIGHT_STEP + np.argmin(_NIGHT[FIRST_NIGHT_STEP:]))
 
 
 def passing_steps(episode: Episode, chain: SubgoalChain) -> List[Optional[int]]:
@@ -68,7 +62,7 @@ def passing_steps(episode: Episode, chain: SubgoalChain) -> List[Optional[int]]:
 def demonstrator_timing(episodes: Sequence[Episode], chain: SubgoalChain) -> Dict[str, Any]:
     """
     Per subgoal of ``chain``: ``subgoal`` (``item x count``), ``passed`` (demonstrations that pass it),
-    ``step_median`` (over those), ``before_first_night`` (those that pass it before :data:`FIRST_NIGHT_STEP`); and
+    ``step_median`` (over those), ``before_first_night`` (those that pass it before the first night, ``NIGHT_STEPS``); and
     per demonstration its ``length`` and ``terminated``.
     """
     steps = [passing_steps(episode, chain) for episode in episodes]
@@ -80,13 +74,13 @@ def demonstrator_timing(episodes: Sequence[Episode], chain: SubgoalChain) -> Dic
                 "subgoal": f"{subgoal.item} x {subgoal.count}",
                 "passed": int(len(passed)),
                 "step_median": float(np.median(passed)) if len(passed) else None,
-                "before_first_night": int(np.sum(passed < FIRST_NIGHT_STEP)),
+                "before_first_night": int(np.sum(passed < NIGHT_STEPS.start)),
             }
         )
     return {
         "n_demonstrations": len(episodes),
-        "first_night_step": FIRST_NIGHT_STEP,
-        "first_night_end_step": FIRST_NIGHT_END_STEP,
+        "first_night_step": NIGHT_STEPS.start,
+        "first_night_end_step": NIGHT_STEPS.stop,
         "subgoals": subgoals,
         "lengths": [len(episode) for episode in episodes],
         "terminated": [bool(episode.terminated) for episode in episodes],

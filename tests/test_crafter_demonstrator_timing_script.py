@@ -40,7 +40,7 @@ def test_a_demonstration_passes_each_subgoal_where_the_router_would_hand_over(sc
 
 
 def test_the_timing_counts_who_passes_before_the_first_night(script):
-    assert script.FIRST_NIGHT_STEP == 161 and script.FIRST_NIGHT_END_STEP == 260  # crafter's clock, daylight < 0.35
+    assert script.NIGHT_STEPS.start == 161 and script.NIGHT_STEPS.stop == 260  # crafter's clock, daylight < 0.35
     early = episode([0, 1, 2, 2], [0, 0, 0, 1])  # wood x 2 at step 2, stone at step 3
     late_wood = np.minimum(np.arange(201) // 85, 2)  # 1 wood after step 85, 2 after step 170: at night
     late = episode(late_wood, terminated=False)

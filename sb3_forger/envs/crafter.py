@@ -146,6 +146,11 @@ def daylight_at_step(step: Any) -> np.ndarray:
     return 1.0 - np.abs(np.cos(np.pi * progress)) ** 3
 
 
+_NIGHT = np.flatnonzero(daylight_at_step(np.arange(DAY_LENGTH)) < NIGHT_DAYLIGHT)
+NIGHT_STEPS: range = range(int(_NIGHT[0]), int(_NIGHT[-1]) + 1)
+"""The steps of each day that count as night (daylight below :data:`NIGHT_DAYLIGHT`): ``range(161, 260)``."""
+
+
 _CRAFTER_ENTRY_POINTS = ("sb3_forger.envs.crafter:CrafterEnv", "sb3_forger.envs.crafter_symbolic:CrafterSymbolicEnv")
 
 #: The ids registered for :class:`CrafterEnv` and its symbolic subclass

@@ -30,7 +30,7 @@ from harness.crafter.protocol_settings import (
 from harness.crafter.scores import crafter_score
 from harness.crafter.training_episodes import TRAINING_STATS_FORMAT, success_rates
 from harness.runner import RUN_FORMAT
-from sb3_forger.envs.crafter import DAY_LENGTH, HEALTH_LOSS_CAUSES, NIGHT_DAYLIGHT, TECH_TREE, daylight_at_step
+from sb3_forger.envs.crafter import DAY_LENGTH, HEALTH_LOSS_CAUSES, NIGHT_DAYLIGHT, NIGHT_STEPS, TECH_TREE, daylight_at_step
 
 __all__ = [
     "aggregate_protocol",
@@ -144,7 +144,7 @@ def aggregate_protocol(
                 },
                 **death_timing([r["train"]["episodes"] for r in runs]),
                 "subgoals_reached": _subgoals_reached(runs),
-                "subgoals_window": [len(r.get("agent", {}).get("train_subgoals_reached_last_episodes", [])) for r in runs],
+                "subgoals_window": [len(_last_reached(r)) for r in runs],
                 "chain_subgoals": runs[0].get("agent", {}).get("chain_subgoals"),
                 "curve": curve,
                 "eval_success": {item: int(sum(r["eval"]["success"][item] for r in runs)) for item in TECH_TREE},
@@ -223,9 +223,14 @@ def death_timing(logs: Sequence[Mapping[str, Sequence[Any]]]) -> Dict[str, Any]:
     }
 
 
+def _last_reached(run: Mapping[str, Any]) -> List[int]:
+    """The subgoals reached at the end of each of the last training episodes a hierarchy run recorded (flat: none)."""
+    return [int(n) for n in run.get("agent", {}).get("train_subgoals_reached_last_episodes", [])]
+
+
 def _subgoals_reached(runs: Sequence[Mapping[str, Any]]) -> Dict[int, int]:
     """Subgoals reached -> training episodes, over the last episodes each hierarchy run recorded (see ``agent``)."""
-    reached = [int(n) for r in runs for n in r.get("agent", {}).get("train_subgoals_reached_last_episodes", [])]
+    reached = [n for r in runs for n in _last_reached(r)]
     return {n: reached.count(n) for n in sorted(set(reached))}
 
 
@@ -351,11 +356,11 @@ def protocol_markdown(results_dir: str) -> str:
             )
         lines.append("")
         causes = " | ".join(HEALTH_LOSS_CAUSES)
-        night = np.flatnonzero(daylight_at_step(np.arange(DAY_LENGTH)) < NIGHT_DAYLIGHT)
+        first, last = NIGHT_STEPS[0], NIGHT_STEPS[-1]
         lines += [
             "Deaths in the training episodes, by cause, and when: those at night (the step's daylight below "
-            f"{NIGHT_DAYLIGHT:g}: steps {night[0]} to {night[-1]} of each {DAY_LENGTH}-step day, the first night beginning "
-            f"at step {night[0]}) and the median step of death:",
+            f"{NIGHT_DAYLIGHT:g}: steps {first} to {last} of each {DAY_LENGTH}-step day, the first night beginning "
+            f"at step {first}) and the median step of death:",
             "",
         ]
         lines += [f"| method | {causes} | at night | median step |", "|:--|" + "--:|" * (len(HEALTH_LOSS_CAUSES) + 2)]
